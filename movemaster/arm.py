@@ -1,0 +1,267 @@
+"""The ``Arm`` interface: the contract the grasp controller programs against.
+
+Backends (the serial :class:`~movemaster.driver.MovemasterArm`, the in-process PyBullet
+``TwinArm``) implement the small ``_do_*`` methods; this base class owns what they all
+share: the homing gate, the host's joint count, the safety checks (joint limits with a
+margin, a cap on one move, a speed cap) and the vertical-gripper rule.
+
+Motions block until the arm has finished them. Connecting never moves the arm; the
+first motion needs :meth:`Arm.home` (NT), as on the real drive unit whose encoders are
+incremental.
+"""
+
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import TracebackType
+
+from .errors import LimitError, NotConnectedError, NotHomedError
+from .model import N_JOINTS, RESOLUTION, RobotModel
+
+log = logging.getLogger(__name__)
+
+JointVector = tuple[float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Tool-point pose as WH reports it: mm and degrees."""
+
+    x: float
+    y: float
+    z: float
+    pitch: float
+    roll: float
+
+    def as_tuple(self) -> tuple[float, float, float, float, float]:
+        return (self.x, self.y, self.z, self.pitch, self.roll)
+
+    def distance_mm(self, other: Pose) -> float:
+        """Euclidean distance of the tool points."""
+        return ((self.x - other.x) ** 2 + (self.y - other.y) ** 2 + (self.z - other.z) ** 2) ** 0.5
+
+
+def quantize(values: Sequence[float]) -> JointVector:
+    """Round to the wire's 0.1 resolution (what the controller will really execute)."""
+    out = tuple(round(float(v) / RESOLUTION) * RESOLUTION for v in values)
+    return tuple(0.0 if abs(v) < 1e-12 else round(v, 1) for v in out)  # type: ignore[return-value]
+
+
+class Arm(ABC):
+    """A Movemaster arm, real or simulated. Use as a context manager."""
+
+    def __init__(self, model: RobotModel) -> None:
+        self.model = model
+        self._joints: JointVector | None = None
+        self._speed_level = 4
+        self._high_accel = True
+        self._connected = False
+
+    # -- life cycle -----------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the connection. Never moves the arm."""
+        if not self._connected:
+            self._do_connect()
+            self._connected = True
+
+    def close(self) -> None:
+        """Finish any motion in progress and release the connection. Idempotent."""
+        if self._connected:
+            try:
+                self._do_close()
+            finally:
+                self._connected = False
+
+    def __enter__(self) -> Arm:
+        self.connect()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    @property
+    def homed(self) -> bool:
+        return self._joints is not None
+
+    @property
+    def joints(self) -> JointVector:
+        """The host's joint count (degrees): from NT plus every move sent since."""
+        if self._joints is None:
+            raise NotHomedError("the arm has not been homed (NT): joint angles are unknown")
+        return self._joints
+
+    @property
+    def speed_level(self) -> int:
+        return self._speed_level
+
+    # -- motions --------------------------------------------------------------------
+    def home(self) -> JointVector:
+        """Nest (NT): drive to the mechanical origin; the joint count starts there."""
+        self._require_connected()
+        self._do_home()
+        self._joints = quantize(self.model.nest_joints_deg)
+        log.info("homed %s at %s", self.model.name, self._joints)
+        return self._joints
+
+    def move_joints(self, delta: Sequence[float]) -> JointVector:
+        """Relative joint move (MJ) by ``delta`` degrees; returns the delta sent.
+
+        Refused with :class:`LimitError` before anything is sent if the target leaves
+        the joint limits (less the margin) or a joint would move more than the cap.
+        """
+        start = self._require_homed()
+        d = quantize(delta)
+        if len(d) != N_JOINTS:
+            raise LimitError(f"a joint move needs {N_JOINTS} increments, got {len(d)}")
+        big = max(abs(v) for v in d)
+        if big > self.model.max_move_deg:
+            raise LimitError(f"a joint increment of {big:.1f} deg exceeds the {self.model.max_move_deg:g} deg cap of one move")
+        target = quantize([a + b for a, b in zip(start, d)])
+        self.model.check_joints(target)
+        if any(d):
+            self._do_move_joints(d, target)
+        self._joints = target
+        return d
+
+    def vertical_delta(self, d_waist: float, d_shoulder: float, d_elbow: float) -> JointVector:
+        """The 5-joint increment that keeps the gripper vertical (the paper's J3 rule)."""
+        return (d_waist, d_shoulder, d_elbow, -(d_shoulder + d_elbow), 0.0)
+
+    def move_vertical(self, d_waist: float, d_shoulder: float, d_elbow: float) -> JointVector:
+        """Relative move of waist, shoulder and elbow; wrist pitch keeps the gripper vertical."""
+        return self.move_joints(self.vertical_delta(d_waist, d_shoulder, d_elbow))
+
+    def move_to_joints(self, target: Sequence[float]) -> JointVector:
+        """Move to absolute joint angles (as one relative MJ from the joint count)."""
+        start = self.joints
+        return self.move_joints([t - s for t, s in zip(target, start)])
+
+    def move_pose(self, pose: Pose) -> JointVector:
+        """Move the tool point to an absolute pose (MP); returns the new joint count."""
+        self._require_homed()
+        target = quantize(self.model.inverse(pose.x, pose.y, pose.z, pose.pitch, pose.roll, check=False))
+        self.model.check_joints(target)
+        self._do_move_pose(pose, target)
+        self._joints = target
+        return target
+
+    def move_straight(self, dx: float, dy: float, dz: float) -> JointVector:
+        """Relative Cartesian move of the tool point (DW); returns the new joint count."""
+        start = self._require_homed()
+        x, y, z, p, r = self.model.forward(start)
+        target = quantize(self.model.inverse(x + dx, y + dy, z + dz, p, r, check=False))
+        self.model.check_joints(target)
+        self._do_move_straight((dx, dy, dz), target)
+        self._joints = target
+        return target
+
+    # -- gripper and settings ---------------------------------------------------------
+    def open_gripper(self) -> None:
+        """GO. The state cannot be read back."""
+        self._require_connected()
+        self._do_gripper(True)
+
+    def close_gripper(self) -> None:
+        """GC. The state cannot be read back."""
+        self._require_connected()
+        self._do_gripper(False)
+
+    def set_grip_force(self, start: int, retained: int, start_time: int) -> None:
+        """GP: start force 0-15, retained force 0-15, start-force time 0-99."""
+        for name, value, hi in (("start", start, 15), ("retained", retained, 15), ("time", start_time, 99)):
+            if not (isinstance(value, int) and 0 <= value <= hi):
+                raise LimitError(f"grip {name} {value!r} is outside 0..{hi}")
+        self._require_connected()
+        self._do_grip_force(start, retained, start_time)
+
+    def set_speed(self, level: int, high_accel: bool = True) -> None:
+        """SP: speed level 0..9, capped at the model's ``max_speed_level``."""
+        if not (isinstance(level, int) and 0 <= level <= 9):
+            raise LimitError(f"speed level {level!r} is outside 0..9")
+        if level > self.model.max_speed_level:
+            raise LimitError(f"speed level {level} exceeds the cap {self.model.max_speed_level}")
+        self._require_connected()
+        self._do_speed(level, high_accel)
+        self._speed_level, self._high_accel = level, high_accel
+
+    def set_tool_length(self, mm: float) -> None:
+        """TL: tool length from the flange to the tool point."""
+        if not 0.0 <= mm <= 300.0:
+            raise LimitError(f"tool length {mm} mm is outside 0..300 mm")
+        self._require_connected()
+        self._do_tool_length(round(mm, 1))
+        self.model = self.model.with_tool_length(round(mm, 1))
+
+    # -- read-outs ------------------------------------------------------------------
+    def where(self) -> Pose:
+        """WH: the tool-point pose the arm reports."""
+        self._require_connected()
+        return self._do_where()
+
+    def error_status(self) -> int:
+        """ER: 0 ok, 1 error mode I (hardware), 2 error mode II (command)."""
+        self._require_connected()
+        return self._do_error_status()
+
+    def reset(self) -> None:
+        """RS: clear error mode II."""
+        self._require_connected()
+        self._do_reset()
+
+    # -- helpers --------------------------------------------------------------------
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise NotConnectedError("the arm is not connected")
+
+    def _require_homed(self) -> JointVector:
+        self._require_connected()
+        if self._joints is None:
+            raise NotHomedError("home the arm (NT) before moving it")
+        return self._joints
+
+    # -- what a backend implements ---------------------------------------------------------
+    @abstractmethod
+    def _do_connect(self) -> None: ...
+
+    @abstractmethod
+    def _do_close(self) -> None: ...
+
+    @abstractmethod
+    def _do_home(self) -> None: ...
+
+    @abstractmethod
+    def _do_move_joints(self, delta: JointVector, target: JointVector) -> None: ...
+
+    @abstractmethod
+    def _do_move_pose(self, pose: Pose, target: JointVector) -> None: ...
+
+    @abstractmethod
+    def _do_move_straight(self, delta_xyz: tuple[float, float, float], target: JointVector) -> None: ...
+
+    @abstractmethod
+    def _do_gripper(self, open_: bool) -> None: ...
+
+    @abstractmethod
+    def _do_grip_force(self, start: int, retained: int, start_time: int) -> None: ...
+
+    @abstractmethod
+    def _do_speed(self, level: int, high_accel: bool) -> None: ...
+
+    @abstractmethod
+    def _do_tool_length(self, mm: float) -> None: ...
+
+    @abstractmethod
+    def _do_where(self) -> Pose: ...
+
+    @abstractmethod
+    def _do_error_status(self) -> int: ...
+
+    @abstractmethod
+    def _do_reset(self) -> None: ...

@@ -1,0 +1,381 @@
+"""Robot models: geometry, limits, speeds and serial settings of a Movemaster arm.
+
+Every figure carries its source tag from ``shared/docs/rvm2-protocol.md``:
+``[multi]`` several real-arm drivers agree, ``[single]`` one driver, ``[M2]`` RV-M2
+retrofit sources (mechanical figures only), ``[guess]`` nobody has confirmed it. Each is
+a setting: a TOML file can override any of them (:func:`load_model`).
+
+Joint and frame conventions (used by the driver, the emulator, the twin and the
+knowledge base alike):
+
+* Cartesian frame: origin on the waist axis at the base mounting face, +Y ahead with
+  the waist at 0, +Z up; waist angle = atan2(x, y) [multi].
+* Joints in degrees, order (waist, shoulder, elbow, wrist pitch, wrist roll).
+  Shoulder: angle of the upper arm above the horizontal (90 = upright). Elbow: angle of
+  the forearm relative to the upper arm (0 = straight, negative = bent down). Wrist
+  pitch: relative to the forearm. Pitch P = shoulder + elbow + wrist pitch, so the
+  gripper points straight down at P = -90 [single, RV-M1 kinematics].
+* The tool point lies ``wrist_to_flange_mm + tool_length_mm`` along the gripper axis
+  from the wrist pitch axis; the tool length is what ``TL`` sets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import LimitError
+
+JOINT_NAMES: tuple[str, ...] = ("waist", "shoulder", "elbow", "pitch", "roll")
+N_JOINTS = 5
+#: Degrees of the vertical-gripper pitch P (gripper pointing down).
+PITCH_DOWN_DEG = -90.0
+#: Resolution of every number on the wire: 0.1 mm or 0.1 degree [multi].
+RESOLUTION = 0.1
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """Line settings of the drive unit's RS-232 port."""
+
+    baudrate: int = 9600  # [multi]; one installation ran 4800
+    bytesize: int = 7  # [multi]
+    parity: str = "E"  # [multi]
+    stopbits: int = 2  # [multi]
+    rtscts: bool = True  # [multi]
+    line_end: str = "\r"  # host -> robot [multi]
+    max_line_length: int = 127  # [guess]
+
+    @property
+    def bits_per_char(self) -> int:
+        """Start bit + data bits + parity bit + stop bits."""
+        return 1 + self.bytesize + (0 if self.parity == "N" else 1) + self.stopbits
+
+    def wire_seconds(self, n_chars: int) -> float:
+        """Time that ``n_chars`` characters take on the wire at this framing."""
+        return n_chars * self.bits_per_char / self.baudrate
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """Geometry, limits, speeds and serial settings of one Movemaster model."""
+
+    name: str
+    base_to_shoulder_mm: float
+    shoulder_offset_mm: float
+    upper_arm_mm: float
+    forearm_mm: float
+    wrist_to_flange_mm: float
+    tool_length_mm: float
+    #: (min, max) in degrees per joint, order of :data:`JOINT_NAMES`.
+    joint_limits_deg: tuple[tuple[float, float], ...]
+    #: Maximum joint speed at SP 9, deg/s.
+    joint_speed_deg_s: tuple[float, ...]
+    #: Joint acceleration at high acceleration (SP n,H), deg/s^2 [guess].
+    joint_accel_deg_s2: tuple[float, ...]
+    #: Joint angles after NT (nesting) [guess]: upper arm upright, forearm level,
+    #: gripper pointing down.
+    nest_joints_deg: tuple[float, ...] = (0.0, 90.0, -90.0, -90.0, 0.0)
+    #: Kept clear of each joint limit by the driver's safety checks.
+    limit_margin_deg: float = 1.0
+    #: Largest joint change of one relative move the driver sends (safety cap).
+    max_move_deg: float = 120.0
+    #: Highest SP level the driver sends (0..9).
+    max_speed_level: int = 9
+    #: Low acceleration (SP n,L) as a fraction of the high one [guess].
+    low_accel_fraction: float = 0.5
+    #: Gripper open width and close time [guess].
+    gripper_open_mm: float = 60.0
+    gripper_seconds: float = 0.5
+    #: Number of stored positions (PD, HE, MO, PR) [multi].
+    position_slots: int = 629
+    serial: SerialSettings = field(default_factory=SerialSettings)
+    sources: Mapping[str, str] = field(default_factory=dict)
+
+    # -- limits -------------------------------------------------------------------
+    def check_joints(self, joints: Sequence[float], *, margin: float | None = None) -> None:
+        """Raise :class:`LimitError` if any joint lies outside its limit (less margin)."""
+        m = self.limit_margin_deg if margin is None else margin
+        if len(joints) != N_JOINTS:
+            raise LimitError(f"expected {N_JOINTS} joint values, got {len(joints)}")
+        for name, value, (lo, hi) in zip(JOINT_NAMES, joints, self.joint_limits_deg):
+            if not math.isfinite(value):
+                raise LimitError(f"{name} angle is not a finite number: {value!r}")
+            if value < lo + m - 1e-9 or value > hi - m + 1e-9:
+                raise LimitError(
+                    f"{name} {value:.1f} deg is outside {lo + m:.1f}..{hi - m:.1f} deg "
+                    f"(limit {lo:g}..{hi:g} less a {m:g} deg margin) of the {self.name}"
+                )
+
+    def within_limits(self, joints: Sequence[float], *, margin: float | None = None) -> bool:
+        """True if :meth:`check_joints` would pass."""
+        try:
+            self.check_joints(joints, margin=margin)
+        except LimitError:
+            return False
+        return True
+
+    # -- kinematics ---------------------------------------------------------------
+    @property
+    def hand_mm(self) -> float:
+        """Wrist pitch axis to tool point."""
+        return self.wrist_to_flange_mm + self.tool_length_mm
+
+    def with_tool_length(self, tool_length_mm: float) -> RobotModel:
+        """A copy with another tool length (what TL changes)."""
+        return dataclasses.replace(self, tool_length_mm=float(tool_length_mm))
+
+    def forward(self, joints: Sequence[float]) -> tuple[float, float, float, float, float]:
+        """Tool-point pose (x, y, z, pitch, roll) in mm and degrees: what WH reports."""
+        w, s, e, p, r = (math.radians(j) for j in joints[:5])
+        a1, a2, a3 = s, s + e, s + e + p
+        radial = (
+            self.shoulder_offset_mm
+            + self.upper_arm_mm * math.cos(a1)
+            + self.forearm_mm * math.cos(a2)
+            + self.hand_mm * math.cos(a3)
+        )
+        z = (
+            self.base_to_shoulder_mm
+            + self.upper_arm_mm * math.sin(a1)
+            + self.forearm_mm * math.sin(a2)
+            + self.hand_mm * math.sin(a3)
+        )
+        return (
+            radial * math.sin(w),
+            radial * math.cos(w),
+            z,
+            math.degrees(a3),
+            math.degrees(r),
+        )
+
+    def tool_point(self, joints: Sequence[float]) -> np.ndarray:
+        """The tool point (x, y, z) in mm as an array."""
+        return np.array(self.forward(joints)[:3])
+
+    def inverse(
+        self,
+        x: float,
+        y: float,
+        z: float,
+        pitch_deg: float = PITCH_DOWN_DEG,
+        roll_deg: float = 0.0,
+        *,
+        check: bool = True,
+    ) -> tuple[float, float, float, float, float]:
+        """Joint angles that put the tool point at (x, y, z) with pitch and roll.
+
+        Elbow-up solution (elbow angle <= 0). Raises :class:`LimitError` when the point
+        is out of reach or (with ``check``) the solution leaves the joint limits.
+        """
+        w = math.atan2(x, y)
+        radial = math.hypot(x, y)
+        pr = math.radians(pitch_deg)
+        wr = radial - self.shoulder_offset_mm - self.hand_mm * math.cos(pr)
+        wz = z - self.base_to_shoulder_mm - self.hand_mm * math.sin(pr)
+        l1, l2 = self.upper_arm_mm, self.forearm_mm
+        d2 = wr * wr + wz * wz
+        c = (d2 - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+        if c > 1.0 + 1e-12 or c < -1.0 - 1e-12:
+            raise LimitError(f"({x:.1f}, {y:.1f}, {z:.1f}) mm is out of reach of the {self.name}")
+        c = max(-1.0, min(1.0, c))
+        e = -math.acos(c)
+        s = math.atan2(wz, wr) - math.atan2(l2 * math.sin(e), l1 + l2 * math.cos(e))
+        sd, ed = math.degrees(s), math.degrees(e)
+        joints = (math.degrees(w), sd, ed, pitch_deg - sd - ed, roll_deg)
+        if check:
+            self.check_joints(joints, margin=0.0)
+        return joints
+
+    def inverse_vertical(self, x: float, y: float, z: float, roll_deg: float = 0.0) -> tuple[float, ...]:
+        """Joint angles for a tool point with the gripper vertical (pointing down)."""
+        return self.inverse(x, y, z, PITCH_DOWN_DEG, roll_deg)
+
+    # -- timing -------------------------------------------------------------------
+    def speed_fraction(self, level: int) -> float:
+        """Fraction of the maximum joint speed at SP ``level`` (0..9): (level+1)/10 [guess]."""
+        if not 0 <= level <= 9:
+            raise LimitError(f"speed level {level} is outside 0..9")
+        return (level + 1) / 10.0
+
+    def move_duration(self, delta_deg: Sequence[float], level: int, high_accel: bool = True) -> float:
+        """Seconds of a joint-interpolated move by ``delta_deg`` at SP ``level``.
+
+        All joints start and stop together; the duration is that of the slowest joint's
+        trapezoidal (or triangular) profile at its speed and acceleration.
+        """
+        return max(
+            (
+                trapezoid_duration(abs(d), v, a)
+                for d, v, a in zip(delta_deg, *self.joint_rates(level, high_accel))
+            ),
+            default=0.0,
+        )
+
+    def joint_rates(self, level: int, high_accel: bool = True) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Per-joint (speeds, accelerations) at SP ``level``."""
+        f = self.speed_fraction(level)
+        af = 1.0 if high_accel else self.low_accel_fraction
+        speeds = tuple(v * f for v in self.joint_speed_deg_s)
+        accels = tuple(a * af for a in self.joint_accel_deg_s2)
+        return speeds, accels
+
+
+def trapezoid_duration(distance: float, vmax: float, amax: float) -> float:
+    """Duration of a rest-to-rest move over ``distance`` with speed and acceleration caps."""
+    if distance <= 0.0:
+        return 0.0
+    ramp = vmax / amax  # time to reach vmax
+    if distance <= vmax * ramp:  # never reaches vmax: triangular profile
+        return 2.0 * math.sqrt(distance / amax)
+    return distance / vmax + ramp
+
+
+def trapezoid_position(t: float, distance: float, duration: float) -> float:
+    """Fraction (0..1) of a synchronised trapezoidal move done at time ``t``.
+
+    The profile is scaled to ``duration`` with a quarter of the time in each ramp, the
+    shape the emulator and the twin both use for set-points; callers multiply by the
+    per-joint delta. ``distance`` is unused beyond the zero check and kept for clarity.
+    """
+    if duration <= 0.0 or distance == 0.0 or t >= duration:
+        return 1.0
+    if t <= 0.0:
+        return 0.0
+    ramp = duration / 4.0
+    vpeak = 1.0 / (duration - ramp)  # area of the trapezoid is 1
+    a = vpeak / ramp
+    if t < ramp:
+        return 0.5 * a * t * t
+    if t <= duration - ramp:
+        return 0.5 * a * ramp * ramp + vpeak * (t - ramp)
+    tr = duration - t
+    return 1.0 - 0.5 * a * tr * tr
+
+
+_M2_SOURCES = {
+    "base_to_shoulder_mm": "[M2]",
+    "shoulder_offset_mm": "[M2, 3 of 4 sources]",
+    "upper_arm_mm": "[M2, 4 sources]",
+    "forearm_mm": "[M2, 3 of 4; one says 260]",
+    "wrist_to_flange_mm": "[M2, weak]",
+    "tool_length_mm": "[guess]: flange to the fingertips' centre of the standard hand",
+    "joint_limits_deg": "[M2] waist, shoulder, elbow, roll; pitch [M2, 'about']",
+    "joint_speed_deg_s": "[M2, weak]",
+    "joint_accel_deg_s2": "[guess]",
+    "nest_joints_deg": "[guess]",
+    "serial": "[multi]",
+}
+
+RV_M2 = RobotModel(
+    name="RV-M2",
+    base_to_shoulder_mm=400.0,
+    shoulder_offset_mm=120.0,
+    upper_arm_mm=250.0,
+    forearm_mm=200.0,
+    wrist_to_flange_mm=65.0,
+    tool_length_mm=100.0,
+    joint_limits_deg=((-150.0, 150.0), (-30.0, 100.0), (-120.0, 0.0), (-110.0, 110.0), (-180.0, 180.0)),
+    joint_speed_deg_s=(140.0, 79.0, 140.0, 163.0, 223.0),
+    joint_accel_deg_s2=(400.0, 250.0, 400.0, 500.0, 700.0),
+    sources=_M2_SOURCES,
+)
+
+RV_M1 = RobotModel(
+    name="RV-M1",
+    base_to_shoulder_mm=300.0,
+    shoulder_offset_mm=0.0,
+    upper_arm_mm=250.0,
+    forearm_mm=160.0,
+    wrist_to_flange_mm=72.0,
+    tool_length_mm=100.0,
+    joint_limits_deg=((-150.0, 150.0), (-30.0, 100.0), (-110.0, 0.0), (-90.0, 90.0), (-180.0, 180.0)),
+    joint_speed_deg_s=(120.0, 72.0, 109.0, 100.0, 163.0),
+    joint_accel_deg_s2=(350.0, 220.0, 330.0, 350.0, 500.0),
+    sources={
+        "base_to_shoulder_mm": "[single]",
+        "upper_arm_mm": "[multi]",
+        "forearm_mm": "[multi]",
+        "wrist_to_flange_mm": "[multi]",
+        "joint_limits_deg": "[multi]",
+        "joint_speed_deg_s": "[guess]: no source; scaled from the RV-M2",
+        "joint_accel_deg_s2": "[guess]",
+        "nest_joints_deg": "[guess]",
+        "serial": "[multi]",
+    },
+)
+
+MODELS: dict[str, RobotModel] = {"RV-M2": RV_M2, "RV-M1": RV_M1}
+
+
+def get_model(name_or_path: str | Path | None = None) -> RobotModel:
+    """A named model (``RV-M2``, ``RV-M1``, case-insensitive) or one loaded from TOML."""
+    if name_or_path is None:
+        return RV_M2
+    key = str(name_or_path).upper().replace("_", "-")
+    if key in MODELS:
+        return MODELS[key]
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        return load_model(path)
+    raise ValueError(f"unknown robot model {name_or_path!r}; known: {', '.join(MODELS)} or a .toml file")
+
+
+def load_model(path: str | Path) -> RobotModel:
+    """Load a TOML robot file: ``base = "RV-M2"`` plus any fields to override.
+
+    Example::
+
+        base = "RV-M2"
+        name = "our RV-M2"
+        forearm_mm = 260.0
+        [serial]
+        baudrate = 4800
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"cannot read robot model file {path}: {exc}") from exc
+    return model_from_mapping(data, origin=str(path))
+
+
+def model_from_mapping(data: Mapping[str, Any], *, origin: str = "<mapping>") -> RobotModel:
+    """Build a model from a base model and overrides (the TOML file's content)."""
+    data = dict(data)
+    base = MODELS.get(str(data.pop("base", "RV-M2")).upper())
+    if base is None:
+        raise ValueError(f"{origin}: unknown base model; known: {', '.join(MODELS)}")
+    known = {f.name for f in dataclasses.fields(RobotModel)}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"{origin}: unknown robot model fields: {', '.join(sorted(unknown))}")
+    changes: dict[str, Any] = {}
+    for key, value in data.items():
+        if key == "serial":
+            fields = {f.name for f in dataclasses.fields(SerialSettings)}
+            bad = set(value) - fields
+            if bad:
+                raise ValueError(f"{origin}: unknown serial fields: {', '.join(sorted(bad))}")
+            changes[key] = dataclasses.replace(base.serial, **value)
+        elif key == "joint_limits_deg":
+            changes[key] = tuple((float(lo), float(hi)) for lo, hi in value)
+        elif isinstance(value, list):
+            changes[key] = tuple(float(v) for v in value)
+        else:
+            changes[key] = value
+    sources = dict(base.sources)
+    sources.update({k: f"override from {origin}" for k in changes})
+    changes["sources"] = sources
+    model = dataclasses.replace(base, **changes)
+    for name in ("joint_limits_deg", "joint_speed_deg_s", "joint_accel_deg_s2", "nest_joints_deg"):
+        if len(getattr(model, name)) != N_JOINTS:
+            raise ValueError(f"{origin}: {name} needs {N_JOINTS} values")
+    return model

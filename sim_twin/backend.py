@@ -1,0 +1,59 @@
+"""What the virtual controller drives: a kinematic arm, or the PyBullet twin.
+
+The emulator (``sim_twin.controller``) owns the protocol, the clock and the joint state
+the controller believes in (WH reports the forward kinematics of it, as a real drive
+unit reports its encoders). A backend only carries motions out physically, so a twin
+with a "mechanical change" (a joint offset) shows it in the cameras and not in WH, as a
+real arm would.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from movemaster.arm import JointVector
+from movemaster.model import RobotModel
+
+
+class MotionBackend(ABC):
+    """The physical side of the virtual controller."""
+
+    model: RobotModel
+
+    @abstractmethod
+    def home(self, joints: JointVector) -> None:
+        """Place the arm at the nest posture (NT) instantly."""
+
+    @abstractmethod
+    def move(self, start: JointVector, target: JointVector, duration: float) -> None:
+        """Carry out a synchronised trapezoidal joint move taking ``duration`` simulated
+        seconds. Returns when the move is done in simulated time; pacing against real
+        time is the emulator's business."""
+
+    @abstractmethod
+    def gripper(self, open_: bool, duration: float) -> None:
+        """Open or close the gripper over ``duration`` seconds."""
+
+    def grip_force(self, start: int, retained: int, start_time: int) -> None:
+        """GP; backends without force control ignore it."""
+
+    def close(self) -> None:
+        """Release resources (a physics client, say). Idempotent."""
+
+
+class KinematicBackend(MotionBackend):
+    """A backend with no physics: it records where the arm and gripper are."""
+
+    def __init__(self, model: RobotModel) -> None:
+        self.model = model
+        self.joints: JointVector | None = None
+        self.gripper_open = True
+
+    def home(self, joints: JointVector) -> None:
+        self.joints = joints
+
+    def move(self, start: JointVector, target: JointVector, duration: float) -> None:
+        self.joints = target
+
+    def gripper(self, open_: bool, duration: float) -> None:
+        self.gripper_open = open_

@@ -1,0 +1,86 @@
+"""The observation type: what the controller receives from the cameras.
+
+One :class:`Observation` holds the gripper marker and the object, each as a point of
+the 4-D image space (u1, v1, u2, v2) with per-camera validity and the reason when a
+camera's detection is not valid. The vision pipeline (real or rendered frames) and the
+twin's geometric camera mode both produce it, so the controller cannot tell them apart.
+Pixel convention: u to the right, v down, pixel centres at integer coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .errors import NotVisibleError
+
+N_CAMERAS = 2
+
+
+@dataclass(frozen=True)
+class TargetPoint:
+    """One target seen by both cameras: (u1, v1, u2, v2) with per-camera validity."""
+
+    uv: tuple[tuple[float, float] | None, tuple[float, float] | None]
+    reasons: tuple[str, str] = ("", "")
+
+    @classmethod
+    def from_point(cls, point: Sequence[float]) -> TargetPoint:
+        """A valid target from (u1, v1, u2, v2)."""
+        u1, v1, u2, v2 = (float(x) for x in point)
+        return cls(((u1, v1), (u2, v2)))
+
+    @classmethod
+    def invalid(cls, reason1: str, reason2: str) -> TargetPoint:
+        return cls((None, None), (reason1, reason2))
+
+    def valid_in(self, camera: int) -> bool:
+        return self.uv[camera] is not None
+
+    @property
+    def valid(self) -> bool:
+        """Seen validly by both cameras."""
+        return all(c is not None for c in self.uv)
+
+    def point(self, name: str = "target") -> np.ndarray:
+        """(u1, v1, u2, v2) as a float array; :class:`NotVisibleError` if not valid in both."""
+        if not self.valid:
+            why = "; ".join(f"camera {i + 1}: {r or 'not seen'}" for i, (c, r) in enumerate(zip(self.uv, self.reasons)) if c is None)
+            raise NotVisibleError(f"{name} is not visible in both images ({why})")
+        (u1, v1), (u2, v2) = self.uv  # type: ignore[misc]
+        return np.array([u1, v1, u2, v2], dtype=float)
+
+    def as_list(self) -> list[float]:
+        """(u1, v1, u2, v2) with NaN where a camera has no valid detection."""
+        out: list[float] = []
+        for c in self.uv:
+            out.extend(c if c is not None else (math.nan, math.nan))
+        return out
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Gripper and object in both images, with the two frames' timestamps (seconds)."""
+
+    gripper: TargetPoint
+    object: TargetPoint
+    timestamps: tuple[float, float] = (0.0, 0.0)
+    image_size: tuple[int, int] = (512, 512)
+    info: dict = field(default_factory=dict, compare=False)
+
+
+class Observer(Protocol):
+    """A source of observations: the vision pipeline or the twin's geometric cameras."""
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) of each camera's image in pixels."""
+        ...
+
+    def observe(self) -> Observation:
+        """A fresh observation of both cameras, taken after the last arm motion ended."""
+        ...
