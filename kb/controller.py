@@ -1,0 +1,302 @@
+"""The grasp controller: the paper's grasp cycle on any arm and any pair of cameras.
+
+One :meth:`GraspController.grasp` is: see the object in both images; derive the
+approach target; recall control words from the knowledge base and move there in one
+motion; if not close enough, finish with trial and error; update the base; descend onto
+the object with the arm's own straight tool motion, measured and confirmed in both
+images; close the gripper; lift; check the grasp; put the object down; return.
+
+The approach target rule (documented, configurable):
+
+* The knowledge base is indexed by the paper's *target point* ``P0 = O + key_offset``:
+  the object's 4-D image point O plus a fixed image offset (upwards in both images).
+  It depends only on where the object appears, which is all the paper's index needs.
+* The servo's goal is the point ``hover_mm`` above the object, expressed in the images
+  without calibration as ``G - O = hover_mm * v``, where ``v`` (px per mm, both cameras)
+  is the image velocity of the gripper for a vertical tool motion: the current image
+  Jacobian times the joint-space direction of the arm's own vertical tool motion (the
+  drive unit's kinematics, the same ones it uses for DW). A fixed pixel offset in each
+  image would name a 4-D point that is generally the image of *no* 3-D point (in the
+  default scene 2.5 px median off the reachable set, so 1.5 px could not be reached,
+  and up to 17 mm beside the object's vertical); this rule is off the reachable set by
+  0.15 px median and keeps the gripper within 0.5 mm of the object's vertical.
+
+The controller imports the ``Arm`` and ``Observer`` interfaces only; it runs unchanged on
+the twin in-process, on the twin through the virtual serial port, and on a real arm.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from movemaster.arm import Arm, JointVector
+from movemaster.clock import Clock, RealClock
+from movemaster.errors import LimitError, MovemasterError
+from vision.errors import NotVisibleError
+from vision.observation import Observation, Observer
+
+from .knowledge_base import KnowledgeBase, Recall
+from .trial_error import ServoConfig, ServoResult, TrialAndError, camera_errors, difference, max_camera_error
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """The grasp cycle's settings. Heights are of the tool point above the object's point
+    (the centre of the object the cameras report)."""
+
+    #: Height of the approach target above the object (mm).
+    hover_mm: float = 75.0
+    #: Height of the tool point above the object's point when the gripper closes (mm):
+    #: the default object is 40 mm tall (centre 20 mm up); the tool point stops 10 mm
+    #: above its top, the fingers reaching 35 mm below it.
+    grasp_mm: float = 30.0
+    #: P0 = O + key_offset_px: the knowledge base's index point (px, u1 v1 u2 v2).
+    key_offset_px: tuple[float, float, float, float] = (0.0, -50.0, 0.0, -50.0)
+    #: The first descent step (mm); it measures the vertical's image direction and scale.
+    first_descent_mm: float = 20.0
+    #: After the first descent step the gripper must be this close to the object's vertical (px).
+    align_tolerance_px: float = 10.0
+    #: The two cameras' estimates of the remaining height must agree this well (mm).
+    height_agreement_mm: float = 15.0
+    #: Lift after closing the gripper (mm).
+    lift_mm: float = 50.0
+    #: The object must follow the gripper up to within this, in the images (px).
+    lift_follow_px: float = 6.0
+    #: Joint pose each grasp starts from; None: where the arm is.
+    ready_joints: tuple[float, float, float, float, float] | None = None
+    #: Recall rule: "eq5" (the paper's eq. 5 interpolation) or "directed" (eq. 5 over
+    #: vectors carried to the target by the recorded Jacobians, section 3.1).
+    recall: str = "eq5"
+    #: Put the object back down after a successful grasp.
+    put_down: bool = True
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    #: The servo onto the grasp point: small test motions, few motions.
+    grasp_servo: ServoConfig = field(default_factory=lambda: ServoConfig(test_step_deg=(1.0, 1.0, 1.0), max_step_deg=(4.0, 4.0, 4.0), max_motions=10))
+
+
+@dataclass
+class GraspOutcome:
+    """What one grasp did; the campaign turns it into a record."""
+
+    success: bool = False
+    reason: str = ""
+    approach_motions: int = 0
+    test_motions: int = 0
+    used_kb: bool = False
+    recall_close: bool = False
+    first_error_px: float | None = None
+    final_error_px: float | None = None
+    grasp_motions: int = 0
+    sim_seconds: float = 0.0
+    target_px: list[float] | None = None
+    object_px: list[float] | None = None
+    approach_goal_px: list[float] | None = None
+    learned_points: int = 0
+    held_in_images: bool | None = None
+    hover_lateral_px: float | None = None
+    grasp_error_px: float | None = None
+    errors_px: list[float] = field(default_factory=list)
+
+
+GraspCheck = Callable[[], bool]
+
+
+def vertical_joint_direction(arm: Arm, joints: JointVector | None = None) -> np.ndarray:
+    """d(waist, shoulder, elbow)/dz for the arm's vertical tool motion (deg per mm).
+
+    The arm's own kinematics (those the drive unit uses for DW), not a camera model.
+    """
+    q = arm.joints if joints is None else joints
+    model = arm.model
+    x, y, z, _, _ = model.forward(q)
+    h = 1.0
+    up = np.array(model.inverse_vertical(x, y, z + h, q[4])[:3])
+    down = np.array(model.inverse_vertical(x, y, z - h, q[4])[:3])
+    return (up - down) / (2 * h)
+
+
+def vertical_image_velocity(jacobian: np.ndarray, arm: Arm) -> np.ndarray:
+    """Image velocity of the gripper (px per mm up, both cameras) for a vertical motion."""
+    return np.asarray(jacobian, dtype=float) @ vertical_joint_direction(arm)
+
+
+def height_above(d_cam: np.ndarray, v_cam: np.ndarray) -> tuple[float, float]:
+    """(height in mm along v, lateral distance in px) of an image offset in one camera."""
+    n2 = float(v_cam @ v_cam)
+    if n2 < 1e-9:
+        return float("nan"), float("inf")
+    along = float(d_cam @ v_cam) / n2
+    lateral = abs(float(d_cam[0] * v_cam[1] - d_cam[1] * v_cam[0])) / n2**0.5
+    return along, lateral
+
+
+class GraspController:
+    """Grasps with the knowledge base (``kb``) or, without one, by trial and error only."""
+
+    def __init__(
+        self,
+        arm: Arm,
+        observer: Observer,
+        kb: KnowledgeBase | None = None,
+        config: GraspConfig | None = None,
+        *,
+        clock: Clock | None = None,
+        on_learned: Callable[[KnowledgeBase], None] | None = None,
+    ) -> None:
+        self.arm = arm
+        self.observer = observer
+        self.kb = kb
+        self.config = config or GraspConfig()
+        self.clock = clock or RealClock()
+        self.on_learned = on_learned
+        self.servo = TrialAndError(arm, observer, self.config.servo)
+
+    # -- the approach target -------------------------------------------------------------
+    def key_point(self, obs: Observation) -> np.ndarray:
+        """P0, the knowledge base's index point for this object."""
+        return obs.object.point("object") + np.asarray(self.config.key_offset_px, dtype=float)
+
+    def approach_goal(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm) -> np.ndarray:
+        """The wanted G - O: ``hover_mm`` above the object (see the module docstring)."""
+        if jacobian is None:  # no Jacobian yet: the key rule's fixed offset
+            return np.asarray(self.config.key_offset_px, dtype=float)
+        return self.config.hover_mm * vertical_image_velocity(jacobian, arm)
+
+    # -- the cycle ----------------------------------------------------------------------
+    def grasp(self, check: GraspCheck | None = None) -> GraspOutcome:
+        """One whole grasp cycle. ``check`` (optional) decides success after the lift."""
+        out = GraspOutcome()
+        t0 = self.clock.now()
+        try:
+            self._grasp(out, check)
+        except NotVisibleError as exc:
+            out.reason = out.reason or f"not visible: {exc}"
+        except (LimitError, MovemasterError) as exc:
+            out.reason = out.reason or f"arm: {exc}"
+        finally:
+            out.sim_seconds = self.clock.now() - t0
+        return out
+
+    def _grasp(self, out: GraspOutcome, check: GraspCheck | None) -> None:
+        cfg = self.config
+        if cfg.ready_joints is not None and tuple(self.arm.joints) != tuple(cfg.ready_joints):
+            self.arm.move_to_joints(cfg.ready_joints)
+        self.arm.open_gripper()
+        obs = self.observer.observe()
+        o = obs.object.point("object")
+        obs.gripper.point("gripper")
+        p0 = self.key_point(obs)
+        out.object_px, out.target_px = o.tolist(), p0.tolist()
+        w0 = self.arm.joints[0]
+
+        result = ServoResult(success=False)
+        jac0 = None
+        first_obs: Observation | None = None
+        recall = None
+        if self.kb is not None:
+            recall = self.kb.recall_directed(p0) if cfg.recall == "directed" else self.kb.recall(p0)
+        if recall is not None and self._recall_motion(recall, w0):
+            out.used_kb = True
+            result.motions += 1
+            obs = first_obs = self.observer.observe()
+            jac0 = recall.jacobian
+        result = self.servo.run(self.approach_goal, obs, jac0, result)
+        out.approach_motions, out.test_motions = result.motions, result.test_motions
+        out.errors_px = result.errors
+        if result.goal is not None and result.observation is not None:
+            out.approach_goal_px = (result.observation.object.point("object") + result.goal).tolist()
+            if first_obs is None and result.errors:  # after the first servo step
+                out.first_error_px = result.errors[min(1, len(result.errors) - 1)]
+            elif first_obs is not None:
+                out.first_error_px = max_camera_error(difference(first_obs) - result.goal)
+        out.final_error_px = result.error_px if result.errors else None
+        if not result.success:
+            out.reason = f"approach failed: {result.reason}"
+            return
+        out.recall_close = out.used_kb and result.motions == 1
+        if self.kb is not None:
+            q = self.arm.joints
+            control = (q[0] - w0, q[1], q[2])
+            out.learned_points = self.kb.learn(p0, control, recalled_was_close=out.recall_close, jacobian=result.jacobian)
+            if self.on_learned is not None:
+                self.on_learned(self.kb)
+        assert result.observation is not None and result.jacobian is not None
+        self._descend_grasp_lift(out, result.observation, result.jacobian, check)
+
+    def _recall_motion(self, recall: Recall, w0: float) -> bool:
+        """Move to the recalled control words in one motion; False if they are unusable."""
+        c0, c1, c2 = (float(x) for x in recall.control)
+        q = self.arm.joints
+        target = (w0 + c0, c1, c2, -90.0 - c1 - c2, q[4])
+        if not self.arm.model.within_limits(target, margin=self.arm.model.limit_margin_deg + self.config.servo.limit_margin_deg):
+            log.info("recalled control words %s leave the joint limits: trial and error instead", recall.control)
+            return False
+        delta = [t - s for t, s in zip(target, q)]
+        if max(abs(x) for x in delta) > self.arm.model.max_move_deg:
+            log.info("recalled motion exceeds the arm's move cap: trial and error instead")
+            return False
+        self.arm.move_joints(delta)
+        return True
+
+    def _descend_grasp_lift(self, out: GraspOutcome, obs: Observation, jac: np.ndarray, check: GraspCheck | None) -> None:
+        """Descend with the arm's straight tool motion, measuring the vertical in the
+        images, servo onto the grasp point, close, lift and check."""
+        cfg = self.config
+        g0 = obs.gripper.point("gripper")
+        drop = cfg.first_descent_mm
+        self.arm.move_straight(0.0, 0.0, -drop)
+        out.grasp_motions += 1
+        obs1 = self.observer.observe()
+        secant = (g0 - obs1.gripper.point("gripper")) / drop  # measured px per mm up, both cameras
+        d1 = difference(obs1)
+        heights, laterals = zip(*(height_above(d1[2 * c : 2 * c + 2], secant[2 * c : 2 * c + 2]) for c in (0, 1)))
+        out.hover_lateral_px = float(max(laterals))
+        if max(laterals) > cfg.align_tolerance_px:
+            out.reason = f"descent not over the object: {max(laterals):.1f} px beside its vertical"
+            return
+        if not np.all(np.isfinite(heights)) or abs(heights[0] - heights[1]) > cfg.height_agreement_mm:
+            out.reason = f"cameras disagree on the height above the object: {heights[0]:.1f} / {heights[1]:.1f} mm"
+            return
+        # The grasp point in the images: grasp_mm above the object along the measured vertical.
+        grasp_goal = cfg.grasp_mm * secant
+        servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo)
+        res = servo.run(lambda *_: grasp_goal, obs1, jac)
+        out.grasp_motions += res.motions
+        out.grasp_error_px = res.error_px
+        if not res.success:
+            out.reason = f"gripper not brought onto the grasp point: {res.reason or f'{res.error_px:.1f} px off'}"
+            return
+        obs2 = res.observation
+        assert obs2 is not None
+        self.arm.close_gripper()
+        self.arm.move_straight(0.0, 0.0, cfg.lift_mm)
+        out.grasp_motions += 1
+        obs3 = self.observer.observe()
+        out.held_in_images = self._held_in_images(obs2, obs3)
+        out.success = check() if check is not None else bool(out.held_in_images)
+        if not out.success:
+            out.reason = "the object did not come up with the gripper"
+        if cfg.put_down:
+            self.arm.move_straight(0.0, 0.0, -cfg.lift_mm)
+            self.arm.open_gripper()
+            self.arm.move_straight(0.0, 0.0, cfg.hover_mm - cfg.grasp_mm)
+            out.grasp_motions += 2
+        else:
+            self.arm.open_gripper()
+
+    def _held_in_images(self, before: Observation, after: Observation) -> bool | None:
+        """True if the object moved up with the gripper in every camera that sees it."""
+        verdicts = []
+        for cam in (0, 1):
+            if not (before.object.valid_in(cam) and after.object.valid_in(cam) and after.gripper.valid_in(cam) and before.gripper.valid_in(cam)):
+                continue
+            dg = np.subtract(after.gripper.uv[cam], before.gripper.uv[cam])
+            do = np.subtract(after.object.uv[cam], before.object.uv[cam])
+            verdicts.append(float(np.hypot(*(dg - do))) <= self.config.lift_follow_px and float(np.hypot(*dg)) > self.config.lift_follow_px)
+        return all(verdicts) if verdicts else None

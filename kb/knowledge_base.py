@@ -1,0 +1,385 @@
+"""The 4-D knowledge base of the paper (section 3 and 4): support points on a regular
+grid over the combined image space of both cameras, holding joint control words.
+
+* Grid (eq. 1): support point ``n = l + N(k + N(j + N*i))`` at ``(g*i, g*j, g*k, g*l)``
+  for a grid constant ``g`` (64 px) over 512x512 images, so N = 9 and 9^4 = 6,561 points.
+* Recall (4.1, eqs. 3-5): the 16 corners of the grid cell that holds the target P,
+  weights ``w = 1 - d(P, P_S) / d_max`` with ``d_max = 2g`` (128 px, the cell's long
+  diagonal), the weighted mean of the corners that hold data.
+* Relearning (4.2, eq. 6): ``C_new = C_old + w * (C - C_old)`` for the corners that
+  hold data, when the recalled motion alone did not reach the target.
+* Initialisation (4.3): corners without data take the control-word vector that finally
+  reached the target.
+
+The stored vector is ``(C0', C1, C2)``: the waist increment from the azimuth at which
+the target was seen, and the absolute shoulder and elbow angles (degrees). Beside it a
+support point may hold a 4x3 image Jacobian of the gripper-minus-target difference with
+respect to those three control words (an extension the paper's section 3.1 proposes:
+"if the derivatives ... are recorded in the knowledge base ... the target may be
+directly approached"), blended with the same weights.
+
+Everything here is pure computation on arrays except :meth:`KnowledgeBase.save` and
+:meth:`KnowledgeBase.load`: a versioned JSON file with a checksum, written atomically
+(no pickle).
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import product
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: The paper's grid constant and image size (section 3.2).
+PAPER_GRID_CONSTANT_PX = 64.0
+PAPER_IMAGE_SIZE_PX = (512, 512)
+#: Control words per support point: C0' (waist increment), C1 (shoulder), C2 (elbow).
+N_CONTROL = 3
+#: Dimensions of the image space: (u1, v1, u2, v2).
+N_IMAGE = 4
+FILE_FORMAT = "rvm2-knowledge-base"
+FILE_VERSION = 1
+#: When to apply the relearning of eq. 6: the paper's rule, or after every grasp.
+UPDATE_RULES = ("paper", "always")
+
+
+class KnowledgeBaseFileError(ValueError):
+    """A knowledge-base file that is corrupt, truncated, foreign or of another grid."""
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The regular grid of support points over the 4-D image space."""
+
+    grid_constant: float = PAPER_GRID_CONSTANT_PX
+    image_size: tuple[int, int] = PAPER_IMAGE_SIZE_PX  # (width, height) of each camera
+
+    def __post_init__(self) -> None:
+        if self.grid_constant <= 0:
+            raise ValueError("the grid constant must be positive")
+        for extent in self.image_size:
+            if extent <= 0 or abs(extent / self.grid_constant - round(extent / self.grid_constant)) > 1e-9:
+                raise ValueError(f"image size {self.image_size} is not a multiple of the grid constant {self.grid_constant}")
+
+    @property
+    def extent(self) -> np.ndarray:
+        """Upper bound of each image coordinate (u1, v1, u2, v2)."""
+        w, h = self.image_size
+        return np.array([w, h, w, h], dtype=float)
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        """Support points per axis: 9 per axis for the paper's 512 px / 64 px."""
+        return tuple(int(round(e / self.grid_constant)) + 1 for e in self.extent)  # type: ignore[return-value]
+
+    @property
+    def size(self) -> int:
+        """Number of support points (6,561 for the paper's grid)."""
+        return int(np.prod(self.shape))
+
+    @property
+    def d_max(self) -> float:
+        """The maximal distance between two corners of a cell: twice the grid constant in 4-D."""
+        return 2.0 * self.grid_constant
+
+    def index(self, i: int, j: int, k: int, l: int) -> int:
+        """Eq. (1): n = l + N3(k + N2(j + N1*i)) (all N = 9 in the paper)."""
+        _, n1, n2, n3 = self.shape
+        return l + n3 * (k + n2 * (j + n1 * i))
+
+    def coordinates(self, n: int) -> np.ndarray:
+        """The image-space point (u1, v1, u2, v2) of support point ``n``."""
+        ijkl = np.unravel_index(n, self.shape)
+        return np.array(ijkl, dtype=float) * self.grid_constant
+
+    def contains(self, point: Sequence[float]) -> bool:
+        p = np.asarray(point, dtype=float)
+        return bool(p.shape == (N_IMAGE,) and np.all(np.isfinite(p)) and np.all(p >= 0.0) and np.all(p <= self.extent))
+
+    def corners(self, point: Sequence[float]) -> tuple[np.ndarray, np.ndarray] | None:
+        """The 16 corners of the cell holding ``point`` and their eq. (4) weights.
+
+        Returns (indices, weights) or None if the point lies outside the grid. A point on
+        the upper border belongs to the last cell.
+        """
+        p = np.asarray(point, dtype=float)
+        if not self.contains(p):
+            return None
+        cell = np.minimum(np.floor(p / self.grid_constant).astype(int), np.array(self.shape) - 2)
+        offsets = np.array(list(product((0, 1), repeat=N_IMAGE)))  # 16 x 4
+        ijkl = cell + offsets
+        indices = np.ravel_multi_index(ijkl.T, self.shape)
+        dist = np.linalg.norm(ijkl * self.grid_constant - p, axis=1)
+        weights = 1.0 - dist / self.d_max
+        return indices.astype(np.int64), np.clip(weights, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Recall:
+    """The result of a recall: the control words and where they came from."""
+
+    control: np.ndarray  # (C0', C1, C2)
+    jacobian: np.ndarray | None  # 4x3, if any contributing corner holds one
+    indices: np.ndarray  # the 16 corners
+    weights: np.ndarray  # their eq. (4) weights
+    used: np.ndarray  # bool per corner: held data and contributed
+
+    @property
+    def n_used(self) -> int:
+        return int(self.used.sum())
+
+
+class KnowledgeBase:
+    """Support points with control words, their optional Jacobians and statistics."""
+
+    def __init__(self, grid: Grid | None = None, *, update_rule: str = "paper") -> None:
+        if update_rule not in UPDATE_RULES:
+            raise ValueError(f"update rule {update_rule!r} is not one of {UPDATE_RULES}")
+        self.grid = grid or Grid()
+        self.update_rule = update_rule
+        n = self.grid.size
+        self.control = np.zeros((n, N_CONTROL))
+        self.valid = np.zeros(n, dtype=bool)
+        #: The image point each support point's control words belong to: the target of
+        #: 4.3's initialisation, then blended toward each relearned target with eq. (6)'s
+        #: weights. Used by :meth:`recall_directed`.
+        self.anchor = np.zeros((n, N_IMAGE))
+        self.jacobian = np.zeros((n, N_IMAGE, N_CONTROL))
+        self.has_jacobian = np.zeros(n, dtype=bool)
+        self.updates = np.zeros(n, dtype=np.int64)  # eq. (6) updates per support point
+        self.inits = np.zeros(n, dtype=np.int64)  # 4.3 initialisations per support point
+        self.n_events = 0  # grasps recorded with :meth:`learn`
+
+    # -- recall (4.1) -----------------------------------------------------------------
+    def recall(self, target: Sequence[float]) -> Recall | None:
+        """Eqs. (3)-(5): interpolated control words for target point P, or None.
+
+        None when P lies outside the grid or no corner of its cell holds data (or only
+        corners of zero weight do): the caller then falls back to trial and error.
+        """
+        found = self.grid.corners(target)
+        if found is None:
+            return None
+        idx, w = found
+        used = self.valid[idx] & (w > 0.0)
+        if not used.any():
+            return None
+        wu = w[used]
+        control = (wu[:, None] * self.control[idx[used]]).sum(axis=0) / wu.sum()
+        jac_used = used & self.has_jacobian[idx]
+        jac = None
+        if jac_used.any():
+            wj = w[jac_used]
+            jac = (wj[:, None, None] * self.jacobian[idx[jac_used]]).sum(axis=0) / wj.sum()
+        return Recall(control=control, jacobian=jac, indices=idx, weights=w, used=used)
+
+    def recall_directed(self, target: Sequence[float]) -> Recall | None:
+        """Eq. (5) over control words first carried to P by each corner's Jacobian.
+
+        Section 3.1's alternative: "if the derivatives ... are recorded in the knowledge
+        base ... the target may be directly approached". Each corner's vector is moved
+        by ``J+ (P - anchor)``, the first-order change of the control words between the
+        image point it belongs to and P, before the weighted mean of eq. (5). Corners
+        without a Jacobian contribute their plain vector. None where :meth:`recall` is.
+        """
+        base = self.recall(target)
+        if base is None:
+            return None
+        p = np.asarray(target, dtype=float)
+        idx, w, used = base.indices, base.weights, base.used
+        vectors = self.control[idx].copy()
+        for k in np.flatnonzero(used & self.has_jacobian[idx]):
+            n = idx[k]
+            vectors[k] = vectors[k] + np.linalg.pinv(self.jacobian[n]) @ (p - self.anchor[n])
+        wu = w[used]
+        control = (wu[:, None] * vectors[used]).sum(axis=0) / wu.sum()
+        return Recall(control=control, jacobian=base.jacobian, indices=idx, weights=w, used=used)
+
+    # -- learning (4.2, 4.3) -------------------------------------------------------------
+    def learn(
+        self,
+        target: Sequence[float],
+        control: Sequence[float],
+        *,
+        recalled_was_close: bool = False,
+        jacobian: np.ndarray | None = None,
+    ) -> int:
+        """Record that ``control`` brought the gripper to ``target``; the points changed.
+
+        Corners without data are initialised with ``control`` (4.3). Corners with data
+        are relearned with eq. (6) unless the recalled motion alone was already close
+        enough (``recalled_was_close``) and the update rule is the paper's.
+        """
+        found = self.grid.corners(target)
+        if found is None:
+            log.debug("target %s is outside the grid: nothing learned", target)
+            return 0
+        idx, w = found
+        c = np.asarray(control, dtype=float)
+        if c.shape != (N_CONTROL,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"a control-word vector needs {N_CONTROL} finite values, got {control!r}")
+        p = np.asarray(target, dtype=float)
+        new = ~self.valid[idx]
+        self.control[idx[new]] = c
+        self.anchor[idx[new]] = p
+        self.valid[idx[new]] = True
+        self.inits[idx[new]] += 1
+        changed = int(new.sum())
+        relearn = ~new & (w > 0.0)
+        if self.update_rule == "always" or not recalled_was_close:
+            old = self.control[idx[relearn]]
+            self.control[idx[relearn]] = old + w[relearn, None] * (c - old)
+            olda = self.anchor[idx[relearn]]
+            self.anchor[idx[relearn]] = olda + w[relearn, None] * (p - olda)
+            self.updates[idx[relearn]] += 1
+            changed += int(relearn.sum())
+        if jacobian is not None:
+            jac = np.asarray(jacobian, dtype=float)
+            if jac.shape == (N_IMAGE, N_CONTROL) and np.all(np.isfinite(jac)):
+                fresh = ~self.has_jacobian[idx]
+                self.jacobian[idx[fresh]] = jac
+                self.has_jacobian[idx[fresh]] = True
+                blend = ~fresh & (w > 0.0)
+                oldj = self.jacobian[idx[blend]]
+                self.jacobian[idx[blend]] = oldj + w[blend, None, None] * (jac - oldj)
+        self.n_events += 1
+        return changed
+
+    def forget(self) -> None:
+        """Discard everything (the paper's 'complete restart with an empty base')."""
+        self.__init__(self.grid, update_rule=self.update_rule)  # type: ignore[misc]
+
+    # -- statistics -----------------------------------------------------------------
+    @property
+    def n_filled(self) -> int:
+        """Support points that hold data."""
+        return int(self.valid.sum())
+
+    def stats(self) -> dict:
+        """Fill and update counts, for reports and plots."""
+        filled = self.valid
+        return {
+            "support_points": self.grid.size,
+            "filled": int(filled.sum()),
+            "fill_fraction": float(filled.mean()),
+            "with_jacobian": int(self.has_jacobian.sum()),
+            "updates_total": int(self.updates.sum()),
+            "updates_max": int(self.updates.max(initial=0)),
+            "updates_mean_filled": float(self.updates[filled].mean()) if filled.any() else 0.0,
+            "grasps_learned": self.n_events,
+        }
+
+    # -- persistence ----------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """A JSON-able dict (arrays as base64 little-endian bytes) with a checksum."""
+        arrays = {
+            "control": self.control.astype("<f8"),
+            "valid": self.valid.astype("u1"),
+            "anchor": self.anchor.astype("<f8"),
+            "jacobian": self.jacobian.astype("<f8"),
+            "has_jacobian": self.has_jacobian.astype("u1"),
+            "updates": self.updates.astype("<i8"),
+            "inits": self.inits.astype("<i8"),
+        }
+        payload = {
+            "grid_constant": self.grid.grid_constant,
+            "image_size": list(self.grid.image_size),
+            "update_rule": self.update_rule,
+            "n_events": self.n_events,
+            "arrays": {k: {"dtype": v.dtype.str, "shape": list(v.shape), "data": base64.b64encode(v.tobytes()).decode("ascii")} for k, v in arrays.items()},
+        }
+        return {"format": FILE_FORMAT, "version": FILE_VERSION, "sha256": _digest(payload), "payload": payload}
+
+    @classmethod
+    def from_dict(cls, doc: dict, *, origin: str = "<dict>") -> KnowledgeBase:
+        """Inverse of :meth:`to_dict`; :class:`KnowledgeBaseFileError` on anything wrong."""
+        if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
+            raise KnowledgeBaseFileError(f"{origin} is not a knowledge-base file (format {doc.get('format') if isinstance(doc, dict) else None!r})")
+        if doc.get("version") != FILE_VERSION:
+            raise KnowledgeBaseFileError(f"{origin} has version {doc.get('version')!r}; this program reads version {FILE_VERSION}")
+        payload = doc.get("payload")
+        if not isinstance(payload, dict) or doc.get("sha256") != _digest(payload):
+            raise KnowledgeBaseFileError(f"{origin} fails its checksum: the file is corrupt")
+        try:
+            grid = Grid(float(payload["grid_constant"]), tuple(int(x) for x in payload["image_size"]))  # type: ignore[arg-type]
+            kb = cls(grid, update_rule=payload["update_rule"])
+            kb.n_events = int(payload["n_events"])
+            n = grid.size
+            expect = {
+                "control": (n, N_CONTROL),
+                "anchor": (n, N_IMAGE),
+                "valid": (n,),
+                "jacobian": (n, N_IMAGE, N_CONTROL),
+                "has_jacobian": (n,),
+                "updates": (n,),
+                "inits": (n,),
+            }
+            for name, shape in expect.items():
+                spec = payload["arrays"][name]
+                arr = np.frombuffer(base64.b64decode(spec["data"], validate=True), dtype=np.dtype(spec["dtype"]))
+                arr = arr.reshape(shape)
+                setattr(kb, name, arr.astype(bool) if name in ("valid", "has_jacobian") else arr.astype(getattr(kb, name).dtype))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise KnowledgeBaseFileError(f"{origin} is malformed: {exc}") from exc
+        return kb
+
+    def save(self, path: str | Path) -> None:
+        """Write atomically: a temporary file in the same folder, fsync, then rename.
+
+        The previous file stays intact until the new one is complete.
+        """
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        data = json.dumps(self.to_dict(), separators=(",", ":")).encode("utf-8")
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path: str | Path) -> KnowledgeBase:
+        """Read a file written by :meth:`save`; refuses anything else, changing nothing."""
+        path = Path(path)
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise KnowledgeBaseFileError(f"cannot read knowledge base {path}: {exc}") from exc
+        try:
+            doc = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise KnowledgeBaseFileError(f"{path} is not a knowledge-base file (truncated or foreign): {exc}") from exc
+        return cls.from_dict(doc, origin=str(path))
+
+    @classmethod
+    def open(cls, path: str | Path, grid: Grid | None = None, *, update_rule: str = "paper") -> KnowledgeBase:
+        """Resume from ``path`` if it exists (its grid must match ``grid``), else start empty."""
+        path = Path(path)
+        if not path.exists():
+            return cls(grid, update_rule=update_rule)
+        kb = cls.load(path)
+        if grid is not None and kb.grid != grid:
+            raise KnowledgeBaseFileError(f"{path} holds a grid {kb.grid} but {grid} was asked for")
+        kb.update_rule = update_rule
+        return kb
+
+
+def _digest(payload: dict) -> str:
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode("utf-8")).hexdigest()

@@ -1,0 +1,231 @@
+"""The trial-and-error approach (after Graefe 1995): image-based servoing with test motions.
+
+The controlled variables are the three control words (waist, shoulder, elbow; the wrist
+pitch follows the vertical-gripper rule). The servo watches ``d = G - O``, the 4-D
+image-space difference between the gripper marker G and the object O in both cameras,
+and drives it to a goal offset supplied by the caller. Working on the *difference*
+matters: the cameras turn with the waist, so a waist motion moves the object in the
+images and leaves the gripper where it is.
+
+* A 4x3 Jacobian of ``d`` with respect to the control words is measured by one test
+  motion per degree of freedom, or supplied (recalled from the knowledge base).
+* Steps are damped least squares toward the goal, capped per joint, shrunk to stay
+  inside the joint limits.
+* Every motion corrects the Jacobian (Broyden's rank-one update); when progress stalls
+  it is measured afresh by new test motions.
+* Done when the gripper is within the tolerance of its goal in both images.
+
+Nothing here knows the cameras' parameters: only the arm's joint interface and images.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from movemaster.arm import Arm
+from movemaster.errors import LimitError
+from vision.errors import NotVisibleError
+from vision.observation import Observation, Observer
+
+log = logging.getLogger(__name__)
+
+#: Indices of the controlled joints in the arm's 5-joint vector: waist, shoulder, elbow.
+CONTROLLED = (0, 1, 2)
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Settings of the trial-and-error approach; defaults as used for the paper's setup."""
+
+    #: Done when the gripper is this close to its goal in both images (px).
+    tolerance_px: float = 1.5
+    #: Size of the test motion of waist, shoulder and elbow (degrees).
+    test_step_deg: tuple[float, float, float] = (3.0, 3.0, 3.0)
+    #: Largest step of one motion per joint (degrees).
+    max_step_deg: tuple[float, float, float] = (12.0, 10.0, 12.0)
+    #: Damping of the least-squares step (px/deg); small: the Jacobian is well posed.
+    damping: float = 0.3
+    #: Motions allowed for one approach, test motions included.
+    max_motions: int = 40
+    #: A motion that leaves the error above this fraction of the previous one is no progress.
+    progress_ratio: float = 0.8
+    #: Motions without progress before the Jacobian is measured afresh.
+    stalls_before_remeasure: int = 2
+    #: Joint-limit margin kept by the servo beyond the arm's own (degrees).
+    limit_margin_deg: float = 2.0
+    #: Test motions of a re-measurement near the goal are this fraction of ``test_step_deg``.
+    remeasure_step_fraction: float = 0.5
+
+
+@dataclass
+class ServoResult:
+    """What one approach did."""
+
+    success: bool
+    motions: int = 0
+    test_motions: int = 0
+    remeasurements: int = 0
+    error_px: float = float("inf")
+    first_error_px: float | None = None
+    jacobian: np.ndarray | None = None
+    observation: Observation | None = None
+    reason: str = ""
+    errors: list[float] = field(default_factory=list)
+    goal: np.ndarray | None = None
+
+
+#: goal(observation, jacobian, arm) -> the wanted d = G - O.
+GoalFn = Callable[[Observation, np.ndarray | None, Arm], np.ndarray]
+
+
+def camera_errors(e: np.ndarray) -> tuple[float, float]:
+    """Euclidean error in camera 1 and camera 2 of a 4-D image-space error."""
+    return float(np.hypot(e[0], e[1])), float(np.hypot(e[2], e[3]))
+
+
+def max_camera_error(e: np.ndarray) -> float:
+    """The larger of the two cameras' errors (what the tolerance applies to)."""
+    return max(camera_errors(e))
+
+
+def difference(obs: Observation) -> np.ndarray:
+    """d = G - O in the 4-D image space; :class:`NotVisibleError` if either is not seen."""
+    return obs.gripper.point("gripper") - obs.object.point("object")
+
+
+def dls_step(jacobian: np.ndarray, error: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least-squares step that reduces ``error``: argmin |J dq + e|^2 + l^2 |dq|^2."""
+    j = np.asarray(jacobian, dtype=float)
+    a = j.T @ j + (damping**2) * np.eye(j.shape[1])
+    return -np.linalg.solve(a, j.T @ np.asarray(error, dtype=float))
+
+
+def broyden_update(jacobian: np.ndarray, dq: np.ndarray, dd: np.ndarray) -> np.ndarray:
+    """Broyden's rank-one correction so that the new Jacobian maps ``dq`` to ``dd``."""
+    dq = np.asarray(dq, dtype=float)
+    n = float(dq @ dq)
+    if n < 1e-12:
+        return jacobian
+    return jacobian + np.outer(np.asarray(dd, dtype=float) - jacobian @ dq, dq) / n
+
+
+def cap_step(dq: np.ndarray, caps: tuple[float, ...]) -> np.ndarray:
+    """Scale ``dq`` uniformly so that no joint exceeds its cap (the direction is kept)."""
+    ratio = np.max(np.abs(dq) / np.asarray(caps, dtype=float))
+    return dq / ratio if ratio > 1.0 else dq
+
+
+class TrialAndError:
+    """The servo. ``goal(obs, jacobian, arm)`` gives the wanted value of d = G - O."""
+
+    def __init__(self, arm: Arm, observer: Observer, config: ServoConfig | None = None) -> None:
+        self.arm = arm
+        self.observer = observer
+        self.config = config or ServoConfig()
+
+    # -- motions --------------------------------------------------------------------
+    def _feasible(self, dq: np.ndarray) -> bool:
+        target = np.array(self.arm.joints, dtype=float) + np.array(self.arm.vertical_delta(*dq))
+        return self.arm.model.within_limits(target, margin=self.arm.model.limit_margin_deg + self.config.limit_margin_deg)
+
+    def _move(self, dq: np.ndarray) -> np.ndarray:
+        """Execute a control-word step; the step actually sent (0.1 deg resolution)."""
+        sent = self.arm.move_vertical(*(float(x) for x in dq))
+        return np.array(sent[:3])
+
+    def _shrink_to_limits(self, dq: np.ndarray) -> np.ndarray | None:
+        for _ in range(8):
+            if self._feasible(dq):
+                return dq
+            dq = dq * 0.5
+        return None
+
+    def measure_jacobian(self, result: ServoResult, obs: Observation, scale: float = 1.0) -> tuple[np.ndarray, Observation]:
+        """One test motion per control word; the Jacobian of d and the last observation."""
+        jac = np.zeros((4, 3))
+        d = difference(obs)
+        for i in range(3):
+            step = np.zeros(3)
+            step[i] = self.config.test_step_deg[i] * scale
+            if not self._feasible(step):
+                step = -step
+                if not self._feasible(step):
+                    raise LimitError(f"no room for a test motion of joint {i} within the joint limits")
+            sent = self._move(step)
+            result.motions += 1
+            result.test_motions += 1
+            obs = self.observer.observe()
+            d_new = difference(obs)
+            jac[:, i] = (d_new - d) / sent[i]
+            d = d_new
+        log.debug("measured Jacobian\n%s", jac)
+        return jac, obs
+
+    # -- the approach ---------------------------------------------------------------
+    def run(
+        self,
+        goal: GoalFn,
+        obs: Observation | None = None,
+        jacobian: np.ndarray | None = None,
+        result: ServoResult | None = None,
+    ) -> ServoResult:
+        """Bring d = G - O to ``goal`` within the tolerance in both images.
+
+        The goal is evaluated when a Jacobian is first known and again after each fresh
+        measurement, and held fixed in between: a goal that followed every Broyden
+        correction would move under the servo's feet.
+        """
+        cfg = self.config
+        result = result or ServoResult(success=False)
+        try:
+            obs = obs or self.observer.observe()
+            if jacobian is None:
+                jacobian, obs = self.measure_jacobian(result, obs)
+            jac = np.array(jacobian, dtype=float)
+            target = goal(obs, jac, self.arm)
+            stalls = 0
+            while True:
+                d = difference(obs)
+                e = d - target
+                err = max_camera_error(e)
+                result.error_px, result.observation, result.jacobian, result.goal = err, obs, jac, target
+                result.errors.append(err)
+                if err <= cfg.tolerance_px:
+                    result.success = True
+                    return result
+                if result.motions >= cfg.max_motions:
+                    result.reason = f"no convergence within {cfg.max_motions} motions (error {err:.1f} px)"
+                    return result
+                if stalls >= cfg.stalls_before_remeasure:
+                    log.debug("no progress for %d motions at %.1f px: measuring the Jacobian afresh", stalls, err)
+                    jac, obs = self.measure_jacobian(result, obs, cfg.remeasure_step_fraction)
+                    target = goal(obs, jac, self.arm)
+                    result.remeasurements += 1
+                    stalls = 0
+                    continue
+                dq = cap_step(dls_step(jac, e, cfg.damping), cfg.max_step_deg)
+                if np.all(np.abs(dq) < 0.05):  # below the arm's resolution: nudge the largest
+                    k = int(np.argmax(np.abs(dq)))
+                    dq = np.zeros(3)
+                    dq[k] = 0.1 * np.sign(dls_step(jac, e, cfg.damping)[k] or 1.0)
+                dq = self._shrink_to_limits(dq)
+                if dq is None:
+                    result.reason = "the next step would leave the joint limits"
+                    return result
+                sent = self._move(dq)
+                result.motions += 1
+                obs = self.observer.observe()
+                d_new = difference(obs)
+                jac = broyden_update(jac, sent, d_new - d)
+                new_err = max_camera_error(d_new - target)
+                stalls = stalls + 1 if new_err > cfg.progress_ratio * err else 0
+        except NotVisibleError as exc:
+            result.reason = f"lost sight: {exc}"
+            return result
+        except LimitError as exc:
+            result.reason = f"joint limit: {exc}"
+            return result
