@@ -1,0 +1,185 @@
+"""Per-grasp records of a campaign and the figures computed from them (pure functions).
+
+The keys of :class:`TrialRecord` are the campaign file's schema: every record in the
+JSON list ``trials`` and every CSV row has them.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+@dataclass
+class TrialRecord:
+    """One grasp: what the campaign writes per trial."""
+
+    strategy: str
+    index: int  # 1-based trial number
+    success: bool
+    approach_motions: int  # every motion until the approach target was reached, test motions included
+    test_motions: int
+    used_kb: bool
+    first_error_px: float | None  # after the first motion, the larger of the two cameras
+    final_error_px: float | None  # at the end of the approach
+    final_error_mm: float | None  # twin ground truth; None on a real arm
+    sim_seconds: float  # motions, wire time, frame and processing time of the whole cycle
+    grasp_motions: int = 0  # descent, grasp servo, lift and put-down motions
+    recall_close: bool = False  # the recalled motion alone reached the target
+    kb_filled: int = 0  # support points holding data after this trial
+    hover_lateral_mm: float | None = None  # ground truth: gripper beside the object's vertical at the approach target
+    grasp_error_mm: float | None = None  # ground truth: tool point against the intended grasp point
+    reason: str = ""
+    events: list[str] = field(default_factory=list)
+    seed: int = 0
+    wall_seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+FIELDS = [f.name for f in dataclasses.fields(TrialRecord)]
+
+
+def moving_average(values: Sequence[float], window: int) -> np.ndarray:
+    """Trailing moving average (shorter windows at the start)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return v
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    out = np.empty_like(v)
+    for i in range(v.size):
+        lo = max(0, i + 1 - window)
+        out[i] = (c[i + 1] - c[lo]) / (i + 1 - lo)
+    return out
+
+
+def _mean(xs: Iterable[float | None]) -> float | None:
+    vals = [float(x) for x in xs if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(np.mean(vals)) if vals else None
+
+
+def _max(xs: Iterable[float | None]) -> float | None:
+    vals = [float(x) for x in xs if x is not None]
+    return float(np.max(vals)) if vals else None
+
+
+def window(records: Sequence[TrialRecord], first: int, last: int) -> list[TrialRecord]:
+    """Records with ``first <= index <= last`` (1-based, inclusive)."""
+    return [r for r in records if first <= r.index <= last]
+
+
+def window_summary(records: Sequence[TrialRecord]) -> dict:
+    """Mean figures of a set of records."""
+    return {
+        "n": len(records),
+        "success_rate": _mean(float(r.success) for r in records),
+        "approach_motions": _mean(r.approach_motions for r in records),
+        "test_motions": _mean(r.test_motions for r in records),
+        "used_kb": _mean(float(r.used_kb) for r in records),
+        "sim_seconds": _mean(r.sim_seconds for r in records),
+        "first_error_px": _mean(r.first_error_px for r in records),
+        "final_error_px_mean": _mean(r.final_error_px for r in records if r.success),
+        "final_error_px_max": _max(r.final_error_px for r in records if r.success),
+        "final_error_mm_mean": _mean(r.final_error_mm for r in records if r.success),
+        "final_error_mm_max": _max(r.final_error_mm for r in records if r.success),
+    }
+
+
+def by_strategy(records: Sequence[TrialRecord]) -> dict[str, list[TrialRecord]]:
+    out: dict[str, list[TrialRecord]] = {}
+    for r in records:
+        out.setdefault(r.strategy, []).append(r)
+    return out
+
+
+def summarize(records: Sequence[TrialRecord], *, early: tuple[int, int], late: tuple[int, int]) -> dict:
+    """Per strategy: all trials, the early and the late window; paper/baseline ratios."""
+    out: dict = {"early": list(early), "late": list(late), "strategies": {}}
+    groups = by_strategy(records)
+    for name, recs in groups.items():
+        out["strategies"][name] = {
+            "all": window_summary(recs),
+            "early": window_summary(window(recs, *early)),
+            "late": window_summary(window(recs, *late)),
+        }
+    s = out["strategies"]
+    if "paper" in s and "trial-and-error" in s:
+        p, t = s["paper"]["late"], s["trial-and-error"]["late"]
+        if p["approach_motions"] is not None and t["approach_motions"]:
+            out["late_motion_ratio"] = p["approach_motions"] / t["approach_motions"]
+        if p["sim_seconds"] is not None and t["sim_seconds"]:
+            out["late_seconds_ratio"] = p["sim_seconds"] / t["sim_seconds"]
+    return out
+
+
+def recovery(records: Sequence[TrialRecord], event_trial: int, *, baseline: int = 20, within: int = 40, factor: float = 1.25, smooth: int = 10) -> dict:
+    """How fast a strategy regains its skill after an event at ``event_trial``.
+
+    Baseline: the mean approach motions of the ``baseline`` trials before the event.
+    Back: the first trial after the event at which the trailing ``smooth``-trial mean
+    (of trials from the event on) is within ``factor`` times the baseline. Also counts
+    the failed grasps after the event.
+    """
+    recs = sorted(records, key=lambda r: r.index)
+    before = [r.approach_motions for r in recs if event_trial - baseline <= r.index < event_trial]
+    after = [r for r in recs if r.index >= event_trial]
+    base = float(np.mean(before)) if before else float("nan")
+    back_at = None
+    motions = [r.approach_motions for r in after]
+    for k in range(smooth - 1, len(after)):
+        if np.mean(motions[k - smooth + 1 : k + 1]) <= factor * base:
+            back_at = after[k].index
+            break
+    window_recs = [r for r in after if r.index < event_trial + within]
+    return {
+        "event_trial": event_trial,
+        "baseline_motions": base,
+        "threshold_motions": factor * base,
+        "back_at_trial": back_at,
+        "trials_to_recover": None if back_at is None else back_at - event_trial + 1,
+        "recovered_within": back_at is not None and back_at < event_trial + within,
+        "failures_after_event": sum(not r.success for r in after),
+        "failures_within": sum(not r.success for r in window_recs),
+        "peak_motions_after": float(max(motions)) if motions else None,
+    }
+
+
+def write_json(path: str | Path, records: Sequence[TrialRecord], meta: dict) -> None:
+    """The campaign file: ``{"schema": 1, "meta": ..., "summary": ..., "trials": [...]}``."""
+    doc = {"schema": SCHEMA_VERSION, **meta, "trials": [r.to_dict() for r in records]}
+    Path(path).write_text(json.dumps(doc, indent=1, default=_json_default), encoding="utf-8")
+
+
+def write_csv(path: str | Path, records: Sequence[TrialRecord]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w.writeheader()
+        for r in records:
+            row = r.to_dict()
+            row["events"] = ";".join(row["events"])
+            w.writerow(row)
+
+
+def read_json(path: str | Path) -> tuple[list[TrialRecord], dict]:
+    """Read a campaign file back: its records and the rest of the document."""
+    doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    trials = doc.pop("trials")
+    return [TrialRecord(**{k: v for k, v in t.items() if k in FIELDS}) for t in trials], doc
+
+
+def _json_default(obj: object) -> object:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(obj)}")

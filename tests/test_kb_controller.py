@@ -1,0 +1,162 @@
+"""Trial and error and the grasp controller on a kinematic arm with pinhole turret cameras."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from kb_fakes import FakeArm, PinholeTurretCameras, look_at
+
+from kb.controller import GraspConfig, GraspController, vertical_joint_direction
+from kb.knowledge_base import KnowledgeBase
+from kb.trial_error import ServoConfig, TrialAndError, broyden_update, cap_step, difference, dls_step, max_camera_error
+from movemaster.model import RV_M2
+
+READY = tuple(round(x, 1) for x in RV_M2.inverse_vertical(0, 400, 150))
+
+
+def placements(n, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        r, a = rng.uniform(320, 500), math.radians(rng.uniform(-35, 35))
+        yield np.array([r * math.sin(a), r * math.cos(a), 20.0])
+
+
+def rig(kb=None, **cfg):
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = PinholeTurretCameras(arm)
+    ctl = GraspController(arm, cams, kb, GraspConfig(ready_joints=READY, **cfg), clock=arm.clock)
+    return arm, cams, ctl
+
+
+def over_object(cams):
+    return lambda: bool(np.linalg.norm(cams.gripper_world()[:2] - cams.object_xyz[:2]) < 5.0)
+
+
+def test_dls_step_solves_a_linear_problem():
+    rng = np.random.default_rng(3)
+    j = rng.normal(size=(4, 3)) * 5
+    dq_true = np.array([1.0, -2.0, 0.5])
+    e = -j @ dq_true
+    assert np.allclose(dls_step(j, e, 0.0), dq_true)
+    assert np.linalg.norm(dls_step(j, e, 1.0)) < np.linalg.norm(dq_true)  # damping shortens
+
+
+def test_broyden_update_meets_the_secant_condition():
+    rng = np.random.default_rng(4)
+    j, dq, dd = rng.normal(size=(4, 3)), rng.normal(size=3), rng.normal(size=4)
+    assert np.allclose(broyden_update(j, dq, dd) @ dq, dd)
+    assert np.array_equal(broyden_update(j, np.zeros(3), dd), j)
+
+
+def test_cap_step_keeps_direction():
+    dq = cap_step(np.array([24.0, 5.0, -3.0]), (12.0, 10.0, 12.0))
+    assert np.allclose(dq, [12.0, 2.5, -1.5])
+
+
+def test_waist_motion_moves_the_object_not_the_gripper():
+    arm, cams, _ = rig()
+    arm.move_to_joints(READY)
+    before = cams.observe()
+    arm.move_vertical(5.0, 0.0, 0.0)
+    after = cams.observe()
+    assert np.allclose(before.gripper.point(), after.gripper.point(), atol=1e-6)
+    assert np.linalg.norm(before.object.point() - after.object.point()) > 10.0
+
+
+def test_trial_and_error_reaches_a_fixed_goal_within_tolerance_and_limits():
+    arm, cams, _ = rig()
+    arm.move_to_joints(READY)
+    cams.object_xyz = np.array([120.0, 400.0, 20.0])
+    goal = np.array([0.0, -60.0, 0.0, -60.0])
+    servo = TrialAndError(arm, cams, ServoConfig())
+    res = servo.run(lambda *_: goal)
+    assert res.success, res.reason
+    assert res.test_motions == 3 and res.motions <= 15
+    assert max_camera_error(difference(res.observation) - goal) <= 1.5
+    assert arm.model.within_limits(arm.joints)
+
+
+def test_vertical_joint_direction_moves_the_tool_straight_up():
+    arm, _, _ = rig()
+    arm.move_to_joints(READY)
+    dq = vertical_joint_direction(arm) * 2.0  # first order: a short step
+    start = arm.model.tool_point(arm.joints)
+    moved = arm.model.tool_point(np.array(arm.joints) + np.array(arm.vertical_delta(*dq)))
+    assert np.allclose(moved - start, [0, 0, 2.0], atol=0.02)
+
+
+def test_trial_and_error_grasps_every_placement():
+    arm, cams, ctl = rig(kb=None)
+    for obj in placements(25, seed=1):
+        cams.object_xyz = obj
+        out = ctl.grasp(check=over_object(cams))
+        assert out.success, out.reason
+        assert not out.used_kb and out.test_motions >= 3
+        assert out.final_error_px <= 1.5
+        tool = cams.gripper_world()
+        assert arm.model.within_limits(arm.joints)
+    assert tool[2] > 60  # put down and retreated upward
+
+
+def test_knowledge_base_learns_and_cuts_the_approach_motions():
+    kb = KnowledgeBase()
+    arm, cams, ctl = rig(kb=kb)
+    outs = []
+    for obj in placements(120, seed=2):
+        cams.object_xyz = obj
+        outs.append(ctl.grasp(check=over_object(cams)))
+    assert all(o.success for o in outs), [o.reason for o in outs if not o.success]
+    early = np.mean([o.approach_motions for o in outs[:10]])
+    late = np.mean([o.approach_motions for o in outs[-30:]])
+    assert outs[0].used_kb is False and outs[0].test_motions == 3
+    assert np.mean([o.used_kb for o in outs[-30:]]) > 0.9
+    assert late < 0.6 * early
+    assert kb.n_filled > 100 and kb.stats()["updates_total"] > 0
+
+
+def test_relearning_after_a_camera_is_knocked():
+    kb = KnowledgeBase()
+    arm, cams, ctl = rig(kb=kb)
+    objs = list(placements(160, seed=5))
+    for obj in objs[:100]:
+        cams.object_xyz = obj
+        assert ctl.grasp(check=over_object(cams)).success
+    eye = cams.eyes[0]
+    cams.rot[0] = look_at(eye, (40, 430, 40))  # the camera is knocked: it now looks elsewhere
+    outs = []
+    for obj in objs[100:]:
+        cams.object_xyz = obj
+        outs.append(ctl.grasp(check=over_object(cams)))
+    assert all(o.success for o in outs), [o.reason for o in outs if not o.success]
+    assert np.mean([o.first_error_px for o in outs[:5]]) > np.mean([o.first_error_px for o in outs[-20:]])
+
+
+def test_object_out_of_sight_fails_cleanly_and_learns_nothing():
+    kb = KnowledgeBase()
+    arm, cams, ctl = rig(kb=kb)
+    cams.object_xyz = np.array([0.0, 2000.0, 20.0])  # far outside both images
+    out = ctl.grasp()
+    assert not out.success and "object" in out.reason and "not visible" in out.reason
+    assert kb.n_filled == 0
+    assert arm.joints == READY  # nothing moved but the return to the ready pose
+
+
+def test_directed_recall_is_closer_than_eq5_on_the_same_base():
+    kb = KnowledgeBase()
+    arm, cams, ctl = rig(kb=kb)
+    for obj in placements(100, seed=7):
+        cams.object_xyz = obj
+        ctl.grasp(check=over_object(cams))
+    errs = {"eq5": [], "directed": []}
+    for mode in errs:
+        arm2, cams2, ctl2 = rig(kb=kb, recall=mode)
+        kb_copy = KnowledgeBase.from_dict(kb.to_dict())
+        ctl2.kb = kb_copy
+        for obj in placements(20, seed=8):
+            cams2.object_xyz = obj
+            errs[mode].append(ctl2.grasp(check=over_object(cams2)).first_error_px)
+    assert np.median(errs["directed"]) < np.median(errs["eq5"])
