@@ -299,6 +299,8 @@ RV_M1 = RobotModel(
     joint_limits_deg=((-150.0, 150.0), (-30.0, 100.0), (-110.0, 0.0), (-90.0, 90.0), (-180.0, 180.0)),
     joint_speed_deg_s=(120.0, 72.0, 109.0, 100.0, 163.0),
     joint_accel_deg_s2=(350.0, 220.0, 330.0, 350.0, 500.0),
+    # Gripper down (P = -90) with the wrist pitch inside its +-90 range.
+    nest_joints_deg=(0.0, 80.0, -90.0, -80.0, 0.0),
     sources={
         "base_to_shoulder_mm": "[single]",
         "upper_arm_mm": "[multi]",

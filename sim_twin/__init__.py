@@ -1,0 +1,29 @@
+"""The virtual Movemaster: a drive-unit emulator and (later) its PyBullet twin.
+
+``import sim_twin`` registers the ``rvm2sim://`` URL scheme with pyserial, so
+``serial.serial_for_url("rvm2sim://?clock=real")`` opens a virtual controller.
+This module stays cheap to import (no PyBullet).
+
+* :class:`VirtualController` (:mod:`sim_twin.controller`): bytes in, bytes out.
+* :mod:`sim_twin.sessions`: named controllers for ``rvm2sim://?session=NAME``.
+* :mod:`sim_twin.pty_port`: the controller on a pseudo-terminal (``rvm2 virtual-port``).
+"""
+
+from __future__ import annotations
+
+import serial
+
+from . import sessions
+from .backend import KinematicBackend, MotionBackend
+from .controller import ControllerSettings, FaultPlan, PortVanishedError, VirtualController
+
+#: The package pyserial searches for ``protocol_rvm2sim``.
+URL_HANDLER_PACKAGE = "sim_twin.urlhandler"
+
+if URL_HANDLER_PACKAGE not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append(URL_HANDLER_PACKAGE)
+
+__all__ = [
+    "ControllerSettings", "FaultPlan", "KinematicBackend", "MotionBackend", "PortVanishedError",
+    "URL_HANDLER_PACKAGE", "VirtualController", "sessions",
+]

@@ -1,9 +1,78 @@
-"""Subcommands of `rvm2` for this part (filled in by its issue)."""
+"""``rvm2 virtual-port``: the virtual controller on a pseudo-terminal, for any program.
+
+Prints the device path as the first line of standard output, then serves until
+SIGINT or SIGTERM and exits with status 0.
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
+import threading
+from types import FrameType
+
+#: Wall seconds between checks of the stop flag in the main loop.
+_POLL_S = 0.2
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add this module's subcommands to `rvm2`."""
+    """Add ``virtual-port`` to ``rvm2``."""
+    p = sub.add_parser(
+        "virtual-port",
+        help="serve the virtual RV-M2 controller on a pseudo-terminal",
+        description="Serve the virtual controller on a pseudo-terminal. The first line of standard "
+        "output is the device path; runs until interrupted (SIGINT/SIGTERM).",
+    )
+    p.add_argument("--model", default=None, help="robot model name (RV-M2, RV-M1) or TOML file")
+    p.add_argument("--clock", choices=("sim", "real"), default="sim",
+                   help="simulated time (instant, default) or real time")
+    p.add_argument("--scale", type=float, default=1.0, help="real clock speed-up factor (with --clock real)")
+    p.add_argument("--wire", action="store_true", help="emulate the wire's character rate (baud, framing)")
+    p.add_argument("--twin", action="store_true", help="drive the registered PyBullet twin backend")
+    f = p.add_argument_group("fault injection")
+    f.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability a reply byte is lost")
+    f.add_argument("--garble", type=float, default=0.0, metavar="P", help="probability a reply byte is garbled")
+    f.add_argument("--delay", type=float, default=0.0, metavar="S", help="seconds added before each reply")
+    f.add_argument("--seed", type=int, default=None, help="seed of the fault RNG")
+    f.add_argument("--vanish-after", type=int, default=None, metavar="N",
+                   help="the port disappears after N command lines")
+    f.add_argument("--errmode1", action="store_true", help="error mode I latched from power-on")
+    p.set_defaults(func=run_virtual_port)
+
+
+def run_virtual_port(args: argparse.Namespace) -> int:
+    """Serve until a signal arrives; 0 on a clean stop."""
+    from sim_twin.controller import FaultPlan
+    from sim_twin.pty_port import PtyPort
+    from sim_twin.urlhandler.protocol_rvm2sim import SimOptions, build_controller
+
+    faults = FaultPlan(drop=args.drop, garble=args.garble, delay=args.delay, seed=args.seed,
+                       vanish_after=args.vanish_after, errmode1=args.errmode1)
+    opts = SimOptions(model=args.model, clock=args.clock, scale=args.scale, wire=args.wire,
+                      twin=args.twin, faults=faults)
+    controller = build_controller(opts, name="virtual-port")
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    pty = PtyPort(controller, close_controller=True)
+    try:
+        path = pty.start()
+        print(path, flush=True)
+        clock = f"real x{args.scale:g}" if args.clock == "real" else "simulated"
+        print(f"rvm2 virtual-port: {controller.model.name} on {path} ({clock} clock"
+              f"{', wire time' if args.wire else ''}); Ctrl-C to stop", file=sys.stderr, flush=True)
+        reported = False
+        while not stop.wait(_POLL_S):
+            if pty.vanished and not reported:
+                print(f"rvm2 virtual-port: {path} vanished (fault injection); Ctrl-C to stop",
+                      file=sys.stderr, flush=True)
+                reported = True
+    finally:
+        pty.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 0
