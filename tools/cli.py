@@ -12,6 +12,9 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from movemaster.errors import MovemasterError
+from vision.errors import VisionError
+
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 COMMAND_MODULES: tuple[str, ...] = (
     "tools.cmd_arm",  # ports, term, arm
@@ -41,8 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (OSError, ValueError, TimeoutError, RuntimeError) as exc:
-        # Every library error derives from one of these; show it without a traceback.
+    except (MovemasterError, VisionError, OSError, ValueError, TimeoutError, RuntimeError) as exc:
+        # Library errors are shown as one line; -vv logs the traceback.
         logging.getLogger("rvm2").debug("command failed", exc_info=True)
         print(f"rvm2 {args.command}: error: {exc}", file=sys.stderr)
         return 1
