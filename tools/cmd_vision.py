@@ -1,9 +1,319 @@
-"""Subcommands of `rvm2` for this part (filled in by its issue)."""
+"""``rvm2 cameras`` and ``rvm2 vision view|record|tune``: the vision part's commands.
+
+* ``rvm2 cameras``: the cameras OpenCV can open, with resolutions.
+* ``rvm2 vision view --source A --source B --out DIR``: both images with the detections
+  drawn, written as PNG files (and shown, where a display exists). A source is a camera
+  index, a device path or URL, a video file, an image folder or a recorded session (one
+  session gives both cameras).
+* ``rvm2 vision record --source A --source B --out DIR --count N``: record a session.
+* ``rvm2 vision config [--config FILE]``: the effective configuration as TOML.
+* ``rvm2 vision tune IMAGE [--point U,V | --roi X,Y,W,H]``: suggest HSV ranges (and blob
+  limits) from a sample image of your own markers, and write a mask preview PNG.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vision.config import HUE_MAX, SV_MAX, HSVRange, TargetConfig, VisionConfig, load_config, to_toml
+from vision.detect import detect, draw_detections
+from vision.pipeline import TARGETS, VisionObserver
+from vision.record import is_session, record, session_sources
+from vision.sources import EndOfStream, find_cameras, open_source
+from vision.stereo import StereoGrabber
+from vision.track import Tracker
+
+#: Pixels below this saturation are background by the scene's convention (0.25).
+SAT_FLOOR = 64
+#: Margins added around the observed spread of a marker's pixels.
+HUE_MARGIN, SAT_MARGIN, VAL_MARGIN = 6, 30, 35
+#: Percentiles of the marker's pixels that bound the suggested range.
+LOW_PCT, HIGH_PCT = 1.0, 99.0
+#: Region growing from --point: hue distance and fraction of the seed's S and V kept.
+GROW_HUE, GROW_SAT, GROW_VAL = 15, 0.5, 0.3
+#: The suggested area limits are the sample's area divided and multiplied by this.
+AREA_BAND = 10.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add this module's subcommands to `rvm2`."""
+    """Add ``cameras`` and ``vision`` to `rvm2`."""
+    p = sub.add_parser("cameras", help="list the cameras OpenCV can open")
+    p.add_argument("--max-index", type=int, default=10, help="probe indices 0..N-1 (default 10)")
+    p.add_argument("--resolutions", action="store_true", help="also try common resolutions on each camera")
+    p.set_defaults(func=cmd_cameras)
+
+    v = sub.add_parser("vision", help="view detections, record sessions, tune colour ranges")
+    vs = v.add_subparsers(dest="vision_command", metavar="ACTION")
+    vs.required = True
+
+    def add_sources(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--source", action="append", required=True, metavar="SPEC",
+                       help="camera index, /dev/videoN, URL, video file, image folder, or recorded session (give twice for two cameras)")
+        q.add_argument("--fps", type=float, help="frame rate for image folders (timestamps)")
+        q.add_argument("--width", type=int, help="camera resolution to request")
+        q.add_argument("--height", type=int)
+        q.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a frame pair (default 2)")
+        q.add_argument("--config", type=Path, help="vision configuration TOML")
+
+    q = vs.add_parser("view", help="write both images with the detections drawn")
+    add_sources(q)
+    q.add_argument("--out", type=Path, required=True, help="directory for the annotated PNGs")
+    q.add_argument("--count", type=int, default=1, help="number of frame pairs (default 1)")
+    q.add_argument("--show", action="store_true", help="also show the images (needs a display and a GUI OpenCV)")
+    q.set_defaults(func=cmd_view)
+
+    q = vs.add_parser("record", help="record a stereo session (images + timestamps)")
+    add_sources(q)
+    q.add_argument("--out", type=Path, required=True, help="session directory")
+    q.add_argument("--count", type=int, help="pairs to record")
+    q.add_argument("--duration", type=float, help="seconds to record")
+    q.add_argument("--format", choices=("png", "jpg"), default="png")
+    q.add_argument("--overwrite", action="store_true")
+    q.set_defaults(func=cmd_record)
+
+    q = vs.add_parser("config", help="print the effective vision configuration as TOML")
+    q.add_argument("--config", type=Path, help="vision configuration TOML to merge over the defaults")
+    q.set_defaults(func=cmd_config)
+
+    q = vs.add_parser("tune", help="suggest HSV ranges from a sample image of your markers")
+    q.add_argument("image", type=Path)
+    where = q.add_mutually_exclusive_group()
+    where.add_argument("--point", metavar="U,V", help="a pixel on the marker: grow the marker region from it")
+    where.add_argument("--roi", metavar="X,Y,W,H", help="a rectangle around the marker (its saturated pixels are used)")
+    q.add_argument("--target", default="gripper", help="config section for the suggestion (gripper, object; default gripper)")
+    q.add_argument("--out", type=Path, help="mask preview PNG (default: IMAGE-mask.png in the current directory)")
+    q.add_argument("--config", type=Path, help="start from this vision configuration TOML")
+    q.set_defaults(func=cmd_tune)
+
+
+# ------------------------------------------------------------------ cameras
+def cmd_cameras(args: argparse.Namespace) -> int:
+    cams = find_cameras(args.max_index, probe_resolutions=args.resolutions)
+    if not cams:
+        print(f"no cameras found (probed indices 0..{args.max_index - 1})")
+        return 0
+    for c in cams:
+        extra = ("; accepts " + ", ".join(f"{w}x{h}" for w, h in c.resolutions)) if c.resolutions else ""
+        print(f"{c.index}: {c.path or '(index)'} {c.resolution[0]}x{c.resolution[1]} [{c.backend}]{extra}")
+    return 0
+
+
+# ------------------------------------------------------------------ sources
+def _config(args: argparse.Namespace) -> VisionConfig:
+    return load_config(args.config) if getattr(args, "config", None) else VisionConfig()
+
+
+def _sources(args: argparse.Namespace) -> list:
+    specs = args.source
+    if len(specs) > 2:
+        raise ValueError("give one or two --source")
+    if len(specs) == 1 and is_session(specs[0]):
+        return list(session_sources(specs[0]))
+    return [open_source(s, camera=k, fps=args.fps, width=args.width, height=args.height) for k, s in enumerate(specs)]
+
+
+# ------------------------------------------------------------------ view
+def cmd_view(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    sources = _sources(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    shown = args.show
+    if len(sources) == 1:
+        return _view_single(args, cfg, sources[0])
+    with VisionObserver.from_sources(sources[0], sources[1], cfg, timeout=args.timeout) as obs:
+        for n in range(args.count):
+            try:
+                o = obs.observe()
+            except EndOfStream:
+                print("end of stream")
+                break
+            images = obs.annotated(o)
+            for cam, img in enumerate(images):
+                path = args.out / f"view-{n:04d}-cam{cam + 1}.png"
+                cv2.imwrite(str(path), img)
+            print(f"pair {n}: t=({o.timestamps[0]:.3f}, {o.timestamps[1]:.3f})")
+            for name in TARGETS:
+                for cam, det in enumerate(o.info["detections"][name]):
+                    print(f"  cam{cam + 1} {det.summary()}")
+            if shown:
+                shown = _show(images)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _view_single(args: argparse.Namespace, cfg: VisionConfig, src) -> int:
+    trackers = [Tracker(getattr(cfg, name), cfg.tracker) for name in TARGETS]
+    shown = args.show
+    with src:
+        for n in range(args.count):
+            try:
+                frame = src.read(args.timeout)
+            except EndOfStream:
+                print("end of stream")
+                break
+            dets = [t.update(frame.image) for t in trackers]
+            img = draw_detections(frame.image, dets, label=f"{src.name} #{frame.index}")
+            cv2.imwrite(str(args.out / f"view-{n:04d}.png"), img)
+            print(f"frame {n}: t={frame.timestamp:.3f} " + "; ".join(d.summary() for d in dets))
+            if shown:
+                shown = _show([img])
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _show(images) -> bool:
+    """Show images if this OpenCV has a GUI; False (after saying so) if it has none."""
+    try:
+        for k, img in enumerate(images):
+            cv2.imshow(f"camera {k + 1}", img)
+        cv2.waitKey(1)
+        return True
+    except cv2.error:
+        print("no display available (headless OpenCV): images are written only", file=sys.stderr)
+        return False
+
+
+# ------------------------------------------------------------------ record
+def cmd_record(args: argparse.Namespace) -> int:
+    sources = _sources(args)
+    if len(sources) != 2:
+        raise ValueError("recording needs two sources")
+    if args.count is None and args.duration is None:
+        raise ValueError("give --count or --duration")
+    grabber = StereoGrabber(sources[0], sources[1], config=_config(args).stereo)
+    try:
+        n = record(grabber, args.out, count=args.count, duration=args.duration, timeout=args.timeout,
+                   image_format=args.format, overwrite=args.overwrite)
+    finally:
+        grabber.stop()
+    print(f"recorded {n} pairs to {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------ config
+def cmd_config(args: argparse.Namespace) -> int:
+    print(to_toml(_config(args).to_dict()), end="")
+    return 0
+
+
+# ------------------------------------------------------------------ tune
+def _ints(text: str, n: int, what: str) -> list[int]:
+    try:
+        vals = [int(round(float(x))) for x in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != n:
+        raise ValueError(f"{what} needs {n} comma-separated numbers, got {text!r}")
+    return vals
+
+
+def _hue_dist(h: np.ndarray, h0: float) -> np.ndarray:
+    d = np.abs(h.astype(np.int32) - int(h0)) % 180
+    return np.minimum(d, 180 - d)
+
+
+def select_pixels(hsv: np.ndarray, point: tuple[int, int] | None = None, roi: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """The marker's pixels as a mask: grown from ``point``, the saturated pixels of
+    ``roi``, or (neither) the largest saturated blob of the image."""
+    H, W = hsv.shape[:2]
+    sat = (hsv[..., 1] >= SAT_FLOOR)
+    if point is not None:
+        u, v = point
+        if not (0 <= u < W and 0 <= v < H):
+            raise ValueError(f"--point {u},{v} lies outside the {W}x{H} image")
+        h0, s0, v0 = (int(x) for x in hsv[v, u])
+        if s0 < SAT_FLOOR:
+            raise ValueError(f"pixel {u},{v} is unsaturated (HSV {h0},{s0},{v0}): not a colour marker")
+        similar = (_hue_dist(hsv[..., 0], h0) <= GROW_HUE) & (hsv[..., 1] >= max(SAT_FLOOR, GROW_SAT * s0)) & (hsv[..., 2] >= GROW_VAL * v0)
+        n, labels = cv2.connectedComponents(similar.astype(np.uint8), connectivity=8)
+        return labels == labels[v, u]
+    if roi is not None:
+        x, y, w, h = roi
+        m = np.zeros((H, W), bool)
+        m[max(y, 0) : y + h, max(x, 0) : x + w] = True
+        return m & sat
+    strong = (sat & (hsv[..., 2] >= 40)).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(strong, connectivity=8)
+    if n <= 1:
+        raise ValueError("no saturated region in the image: give --point or --roi")
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == best
+
+
+def suggest_range(hsv: np.ndarray, mask: np.ndarray) -> HSVRange:
+    """An HSV range covering the masked pixels' spread plus margins (hue may wrap)."""
+    px = hsv[mask]
+    if len(px) < 5:
+        raise ValueError(f"only {len(px)} marker pixels selected: choose a larger region")
+    ang = px[:, 0].astype(np.float64) * (2 * math.pi / 180.0)
+    mean = (math.degrees(math.atan2(np.sin(ang).mean(), np.cos(ang).mean())) / 2.0) % 180.0
+    rel = ((px[:, 0].astype(np.float64) - mean + 90.0) % 180.0) - 90.0  # hue relative to the mean
+    lo_h = (mean + np.percentile(rel, LOW_PCT) - HUE_MARGIN) % 180.0
+    hi_h = (mean + np.percentile(rel, HIGH_PCT) + HUE_MARGIN) % 180.0
+    s_lo = int(max(SAT_FLOOR, np.percentile(px[:, 1], LOW_PCT) - SAT_MARGIN))
+    v_lo = int(max(20, np.percentile(px[:, 2], LOW_PCT) - VAL_MARGIN))
+    return HSVRange(hue=(int(math.floor(lo_h)) % (HUE_MAX + 1), int(math.ceil(hi_h)) % (HUE_MAX + 1)), saturation=(s_lo, SV_MAX), value=(v_lo, SV_MAX))
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    img = cv2.imread(str(args.image), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"cannot read image {args.image}")
+    cfg = _config(args)
+    if args.target not in TARGETS:
+        raise ValueError(f"--target must be one of {TARGETS}")
+    base: TargetConfig = getattr(cfg, args.target)
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    point = tuple(_ints(args.point, 2, "--point")) if args.point else None
+    roi = tuple(_ints(args.roi, 4, "--roi")) if args.roi else None
+    sel = select_pixels(hsv, point, roi)  # type: ignore[arg-type]
+    rng = suggest_range(hsv, sel)
+    px = hsv[sel]
+    print(f"{int(sel.sum())} marker pixels; HSV median {tuple(int(x) for x in np.median(px, axis=0))} "
+          f"(OpenCV scale: hue 0..179, saturation and value 0..255)")
+
+    import dataclasses
+
+    target = dataclasses.replace(base, colour=rng, expected_area=None)
+    det = detect(img, target)
+    mask = rng.mask(hsv)
+    section: dict[str, object] = {"hue": list(rng.hue), "saturation": list(rng.saturation), "value": list(rng.value)}
+    print(f"suggested range: hue {rng.hue[0]}..{rng.hue[1]}{' (wraps through 0)' if rng.wraps else ''}, "
+          f"saturation {rng.saturation[0]}..{rng.saturation[1]}, value {rng.value[0]}..{rng.value[1]}")
+    print(f"the range selects {int(np.count_nonzero(mask))} pixels of the image; detection: {det.summary()}")
+    best = det.best
+    if best is not None:
+        print(f"blob: area {best.area} px, aspect {best.aspect:.2f}, extent {best.extent:.2f}, solidity {best.solidity:.2f}"
+              + (f", fill {best.fill:.2f}" if base.shape == "sphere" else ""))
+        # The area changes with depth: leave a wide band around this sample's size.
+        section["min_area"] = max(4, int(best.area / AREA_BAND))
+        section["max_area"] = max(int(best.area * AREA_BAND), section["min_area"] + 1)  # type: ignore[operator]
+        if base.shape == "sphere" and best.fill < base.min_fill + 0.02:
+            section["min_fill"] = round(max(best.fill - 0.05, 0.5), 2)
+            print(f"note: this image's whole marker has fill {best.fill:.2f}, near or below min_fill {base.min_fill}: "
+                  f"compressed or chroma-subsampled cameras need a lower min_fill (suggested {section['min_fill']})")
+        if best.solidity < base.min_solidity + 0.02:
+            section["min_solidity"] = round(max(best.solidity - 0.05, 0.5), 2)
+    if det.kind == "ambiguous":
+        print("warning: the range also selects a second blob of similar size: narrow it or remove the look-alike")
+    print("\n# vision configuration (TOML)")
+    print(to_toml({args.target: section}), end="")
+
+    out = args.out or Path(f"{args.image.stem}-mask.png")
+    preview = draw_detections(img, [det])
+    overlay = img.copy()
+    overlay[mask > 0] = (255, 0, 255)
+    contours, _ = cv2.findContours(sel.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(preview, contours, -1, (255, 255, 0), 1)
+    mask_bgr = cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR)
+    panel = np.hstack([preview, cv2.addWeighted(img, 0.4, overlay, 0.6, 0), mask_bgr])
+    if not cv2.imwrite(str(out), panel):
+        raise OSError(f"cannot write {out}")
+    print(f"\nwrote mask preview {out} (image with selection and detection | overlay | mask)")
+    return 0

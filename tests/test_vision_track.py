@@ -1,0 +1,145 @@
+"""Window tracking with full-frame fallback, and the learned expected area."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import cv2
+import numpy as np
+
+from vision import synthetic as S
+from vision.config import TrackerConfig, VisionConfig
+from vision.track import Tracker
+
+CFG = VisionConfig()
+
+
+def _frame(gripper=None, obj=None, seed=0, extra=None) -> np.ndarray:
+    img = S.background()
+    truth = {}
+    if gripper is not None:
+        truth["gripper"] = S.draw_sphere(img, gripper[:2], gripper[2])
+    if obj is not None:
+        truth["object"] = S.draw_cylinder(img, obj[:2], obj[2], obj[3])
+    if extra is not None:
+        extra(img)
+    return S.add_noise(img, 2.0, np.random.default_rng(seed)), truth
+
+
+def test_first_detection_searches_the_full_frame_then_the_window() -> None:
+    tr = Tracker(CFG.gripper, CFG.tracker)
+    path = [(100.0 + 9.3 * k, 300.0 - 4.1 * k) for k in range(15)]
+    for k, (u, v) in enumerate(path):
+        img, truth = _frame((u, v, 7.0), seed=k)
+        d = tr.update(img)
+        assert d.valid, d.reason
+        assert math.dist(d.uv, truth["gripper"].centroid) < 0.3
+        assert d.search == ("full" if k == 0 else "window")
+        assert not d.fallback
+        if k:
+            prev = last
+            x, y, w, h = d.window
+            assert w == h == max(CFG.tracker.window, max(prev.bbox[2:]) + 2 * CFG.tracker.margin)
+        last = d
+    assert tr.fallbacks == 0
+
+
+def test_window_ignores_a_look_alike_elsewhere_while_tracking() -> None:
+    tr = Tracker(CFG.gripper, CFG.tracker)
+    img, _ = _frame((200.0, 200.0, 7.0))
+    assert tr.update(img).valid
+    twin = lambda im: S.draw_sphere(im, (420.0, 400.0), 7.0)  # noqa: E731
+    img, truth = _frame((204.0, 203.0, 7.0), extra=twin, seed=1)
+    d = tr.update(img)
+    assert d.valid and d.search == "window" and math.dist(d.uv, truth["gripper"].centroid) < 0.3
+
+
+def test_lost_in_the_window_falls_back_to_full_frame_and_says_so(caplog) -> None:
+    tr = Tracker(CFG.gripper, CFG.tracker, name="gripper@left")
+    img, _ = _frame((100.0, 100.0, 7.0))
+    tr.update(img)
+    img, truth = _frame((400.0, 380.0, 7.0), seed=2)  # jumped far outside the window
+    with caplog.at_level(logging.INFO, logger="vision.track"):
+        d = tr.update(img)
+    assert d.valid and math.dist(d.uv, truth["gripper"].centroid) < 0.3
+    assert d.fallback and d.search == "full" and "lost in window" in d.note
+    assert any("gripper@left" in r.getMessage() and "lost in window" in r.getMessage() for r in caplog.records)
+    assert tr.fallbacks == 1
+    img, _ = _frame((402.0, 381.0, 7.0), seed=3)
+    d = tr.update(img)
+    assert d.search == "window" and not d.fallback
+
+
+def test_target_gone_then_back() -> None:
+    tr = Tracker(CFG.gripper, CFG.tracker)
+    tr.update(_frame((150.0, 150.0, 7.0))[0])
+    gone = tr.update(_frame(None, seed=1)[0])
+    assert gone.kind == "none" and gone.fallback and gone.uv is None
+    assert tr.position is None
+    back_img, truth = _frame((300.0, 320.0, 7.0), seed=2)
+    back = tr.update(back_img)
+    assert back.valid and back.search == "full" and "no previous position" in back.note
+
+
+def test_ambiguous_never_locks_the_window_onto_one_look_alike() -> None:
+    tr = Tracker(CFG.gripper, CFG.tracker)
+    two = lambda im: S.draw_sphere(im, (350.0, 300.0), 7.0)  # noqa: E731
+    d = tr.update(_frame((150.0, 150.0, 7.0), extra=two)[0])
+    assert d.kind == "ambiguous" and tr.position is None
+    d = tr.update(_frame((150.0, 150.0, 7.0), extra=two, seed=1)[0])
+    assert d.kind == "ambiguous" and d.search == "full"
+
+
+def test_learned_area_flags_partial_occlusion() -> None:
+    tr = Tracker(CFG.object, CFG.tracker)
+    obj = (250.0, 250.0, 12.0, 30.0)
+    for k in range(4):
+        d = tr.update(_frame(obj=obj, seed=k)[0])
+        assert d.valid
+    assert tr.expected_area is not None and abs(tr.expected_area - d.area) < 0.05 * d.area
+    hide = lambda im: cv2.rectangle(im, (230, 225), (270, 246), (100, 100, 100), -1)  # noqa: E731
+    d = tr.update(_frame(obj=obj, extra=hide, seed=9)[0])
+    assert d.occluded and d.uv is None and "expected" in d.reason
+    # A fresh tracker has no expectation yet, and this cut leaves a convex blob: it cannot tell.
+    fresh = Tracker(CFG.object, CFG.tracker).update(_frame(obj=obj, extra=hide, seed=9)[0])
+    assert fresh.valid
+
+
+def test_a_depth_change_is_relearned_after_consistent_flags(caplog) -> None:
+    cfg = TrackerConfig(relearn_after=3)
+    tr = Tracker(CFG.gripper, cfg)
+    for k in range(4):
+        assert tr.update(_frame((250.0, 250.0, 10.0), seed=k)[0]).valid
+    kinds = []
+    with caplog.at_level(logging.WARNING, logger="vision.track"):
+        for k in range(4):
+            d = tr.update(_frame((250.0, 250.0, 7.0), seed=10 + k)[0])  # moved away: half the area
+            kinds.append(d.kind)
+    assert kinds[:2] == ["occluded", "occluded"]
+    assert kinds[2:] == ["ok", "ok"]
+    assert any("new size" in r.getMessage() for r in caplog.records)
+
+
+def test_reset_forgets_position_and_area() -> None:
+    tr = Tracker(CFG.gripper, CFG.tracker)
+    tr.update(_frame((150.0, 150.0, 7.0))[0])
+    assert tr.position is not None and tr.expected_area is not None
+    tr.reset()
+    assert tr.position is None and tr.expected_area is None
+    assert tr.update(_frame((150.0, 150.0, 7.0))[0]).search == "full"
+
+
+def test_depth_invariant_shape_check_flags_what_the_area_check_cannot() -> None:
+    tr = Tracker(CFG.object, CFG.tracker)
+    for k in range(3):
+        assert tr.update(_frame(obj=(250.0, 250.0, 12.0, 30.0), seed=k)[0]).valid
+    closer = (250.0, 250.0, 13.2, 33.0)  # 10 % closer: 21 % more area, same shape
+    d = tr.update(_frame(obj=closer, seed=5)[0])
+    assert d.valid, d.reason
+    # The arm hides a strip down the right side: the area is still what the history
+    # expects (closer, minus the strip), but too small for the blob's own length.
+    strip = lambda im: cv2.rectangle(im, (257, 200), (275, 300), (100, 100, 100), -1)  # noqa: E731
+    d = tr.update(_frame(obj=closer, extra=strip, seed=6)[0])
+    assert d.area > CFG.object.occlusion_fraction * tr.expected_area
+    assert d.occluded and "expected for its size" in d.reason

@@ -1,0 +1,143 @@
+"""The vision pipeline: two frame streams in, :class:`~vision.observation.Observation` out.
+
+:class:`VisionObserver` implements the :class:`~vision.observation.Observer` protocol
+the controller uses (the twin's geometric cameras implement it too). Each observation
+takes a fresh stereo pair from a :class:`~vision.stereo.StereoGrabber`, runs a
+:class:`~vision.track.Tracker` for the gripper and one for the object in each image,
+and reports per camera either a sub-pixel position or the reason there is none::
+
+    from vision import VisionObserver, VideoFileSource
+    with VisionObserver.from_sources(VideoFileSource("left.avi"), VideoFileSource("right.avi")) as obs:
+        o = obs.observe()
+        if o.gripper.valid:
+            u1, v1, u2, v2 = o.gripper.point("gripper")
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from types import TracebackType
+
+import numpy as np
+
+from .config import VisionConfig
+from .detect import Detection, ImageView, draw_detections
+from .observation import N_CAMERAS, Observation, TargetPoint
+from .source import Frame, FrameSource
+from .stereo import StereoGrabber, StereoPair
+from .track import Tracker
+
+log = logging.getLogger(__name__)
+
+TARGETS = ("gripper", "object")
+
+
+class VisionObserver:
+    """Gripper and object positions in both cameras from a stereo grabber."""
+
+    def __init__(self, grabber: StereoGrabber | tuple[FrameSource, FrameSource], config: VisionConfig | None = None, *,
+                 timeout: float | None = None, fresh: bool = True) -> None:
+        """``grabber``: a :class:`StereoGrabber` or two sources (a grabber is built for
+        them, threaded only for live cameras). ``fresh``: each observation uses only
+        frames that reached the grabber after ``observe()`` was called (threaded mode),
+        so no frame taken during the previous arm motion is used."""
+        self.config = config or VisionConfig()
+        if not isinstance(grabber, StereoGrabber):
+            first, second = grabber
+            grabber = StereoGrabber(first, second, config=self.config.stereo)
+        self.grabber = grabber
+        self.timeout = self.config.stereo.timeout if timeout is None else timeout
+        self.fresh = fresh
+        self.trackers: tuple[dict[str, Tracker], ...] = tuple(
+            {name: Tracker(getattr(self.config, name), self.config.tracker, name=f"{name}@{cam}") for name in TARGETS}
+            for cam in self.grabber.names
+        )
+        self._size = tuple(self.config.image_size)
+        self.last_pair: StereoPair | None = None
+        self.last: Observation | None = None
+
+    @classmethod
+    def from_sources(cls, first: FrameSource, second: FrameSource, config: VisionConfig | None = None, *,
+                     threaded: bool | None = None, **kw) -> VisionObserver:
+        """An observer over two sources with a grabber configured from ``config``."""
+        cfg = config or VisionConfig()
+        return cls(StereoGrabber(first, second, config=cfg.stereo, threaded=threaded), cfg, **kw)
+
+    # --------------------------------------------------------------- Observer protocol
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height): from the last frames, else the configured nominal size."""
+        return self._size  # type: ignore[return-value]
+
+    def observe(self) -> Observation:
+        """A fresh stereo pair turned into an observation (waits up to ``timeout``)."""
+        since = time.monotonic() if (self.fresh and self.grabber.threaded) else None
+        pair = self.grabber.grab(self.timeout, since=since)
+        return self.observe_pair(pair)
+
+    # --------------------------------------------------------------- the work
+    def observe_pair(self, pair: StereoPair | tuple[Frame, Frame]) -> Observation:
+        """The observation of one given pair of frames (updates the trackers)."""
+        if not isinstance(pair, StereoPair):
+            pair = StereoPair(tuple(pair))  # type: ignore[arg-type]
+        self.last_pair = pair
+        per_cam: list[dict[str, Detection]] = []
+        for cam, frame in enumerate(pair.frames):
+            view = ImageView(frame.image)
+            per_cam.append({name: self.trackers[cam][name].update(view) for name in TARGETS})
+        h, w = pair.frames[0].image.shape[:2]
+        self._size = (w, h)
+        points = {name: _target_point([per_cam[c][name] for c in range(N_CAMERAS)]) for name in TARGETS}
+        info = {
+            "detections": {name: tuple(per_cam[c][name] for c in range(N_CAMERAS)) for name in TARGETS},
+            "frame_index": (pair.frames[0].index, pair.frames[1].index),
+            "sources": self.grabber.names,
+            "skew": pair.skew,
+        }
+        obs = Observation(gripper=points["gripper"], object=points["object"], timestamps=pair.timestamps, image_size=(w, h), info=info)
+        for name in TARGETS:
+            for c in range(N_CAMERAS):
+                d = per_cam[c][name]
+                if not d.valid:
+                    log.debug("%s in %s: %s", name, self.grabber.names[c], d.reason)
+        self.last = obs
+        return obs
+
+    def annotated(self, obs: Observation | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Both images of the last pair with the detections drawn."""
+        obs = obs or self.last
+        if obs is None or self.last_pair is None:
+            raise RuntimeError("nothing observed yet")
+        dets = obs.info["detections"]
+        out = []
+        for c, frame in enumerate(self.last_pair.frames):
+            label = f"{self.grabber.names[c]} #{frame.index} t={frame.timestamp:.3f}"
+            out.append(draw_detections(frame.image, [dets[name][c] for name in TARGETS], label=label))
+        return out[0], out[1]
+
+    def reset(self) -> None:
+        """Forget tracked positions and learned areas (next observation searches full frames)."""
+        for cam in self.trackers:
+            for tr in cam.values():
+                tr.reset()
+
+    # --------------------------------------------------------------- lifecycle
+    def start(self) -> VisionObserver:
+        self.grabber.start()
+        return self
+
+    def close(self) -> None:
+        self.grabber.stop()
+
+    def __enter__(self) -> VisionObserver:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+
+def _target_point(dets: list[Detection]) -> TargetPoint:
+    uv = tuple(d.uv if d.valid else None for d in dets)
+    reasons = tuple("" if d.valid else (d.reason or d.kind) for d in dets)
+    return TargetPoint(uv, reasons)  # type: ignore[arg-type]
