@@ -1,9 +1,123 @@
-"""Subcommands of `rvm2` for this part (filled in by its issue)."""
+"""``rvm2 snapshot``: render both twin cameras and save them, plain and annotated.
+
+Writes into ``--out``: ``camera1.png``, ``camera2.png`` (what the vision pipeline would
+get), ``camera1_annotated.png``, ``camera2_annotated.png`` (ground-truth projections as
+white crosses, colour-blob detections as circles) and ``truth.txt``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+from pathlib import Path
+
+#: Drawing colours (BGR) and sizes of the annotations.
+TRUTH_BGR = (255, 255, 255)
+GRIPPER_BGR = (60, 220, 60)
+OBJECT_BGR = (0, 140, 255)
+CROSS_PX = 14
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this module's subcommands to `rvm2`."""
+    p = sub.add_parser("snapshot", help="render both twin cameras and save the images with markers drawn",
+                       description="Render both twin cameras and save the images, plain and annotated.")
+    p.add_argument("--scene", default=None, help="scene TOML file (default: the packaged default scene)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--model", default=None, help="robot model: RV-M2 (default), RV-M1 or a TOML file")
+    p.add_argument("--seed", type=int, default=1, help="seed of the random object placement (default 1)")
+    p.add_argument("--joints", default=None,
+                   help="arm pose: five joint angles 'w,s,e,p,r' in degrees, or 'hover' (default: above the object)")
+    p.add_argument("--no-noise", action="store_true", help="render without pixel noise")
+    p.set_defaults(func=run_snapshot)
+
+
+def _simple_blobs(image, rgb: tuple[float, float, float]):  # type: ignore[no-untyped-def]
+    """Fallback detection: HSV hue threshold around the colour + moments."""
+    import cv2
+    import numpy as np
+
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    h = cv2.cvtColor(np.uint8([[[int(255 * rgb[2]), int(255 * rgb[1]), int(255 * rgb[0])]]]), cv2.COLOR_BGR2HSV)[0, 0, 0]
+    lo, hi = (int(h) - 10) % 180, (int(h) + 10) % 180
+    hue = hsv[:, :, 0]
+    in_hue = (hue >= lo) & (hue <= hi) if lo <= hi else (hue >= lo) | (hue <= hi)
+    mask = (in_hue & (hsv[:, :, 1] > 100) & (hsv[:, :, 2] > 50)).astype(np.uint8)
+    m = cv2.moments(mask, binaryImage=True)
+    if m["m00"] == 0:
+        return None, 0
+    return (m["m10"] / m["m00"], m["m01"] / m["m00"]), int(m["m00"])
+
+
+def _annotate(image, gt_uv, det_uv, det_area: int, colour, label: str):  # type: ignore[no-untyped-def]
+    import cv2
+
+    if gt_uv is not None:
+        u, v = gt_uv
+        cv2.drawMarker(image, (int(round(u)), int(round(v))), TRUTH_BGR, cv2.MARKER_CROSS, CROSS_PX, 1)
+    if det_uv is not None:
+        r = max(4, int(round(math.sqrt(max(det_area, 1) / math.pi))) + 3)
+        cv2.circle(image, (int(round(det_uv[0] * 16)), int(round(det_uv[1] * 16))), r * 16, colour, 1, cv2.LINE_AA, 4)
+        text = f"{label} det ({det_uv[0]:.1f},{det_uv[1]:.1f})"
+    else:
+        text = f"{label}: not detected"
+    if gt_uv is not None:
+        text += f" truth ({gt_uv[0]:.1f},{gt_uv[1]:.1f})"
+    return text
+
+
+def run_snapshot(args: argparse.Namespace) -> int:
+    import cv2
+
+    from sim_twin.twin import Twin
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with Twin(args.model, args.scene, seed=args.seed) as twin:
+        if args.joints and args.joints != "hover":
+            joints = [float(v) for v in args.joints.split(",")]
+            if len(joints) != 5:
+                raise ValueError("--joints needs five comma-separated angles")
+            twin.model.check_joints(joints, margin=0.0)
+            twin.set_joints(joints)
+        else:
+            x, y, _ = twin.object_position_mm()
+            hover = twin.vertical_ik(x, y, twin.hover_height_mm())
+            if hover is None:
+                raise ValueError(f"the object at ({x:.0f}, {y:.0f}) has no hover pose")
+            twin.set_joints(hover)
+        gt = twin.ground_truth()
+        try:  # the vision package's detector, when present
+            from vision.config import default_gripper, default_object
+            from vision.detect import detect
+        except ImportError:
+            detect = None  # type: ignore[assignment]
+        lines = [f"scene {twin.scene.origin}", f"model {twin.model.name}",
+                 f"joints {', '.join(f'{j:.1f}' for j in twin.commanded_joints)}",
+                 f"gripper {tuple(round(v, 1) for v in gt.gripper_mm)} mm", f"object {tuple(round(v, 1) for v in gt.object_mm)} mm"]
+        for ci in range(2):
+            image = twin.render(ci, noise=not args.no_noise)
+            name = twin.scene.cameras[ci].name
+            cv2.imwrite(str(out / f"{name}.png"), image)
+            ann = image.copy()
+            texts = []
+            for target, truth, colour, rgb in (
+                ("gripper", gt.gripper_blob_uv[ci] if gt.gripper.valid_in(ci) else None, GRIPPER_BGR, twin.scene.marker.colour),
+                ("object", gt.object.uv[ci], OBJECT_BGR, twin.scene.object.colour),
+            ):
+                if detect is not None:
+                    det = detect(image, default_gripper() if target == "gripper" else default_object())
+                    uv, area = (det.uv, det.area) if det.valid else (None, det.area)
+                    if not det.valid:
+                        lines.append(f"{name} {target}: {det.kind}: {det.reason}")
+                else:
+                    uv, area = _simple_blobs(image, rgb)
+                texts.append(_annotate(ann, truth, uv, area, colour, target))
+            for k, text in enumerate(texts):
+                cv2.putText(ann, text, (5, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.imwrite(str(out / f"{name}_annotated.png"), ann)
+            lines += [f"{name}: {t}" for t in texts]
+        (out / "truth.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+    print(f"images written to {out}")
+    return 0

@@ -1,0 +1,338 @@
+"""The twin's camera model: a pinhole with OpenCV lens distortion, riding on the turret.
+
+One :class:`TwinCamera` serves both modes:
+
+* geometric: :meth:`TwinCamera.project` maps world points to distorted image points
+  with ``cv2.projectPoints`` (microseconds); :meth:`TwinCamera.visibility` says whether
+  a point lies in front of the camera and inside the image;
+* rendered: :meth:`TwinCamera.render` asks PyBullet's TinyRenderer for a pinhole image
+  with the same intrinsics (pixel convention corrected), paints the table into the
+  background, applies the lens distortion by remapping, and adds pixel noise.
+
+Conventions (``measured-pitfalls.md``): u to the right, v down, pixel centres at integer
+coordinates; OpenCV camera frame x right, y down, z along the optical axis; PyBullet view
+and projection matrices are flat column-major 16-tuples, ``[R|t] = diag(1,-1,-1) @
+V[:3, :]`` and ``K = [[P00*W/2, 0, (1-P02)*W/2 - 0.5], [0, P11*H/2, (1+P12)*H/2 - 0.5],
+[0, 0, 1]]``. World points here are metres (PyBullet's unit).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+import pybullet as pb
+
+from .scene import CameraSpec, RenderSpec
+
+#: The TinyRenderer draws everything shifted by (+0.5, -0.5) px against the
+#: integer-centre convention (measured-pitfalls.md); renders are made with a principal
+#: point moved by the opposite amount.
+TINY_RENDERER_SHIFT_PX = (0.5, -0.5)
+#: Boundary samples used for the image-of-sphere centroid.
+SPHERE_BOUNDARY_SAMPLES = 240
+#: Rows of pre-drawn pixel noise per camera (a random window of it is added per frame).
+NOISE_BANK_FACTOR = 2
+#: Points further off-axis than this multiple of the image corners' normalised radius
+#: are outside the field of view (keeps the distortion polynomial from folding back).
+FIELD_LIMIT_FACTOR = 1.2
+#: Extra margin of the pinhole render around the distorted image (1 %).
+RENDER_COVER_MARGIN = 1.01
+_FLIP = np.diag([1.0, -1.0, -1.0])
+
+
+def intrinsics_matrix(spec: CameraSpec) -> np.ndarray:
+    """The 3x3 camera matrix K of a camera spec."""
+    cx, cy = spec.principal_point
+    return np.array([[spec.fx_px, 0.0, cx], [0.0, spec.fy_px, cy], [0.0, 0.0, 1.0]])
+
+
+def mount_rotation(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """Columns: the OpenCV camera axes (x right, y down, z optical) in the turret frame.
+
+    Yaw is measured like the waist (0 = +Y, positive toward +X), pitch is the elevation of
+    the optical axis, roll turns the image about the optical axis (0: v follows -Z).
+    """
+    y, p, r = (math.radians(a) for a in (yaw_deg, pitch_deg, roll_deg))
+    f = np.array([math.cos(p) * math.sin(y), math.cos(p) * math.cos(y), math.sin(p)])
+    right = np.cross(f, [0.0, 0.0, 1.0])
+    n = np.linalg.norm(right)
+    right = np.array([math.cos(y), -math.sin(y), 0.0]) if n < 1e-9 else right / n
+    down = np.cross(f, right)
+    cr, sr = math.cos(r), math.sin(r)
+    x_axis = cr * right + sr * down
+    y_axis = -sr * right + cr * down
+    return np.column_stack([x_axis, y_axis, f])
+
+
+def projection_matrix_from_k(k: np.ndarray, width: int, height: int, near: float, far: float) -> np.ndarray:
+    """The OpenGL/PyBullet 4x4 projection matrix whose image agrees with K."""
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    return np.array(
+        [
+            [2.0 * fx / width, 0.0, 1.0 - 2.0 * (cx + 0.5) / width, 0.0],
+            [0.0, 2.0 * fy / height, 2.0 * (cy + 0.5) / height - 1.0, 0.0],
+            [0.0, 0.0, -(far + near) / (far - near), -2.0 * far * near / (far - near)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
+
+
+def view_matrix_from_extrinsics(r_cw: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The 4x4 PyBullet view matrix of OpenCV extrinsics (world -> camera)."""
+    v = np.eye(4)
+    v[:3, :3] = _FLIP @ r_cw
+    v[:3, 3] = _FLIP @ t
+    return v
+
+
+def opencv_from_pybullet(view: Sequence[float], proj: Sequence[float], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K, [R|t]) from PyBullet's flat column-major view and projection matrices."""
+    v = np.asarray(view, dtype=float).reshape(4, 4).T
+    p = np.asarray(proj, dtype=float).reshape(4, 4).T
+    k = np.array(
+        [
+            [p[0, 0] * width / 2.0, 0.0, (1.0 - p[0, 2]) * width / 2.0 - 0.5],
+            [0.0, p[1, 1] * height / 2.0, (1.0 + p[1, 2]) * height / 2.0 - 0.5],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    return k, _FLIP @ v[:3, :]
+
+
+def flat(m: np.ndarray) -> list[float]:
+    """A 4x4 matrix as PyBullet's flat column-major list."""
+    return [float(x) for x in m.flatten(order="F")]
+
+
+def _max_monotonic_radius(dist: np.ndarray, limit: float = 3.0) -> float:
+    """Largest normalised radius up to which the radial distortion keeps increasing."""
+    k1, k2, _, _, k3 = dist
+    r = np.linspace(0.0, limit, 3001)
+    rd = r * (1 + k1 * r**2 + k2 * r**4 + k3 * r**6)
+    bad = np.nonzero(np.diff(rd) <= 0)[0]
+    return float(r[bad[0]]) if bad.size else limit
+
+
+class TwinCamera:
+    """One camera of the twin: spec, current pose on the turret, projection, rendering."""
+
+    def __init__(self, spec: CameraSpec, render: RenderSpec, rng: np.random.Generator | None = None) -> None:
+        self.spec = spec
+        self.render_spec = render
+        self.width, self.height = spec.width, spec.height
+        self.k = intrinsics_matrix(spec)
+        self.dist = np.array(spec.distortion, dtype=float)
+        self.distorted = bool(np.any(self.dist != 0.0))
+        self.near = render.near_mm * 1e-3
+        self.far = render.far_mm * 1e-3
+        self._r_tc = mount_rotation(spec.yaw_deg, spec.pitch_deg, spec.roll_deg)
+        self._p_t = np.array(spec.position_mm, dtype=float) * 1e-3
+        self._rng = rng if rng is not None else np.random.default_rng()
+        self._setup_field_limits()
+        self._render_ready = False  # remap and noise bank are built on the first render
+        self.set_turret_pose(np.zeros(3), np.eye(3))
+
+    # -- pose -----------------------------------------------------------------------
+    def set_turret_pose(self, position_m: np.ndarray, r_wt: np.ndarray) -> None:
+        """Place the camera: the turret link frame's world position and rotation."""
+        r_wc = r_wt @ self._r_tc
+        self.centre = np.asarray(position_m, dtype=float) + r_wt @ self._p_t
+        self.r_cw = r_wc.T
+        self._r_cw_t = r_wc
+        self.t = -self.r_cw @ self.centre
+        self.rvec = cv2.Rodrigues(self.r_cw)[0]
+        self._view_flat: list[float] | None = None
+
+    @property
+    def view_matrix(self) -> list[float]:
+        """PyBullet's flat view matrix of the current pose."""
+        if self._view_flat is None:
+            self._view_flat = flat(view_matrix_from_extrinsics(self.r_cw, self.t))
+        return self._view_flat
+
+    @property
+    def optical_axis(self) -> np.ndarray:
+        """Unit vector of the optical axis in the world frame."""
+        return self.r_cw[2].copy()
+
+    # -- geometric mode ---------------------------------------------------------------
+    def camera_coordinates(self, points_m: np.ndarray) -> np.ndarray:
+        """World points (N, 3) in the camera frame."""
+        return np.asarray(points_m, dtype=float) @ self._r_cw_t + self.t
+
+    def project(self, points_m: np.ndarray) -> np.ndarray:
+        """Distorted image points (N, 2) of world points (N, 3), no noise."""
+        pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 1, 3)
+        uv, _ = cv2.projectPoints(pts, self.rvec, self.t, self.k, self.dist)
+        return uv.reshape(-1, 2)
+
+    def visibility(self, points_m: np.ndarray, uv: np.ndarray | None = None, margin_px: float = 0.0) -> list[str]:
+        """Per point: "" if it lies in front and inside the image (less ``margin_px``),
+        else the reason. Plain Python: it runs on two points thousands of times a second."""
+        pc = self.camera_coordinates(np.asarray(points_m, dtype=float).reshape(-1, 3)).tolist()
+        uvl = (self.project(points_m) if uv is None else uv).tolist()
+        lo, hi_u, hi_v = -0.5 + margin_px, self.width - 0.5 - margin_px, self.height - 0.5 - margin_px
+        r2 = self._r_limit * self._r_limit
+        out: list[str] = []
+        for (x, y, z), (u, v) in zip(pc, uvl):
+            if z <= self.near:
+                out.append("behind the camera")
+            elif (x * x + y * y) > r2 * z * z:
+                out.append("outside the field of view")
+            elif not (lo <= u < hi_u and lo <= v < hi_v):
+                out.append("outside the image")
+            else:
+                out.append("")
+        return out
+
+    def sphere_image_centroid(self, centre_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """Area centroid of a sphere's image (with distortion): where a blob detector's
+        centroid lands, which differs from the projection of the centre (pitfalls)."""
+        return polygon_centroid(self.sphere_outline(centre_m, radius_m))
+
+    def sphere_image_area(self, centre_m: np.ndarray, radius_m: float) -> float:
+        """Area (px^2) of a sphere's image; a blob much smaller is partly hidden."""
+        return polygon_area(self.sphere_outline(centre_m, radius_m))
+
+    def sphere_outline(self, centre_m: np.ndarray, radius_m: float) -> np.ndarray:
+        """The sphere's silhouette in the image (N, 2): the tangent cone's rim projected."""
+        c = self.camera_coordinates(np.asarray(centre_m, dtype=float).reshape(1, 3))[0]
+        dist = float(np.linalg.norm(c))
+        if dist <= radius_m:
+            raise ValueError("the camera is inside the sphere")
+        d = c / dist
+        a = math.asin(radius_m / dist)
+        e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        th = np.linspace(0.0, 2.0 * math.pi, SPHERE_BOUNDARY_SAMPLES, endpoint=False)
+        rays = math.cos(a) * d + math.sin(a) * (np.outer(np.cos(th), e1) + np.outer(np.sin(th), e2))
+        uv, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.k, self.dist)
+        return uv.reshape(-1, 2)
+
+    def noisy(self, uv: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Image points with the camera's geometric noise added."""
+        if self.spec.noise_px <= 0.0:
+            return uv
+        g = rng if rng is not None else self._rng
+        return uv + g.normal(0.0, self.spec.noise_px, size=uv.shape)
+
+    # -- rendered mode ----------------------------------------------------------------
+    def render(self, client: object, *, table_bgr: tuple[int, int, int] | None = None,
+               noise: bool = True, rng: np.random.Generator | None = None,
+               segmentation: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """(BGR uint8 image, segmentation or None) of the current scene from this camera.
+
+        ``client`` is a BulletClient. Background pixels (segmentation -1) get
+        ``table_bgr``; the segmentation holds ``body + ((link + 1) << 24)`` per pixel."""
+        if not self._render_ready:
+            self._setup_render()
+        r = self.render_spec
+        _, _, rgba, _, seg = client.getCameraImage(  # type: ignore[attr-defined]
+            self.width,
+            self.height,
+            viewMatrix=self.view_matrix,
+            projectionMatrix=self._render_proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+            lightDirection=list(r.light_direction),
+            lightColor=list(r.light_colour),
+            lightDistance=r.light_distance_m,
+            shadow=0,
+            lightAmbientCoeff=r.ambient,
+            lightDiffuseCoeff=r.diffuse,
+            lightSpecularCoeff=r.specular,
+        )
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
+        seg = np.asarray(seg, dtype=np.int32).reshape(self.height, self.width)
+        bgr = np.ascontiguousarray(rgba[:, :, 2::-1])
+        if table_bgr is not None:
+            bgr[seg == -1] = table_bgr
+        if self.distorted:
+            bgr = cv2.remap(bgr, self._map_x, self._map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            if segmentation:
+                seg = cv2.remap(seg.astype(np.float32), self._map_x, self._map_y, cv2.INTER_NEAREST,
+                                borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
+        if noise and self.spec.pixel_noise > 0.0:
+            g = rng if rng is not None else self._rng
+            row = int(g.integers(0, self._noise_up.shape[0] - self.height + 1))
+            rows = slice(row, row + self.height)
+            bgr = cv2.subtract(cv2.add(bgr, self._noise_up[rows]), self._noise_down[rows])  # saturating
+        return bgr, (seg if segmentation else None)
+
+    # -- set-up ---------------------------------------------------------------------
+    def _setup_field_limits(self) -> None:
+        """Normalised radius beyond which points count as outside the field of view."""
+        w, h = self.width, self.height
+        border = np.array(
+            [[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5],
+             [(w - 1) / 2, -0.5], [(w - 1) / 2, h - 0.5], [-0.5, (h - 1) / 2], [w - 0.5, (h - 1) / 2]],
+            dtype=np.float64,
+        )
+        und = cv2.undistortPoints(border.reshape(-1, 1, 2), self.k, self.dist).reshape(-1, 2)
+        r_img = float(np.max(np.hypot(und[:, 0], und[:, 1])))
+        r_mono = _max_monotonic_radius(self.dist) if self.distorted else math.inf
+        self._r_limit = min(FIELD_LIMIT_FACTOR * r_img, r_mono)
+
+    def _setup_render(self) -> None:
+        """Projection for the TinyRenderer, the distortion remap (if any) and the noise
+        bank: ~0.2 s, so built on the first render only (geometric twins never pay it)."""
+        w, h = self.width, self.height
+        k_render = self.k.copy()
+        if self.distorted:
+            # The pinhole render must cover the whole distorted image: shrink its focal
+            # length if a distorted pixel maps outside the pinhole frame.
+            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            pix = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+            und = cv2.undistortPoints(pix, self.k, self.dist).reshape(-1, 2)
+            cx, cy = self.k[0, 2], self.k[1, 2]
+            need = max(
+                float(np.max(np.abs(und[:, 0]))) * self.k[0, 0] / max(cx + 0.5, w - 0.5 - cx),
+                float(np.max(np.abs(und[:, 1]))) * self.k[1, 1] / max(cy + 0.5, h - 0.5 - cy),
+                1.0,
+            )
+            scale = 1.0 / (need * RENDER_COVER_MARGIN) if need > 1.0 else 1.0
+            k_render[0, 0] *= scale
+            k_render[1, 1] *= scale
+            pin = und @ k_render[:2, :2].T + k_render[:2, 2]
+            self._map_x = pin[:, 0].reshape(h, w).astype(np.float32)
+            self._map_y = pin[:, 1].reshape(h, w).astype(np.float32)
+        self.k_render = k_render
+        shifted = k_render.copy()
+        shifted[0, 2] -= TINY_RENDERER_SHIFT_PX[0]
+        shifted[1, 2] -= TINY_RENDERER_SHIFT_PX[1]
+        self._render_proj = flat(projection_matrix_from_k(shifted, w, h, self.near, self.far))
+        if self.spec.pixel_noise > 0.0:
+            bank = np.round(self._rng.normal(0.0, self.spec.pixel_noise, size=(NOISE_BANK_FACTOR * h, w, 3)))
+            bank = np.clip(bank, -255, 255)
+            self._noise_up = np.ascontiguousarray(np.maximum(bank, 0)).astype(np.uint8)
+            self._noise_down = np.ascontiguousarray(np.maximum(-bank, 0)).astype(np.uint8)
+        self._render_ready = True
+
+
+def polygon_area(pts: np.ndarray) -> float:
+    """Area of a closed polygon (N, 2)."""
+    x, y = pts[:, 0], pts[:, 1]
+    return float(abs((x * np.roll(y, -1) - np.roll(x, -1) * y).sum()) / 2.0)
+
+
+def polygon_centroid(pts: np.ndarray) -> np.ndarray:
+    """Area centroid of a closed polygon (N, 2) (shoelace formula)."""
+    x, y = pts[:, 0], pts[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    a = cross.sum() / 2.0
+    if abs(a) < 1e-12:
+        return pts.mean(axis=0)
+    return np.array([((x + x1) * cross).sum() / (6.0 * a), ((y + y1) * cross).sum() / (6.0 * a)])
+
+
+def blob_centroid(mask: np.ndarray) -> tuple[float, float] | None:
+    """Centroid (u, v) of a binary mask's pixels in the integer-centre convention."""
+    m = cv2.moments(mask.astype(np.uint8), binaryImage=True)
+    if m["m00"] <= 0:
+        return None
+    return m["m10"] / m["m00"], m["m01"] / m["m00"]

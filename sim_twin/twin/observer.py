@@ -1,0 +1,101 @@
+"""The twin's cameras behind the vision interfaces.
+
+* :class:`GeometricObserver` is an :class:`~vision.observation.Observer`: each
+  :meth:`~GeometricObserver.observe` projects the marker and the object straight to
+  image points (distortion, noise, occlusion by ray tests) and lets the camera frame time
+  (and an optional image-processing time) pass on the shared clock.
+* :class:`TwinCameraSource` is a :class:`~vision.source.FrameSource` of one rendered
+  camera, so the vision pipeline consumes twin frames exactly like real camera frames.
+  Frames come on the clock's frame ticks (one every ``frame_time_s``, both cameras
+  exposing together); each read renders a fresh image.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vision.errors import CameraTimeout
+from vision.observation import Observation
+from vision.source import Frame, FrameSource
+
+from .twin import Twin
+
+
+class GeometricObserver:
+    """Observations from the twin's geometric cameras; seeded noise."""
+
+    def __init__(self, twin: Twin, *, seed: int | None = None, processing_time_s: float | None = None,
+                 frame_time_s: float | None = None) -> None:
+        self.twin = twin
+        self.rng = np.random.default_rng(seed)
+        timing = twin.scene.timing
+        self.frame_time_s = timing.frame_time_s if frame_time_s is None else float(frame_time_s)
+        self.processing_time_s = timing.processing_time_s if processing_time_s is None else float(processing_time_s)
+        self.count = 0
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        cam = self.twin.cameras[0]
+        return (cam.width, cam.height)
+
+    def observe(self) -> Observation:
+        """Both cameras now; the clock advances by the frame time and processing time."""
+        clock = self.twin.clock
+        clock.sleep(self.frame_time_s)
+        t = clock.now()
+        obs = self.twin.observe_geometric(self.rng, timestamp=t)
+        if self.processing_time_s > 0.0:
+            clock.sleep(self.processing_time_s)
+        self.count += 1
+        return obs
+
+
+class TwinCameraSource(FrameSource):
+    """One rendered twin camera (0 or 1) as a frame source."""
+
+    def __init__(self, twin: Twin, camera: int, *, noise: bool = True, frame_time_s: float | None = None) -> None:
+        if camera not in (0, 1):
+            raise ValueError(f"the twin has cameras 0 and 1, not {camera!r}")
+        self.twin = twin
+        self.camera = camera
+        self.noise = noise
+        self.name = f"twin:{twin.scene.cameras[camera].name}"
+        self.frame_time_s = twin.scene.timing.frame_time_s if frame_time_s is None else float(frame_time_s)
+        self._index = 0
+        self._last_t = -math.inf
+        self._open = False
+
+    def open(self) -> None:
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def _next_tick(self) -> float:
+        """The first frame tick after the last frame returned and not before now."""
+        clock = self.twin.clock
+        now = clock.now()
+        p = self.frame_time_s
+        tick = math.ceil(now / p - 1e-9) * p
+        if tick <= self._last_t + 1e-9:
+            tick = self._last_t + p
+        return tick
+
+    def read(self, timeout: float = 1.0) -> Frame:
+        """The next frame: waits (or advances the simulated clock) to the next tick."""
+        tick = self._next_tick()
+        clock = self.twin.clock
+        advance_to = getattr(clock, "advance_to", None)
+        if clock.simulated and advance_to is not None:
+            advance_to(tick)
+        else:
+            wait = (tick - clock.now()) / float(getattr(clock, "scale", 1.0))
+            if wait > timeout:
+                raise CameraTimeout(f"{self.name}: no frame within {timeout:g} s (next in {wait:.3f} s)", source=self.name)
+            clock.sleep(tick - clock.now())
+        image = self.twin.render(self.camera, noise=self.noise)
+        self._last_t = tick
+        self._index += 1
+        return Frame(image=image, timestamp=tick, index=self._index, source=self.name)

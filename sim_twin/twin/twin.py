@@ -1,0 +1,682 @@
+"""The PyBullet twin: the arm, its gripper, the table, the object and two turret cameras.
+
+One :class:`Twin` owns one PyBullet client in DIRECT mode (no global state, many twins
+can live side by side). Joint moves are executed physically: position control on
+trapezoidal set-points generated here (PyBullet ignores URDF velocity limits), so a move
+takes its ``RobotModel.move_duration`` in simulated physics time. The gripper closes on
+the object through contact and friction; a lifted object comes up with the gripper.
+
+The twin distinguishes the *commanded* joints (what the controller counts and WH reports)
+from the *physical* ones: a scene event ``joint.<name>+d`` adds a mechanical offset, which
+the cameras see and WH does not.
+
+Ground truth (3-D positions, exact image projections, whether the object is held) is
+available only here, through :meth:`Twin.ground_truth` and friends, for evaluation code;
+the controller sees only :class:`~vision.observation.Observation` objects.
+
+Fidelity gaps (what a real RV-M2 with two cameras does and the twin does not):
+
+* Kinematics are the model's exactly: no link-length errors, backlash, joint compliance
+  or payload sag unless a ``joint.*`` offset event adds one. Link shapes, masses and
+  inertias are rough stand-ins; the motors track set-points to ~0.001 deg.
+* Motion profiles are the emulator's synchronised trapezoids (a quarter of the time in
+  each ramp), not the drive unit's own; DW is joint-interpolated, not straight.
+* Self-collision is off; collisions with the table and object are physical, but a crash
+  raises no error mode I. Physics runs only during motions and gripper actions (the
+  world is frozen between them).
+* The gripper is two parallel prismatic fingers with friction; GP levels map to newtons
+  by a guessed factor; the real hand's linkage and compliance are not modelled.
+* Cameras are ideal pinholes with OpenCV distortion, rigidly mounted, exactly in sync,
+  with Gaussian noise: no motion blur, rolling shutter, exposure or white-balance drift,
+  compression, defocus, shadows or table texture; the camera bodies are invisible.
+* Geometric mode judges occlusion with one ray to each target's centre: a partly hidden
+  marker (a finger across it) stays valid there; the rendered images show it.
+* TL changes only the controller's kinematics, not the hand. NT on ``TwinArm`` is a
+  joint move to the nest at the current speed (the real search for the origin switches
+  takes its own time); ``TwinBackend`` places the arm at the nest instantly.
+* The default scene is designed for the RV-M2: with an RV-M1 the upper arm enters the
+  camera views at some grasp poses.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+import os
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, TypeVar
+
+import numpy as np
+import pybullet as pb
+from pybullet_utils import bullet_client
+
+from movemaster.arm import JointVector
+from movemaster.clock import Clock, SimulatedClock
+from movemaster.errors import LimitError
+from movemaster.model import JOINT_NAMES, PITCH_DOWN_DEG, RobotModel, get_model, trapezoid_position
+from vision.observation import Observation, TargetPoint
+
+from . import urdf
+from .cameras import TwinCamera
+from .scene import Event, Scene, apply_camera_event, events_due, get_scene
+
+log = logging.getLogger(__name__)
+
+#: Bodies whose centre lies this far above its resting height count as lifted (mm).
+LIFTED_MM = 3.0
+#: Torsional friction of finger pads and object [guess]: small, keeps a held cylinder
+#: from spinning freely about the contact normal.
+SPINNING_FRICTION = 0.002
+#: Where the table goes while a camera renders with the painted-table trick (m).
+TABLE_AWAY_M = -1000.0
+#: The fingers cover their travel in this fraction of the gripper time [guess].
+FINGER_TRAVEL_FRACTION = 0.8
+#: GP level 0 still moves the fingers: the least force used (level).
+MIN_GRIP_LEVEL = 1
+#: How often (simulated Hz) a move or gripper action calls its pacing callback.
+PACE_HZ = 60.0
+#: Step for the numerical derivative of the set-point profile (s).
+_PROFILE_DT = 1e-4
+
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _connect_direct() -> bullet_client.BulletClient:
+    """A DIRECT-mode client. PyBullet's C code prints ``argv[0]=`` to standard output on
+    connecting; that would break tools whose first output line matters (``rvm2
+    virtual-port`` prints the device path), so the C-level stdout is muted meanwhile."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no usable stdout: nothing to protect
+        return bullet_client.BulletClient(connection_mode=pb.DIRECT)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            try:
+                return bullet_client.BulletClient(connection_mode=pb.DIRECT)
+            finally:
+                os.dup2(saved, 1)
+    finally:
+        os.close(saved)
+
+
+def _locked(fn: _F) -> _F:
+    """Serialise calls on the twin's PyBullet client (a real-clock emulator thread may
+    move the arm while the main thread renders)."""
+
+    @functools.wraps(fn)
+    def wrapper(self: Twin, *args: Any, **kwargs: Any) -> Any:
+        with self.lock:
+            return fn(self, *args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What evaluation code may know and the controller may not."""
+
+    time: float
+    gripper_mm: tuple[float, float, float]
+    object_mm: tuple[float, float, float]
+    #: Exact (noise-free, distorted) image points per camera, None where not visible.
+    gripper: TargetPoint
+    object: TargetPoint
+    #: Image-of-sphere centroid of the marker per camera (what a blob detector finds),
+    #: None where the marker is not visible.
+    gripper_blob_uv: tuple[tuple[float, float] | None, tuple[float, float] | None]
+    held: bool
+    commanded_joints: JointVector
+    physical_joints: tuple[float, float, float, float, float]
+    joint_offsets: tuple[float, float, float, float, float]
+
+
+class Twin:
+    """A simulated Movemaster in PyBullet with its scene. Use as a context manager."""
+
+    def __init__(
+        self,
+        model: RobotModel | str | Path | None = None,
+        scene: Scene | str | Path | None = None,
+        *,
+        clock: Clock | None = None,
+        seed: int | None = None,
+        render_table: bool | None = None,
+    ) -> None:
+        self.model = model if isinstance(model, RobotModel) else get_model(model)
+        self.scene = get_scene(scene)
+        #: The clock the twin's motions are paced against (shared with the arm/observer).
+        self.clock: Clock = clock if clock is not None else SimulatedClock()
+        placement_seq, noise_seq = np.random.SeedSequence(seed).spawn(2)
+        #: Object placements (seeded: the same seed gives the same placements).
+        self.rng = np.random.default_rng(placement_seq)
+        #: Image noise (pixel noise, geometric-mode noise without an observer's own rng),
+        #: kept apart so that rendering does not change later placements.
+        self.noise_rng = np.random.default_rng(noise_seq)
+        #: Held while the PyBullet client is in use.
+        self.lock = threading.RLock()
+        self._paint_table = self.scene.render.paint_table if render_table is None else not render_table
+        ph = self.scene.physics
+        self.dt = 1.0 / ph.rate_hz
+        self.sim_time = 0.0
+        self.steps = 0
+        self.physics_wall_s = 0.0
+
+        self.client = _connect_direct()
+        try:
+            self._build()
+        except BaseException:
+            self.close()
+            raise
+        log.debug("twin of the %s ready (scene %s)", self.model.name, self.scene.origin)
+
+    def _build(self) -> None:
+        c = self.client
+        ph = self.scene.physics
+        c.setGravity(0.0, 0.0, -ph.gravity_m_s2)
+        c.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=ph.solver_iterations)
+        self._load_bodies()
+
+        self._offsets = np.zeros(5)
+        self._commanded: JointVector = tuple(float(v) for v in self.model.nest_joints_deg)  # type: ignore[assignment]
+        self._finger_target = self.geometry.open_half_gap_mm * 1e-3
+        self._finger_force = self._force_n(self.scene.gripper.default_force[1])
+        self._grip_levels = tuple(self.scene.gripper.default_force)
+        self.cameras = [TwinCamera(spec, self.scene.render, self.noise_rng) for spec in self.scene.cameras]
+        self._turret_key: tuple | None = None
+        # Hot PyBullet calls, bound once (BulletClient builds a partial on every lookup).
+        self._get_link_state = self.client.getLinkState
+        self._get_link_states = self.client.getLinkStates
+        self._get_base_pose = self.client.getBasePositionAndOrientation
+        self._ray_test_batch = self.client.rayTestBatch
+        self._camera_links = [self.turret_link, self.tool_link]
+        self.set_joints(self._commanded)
+        self._set_fingers(self._finger_target, reset=True)
+        if self.scene.object.position_mm is not None:
+            self.place_object(*self.scene.object.position_mm)
+        else:
+            self.place_object_random()
+
+    # -- set-up -----------------------------------------------------------------------
+    def _load_bodies(self) -> None:
+        c = self.client
+        self.geometry = urdf.gripper_geometry(self.model, self.scene)
+        with tempfile.TemporaryDirectory(prefix="rvm2twin-") as tmp:
+            (Path(tmp) / urdf.MARKER_MESH).write_text(urdf.sphere_obj(self.scene.marker.radius_mm * 1e-3), encoding="utf-8")
+            paths = {}
+            for name, text in (
+                ("arm", urdf.arm_urdf(self.model, self.scene)),
+                ("table", urdf.table_urdf(self.scene)),
+                ("object", urdf.object_urdf(self.scene)),
+            ):
+                paths[name] = Path(tmp) / f"{name}.urdf"
+                paths[name].write_text(text, encoding="utf-8")
+            self.arm_id = c.loadURDF(str(paths["arm"]), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE)
+            self.table_id = c.loadURDF(str(paths["table"]), useFixedBase=True)
+            o = self.scene.object
+            self.object_id = c.loadURDF(str(paths["object"]), basePosition=[0.0, 0.3, o.height_mm * 5e-4])
+        self.joint_index: dict[str, int] = {}
+        self.link_name: dict[int, str] = {-1: "base"}
+        for j in range(c.getNumJoints(self.arm_id)):
+            info = c.getJointInfo(self.arm_id, j)
+            self.joint_index[info[1].decode()] = j
+            self.link_name[j] = info[12].decode()
+        self.arm_joints = [self.joint_index[n] for n in urdf.ARM_JOINTS]
+        self.finger_joints = [self.joint_index[n] for n in urdf.FINGER_JOINTS]
+        self.tool_link = self.joint_index["tool"]
+        self.turret_link = self.joint_index["waist"]
+        g = self.scene.gripper
+        for j in self.finger_joints:
+            c.changeDynamics(self.arm_id, j, lateralFriction=g.friction, spinningFriction=SPINNING_FRICTION)
+        for j in self.arm_joints:
+            c.changeDynamics(self.arm_id, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
+        o = self.scene.object
+        c.changeDynamics(self.object_id, -1, lateralFriction=o.friction, spinningFriction=SPINNING_FRICTION, rollingFriction=0.0)
+        c.changeDynamics(self.table_id, -1, lateralFriction=self.scene.table.friction)
+        self.table_bgr = self._lit_table_bgr()
+
+    def _lit_table_bgr(self) -> tuple[int, int, int]:
+        """The colour the TinyRenderer gives the table top (ambient + diffuse Lambert
+        term of the up-facing top; no specular part is painted), so painted and rendered
+        tables agree."""
+        r = self.scene.render
+        light = np.asarray(r.light_direction, dtype=float)
+        lambert = max(0.0, float(light[2] / np.linalg.norm(light)))
+        gain = r.ambient + r.diffuse * lambert
+        tc = self.scene.table.colour
+        lc = r.light_colour
+        return tuple(int(min(255.0, 255 * c * l * gain)) for c, l in ((tc[2], lc[2]), (tc[1], lc[1]), (tc[0], lc[0])))  # type: ignore[return-value]
+
+    # -- life cycle -------------------------------------------------------------------
+    @_locked
+    def close(self) -> None:
+        """Disconnect the physics client. Idempotent."""
+        if getattr(self, "client", None) is not None:
+            try:
+                self.client.disconnect()
+            except pb.error:  # already gone
+                pass
+            self.client = None  # type: ignore[assignment]
+
+    def __enter__(self) -> Twin:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- joints -------------------------------------------------------------------------
+    @property
+    def commanded_joints(self) -> JointVector:
+        """The joints the controller believes in (degrees)."""
+        return self._commanded
+
+    @property
+    def joint_offsets(self) -> tuple[float, ...]:
+        """Mechanical offsets (physical minus commanded), degrees."""
+        return tuple(float(v) for v in self._offsets)
+
+    @_locked
+    def physical_joints(self) -> tuple[float, float, float, float, float]:
+        """The simulated joint angles (degrees), as the physics engine has them."""
+        states = self.client.getJointStates(self.arm_id, self.arm_joints)
+        return tuple(math.degrees(s[0]) for s in states)  # type: ignore[return-value]
+
+    def _physical_rad(self, commanded: Sequence[float]) -> np.ndarray:
+        return np.radians(np.asarray(commanded[:5], dtype=float) + self._offsets)
+
+    @_locked
+    def set_joints(self, joints: Sequence[float]) -> None:
+        """Put the arm at commanded ``joints`` instantly (NT's end state, test set-ups)."""
+        q = self._physical_rad(joints)
+        for j, v in zip(self.arm_joints, q):
+            self.client.resetJointState(self.arm_id, j, float(v), 0.0)
+        self._drive(q, np.zeros(5))
+        self._commanded = tuple(float(v) for v in joints[:5])  # type: ignore[assignment]
+
+    def _drive(self, q: np.ndarray, qd: np.ndarray) -> None:
+        ph = self.scene.physics
+        self.client.setJointMotorControlArray(
+            self.arm_id,
+            self.arm_joints,
+            pb.POSITION_CONTROL,
+            targetPositions=[float(v) for v in q],
+            targetVelocities=[float(v) for v in qd],
+            forces=[ph.max_joint_torque_nm] * 5,
+            positionGains=[ph.position_gain] * 5,
+            velocityGains=[ph.velocity_gain] * 5,
+        )
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by ``n`` fixed steps (does not touch the clock)."""
+        t0 = time.perf_counter()
+        for _ in range(n):
+            self.client.stepSimulation()
+        self.physics_wall_s += time.perf_counter() - t0
+        self.steps += n
+        self.sim_time += n * self.dt
+
+    def move(
+        self,
+        start: Sequence[float],
+        target: Sequence[float],
+        duration: float,
+        *,
+        pace: Callable[[float], None] | None = None,
+    ) -> None:
+        """Execute a synchronised trapezoidal joint move (commanded degrees) physically.
+
+        ``pace(t)`` is called every few steps with the move's elapsed simulated time
+        (clock pacing is the caller's business); the move ends with a short settle."""
+        s = self._physical_rad(start)
+        e = self._physical_rad(target)
+        delta = e - s
+        if np.any(np.abs(np.radians(np.asarray(start[:5], float)) - np.radians(np.asarray(self._commanded, float))) > 1e-6):
+            log.debug("move starts at %s, the twin was commanded %s", tuple(start), self._commanded)
+        n = max(1, math.ceil(duration / self.dt - 1e-9)) if duration > 0 else 0
+        every = max(1, int(round(self.scene.physics.rate_hz / PACE_HZ)))
+        for k in range(1, n + 1):
+            t = min(k * self.dt, duration)
+            f = trapezoid_position(t, 1.0, duration)
+            fd = (trapezoid_position(t + _PROFILE_DT, 1.0, duration) - trapezoid_position(t - _PROFILE_DT, 1.0, duration)) / (2 * _PROFILE_DT)
+            with self.lock:
+                self._drive(s + f * delta, fd * delta)
+                self.step()
+            if pace is not None and (k % every == 0 or k == n):
+                pace(t)
+        with self.lock:
+            self._drive(e, np.zeros(5))
+            self._commanded = tuple(float(v) for v in target[:5])  # type: ignore[assignment]
+            self.settle()
+
+    @_locked
+    def settle(self, seconds: float | None = None) -> None:
+        """Let the physics run with the current set-points (not counted on the clock)."""
+        s = self.scene.physics.settle_s if seconds is None else seconds
+        self.step(max(0, int(round(s / self.dt))))
+
+    # -- gripper ---------------------------------------------------------------------------
+    def _force_n(self, level: int) -> float:
+        return max(level, 0) * self.scene.gripper.newton_per_level
+
+    @_locked
+    def set_grip_force(self, start: int, retained: int, start_time: int) -> None:
+        """GP levels: start force while closing (for ``start_time`` units), then retained."""
+        self._grip_levels = (int(start), int(retained), int(start_time))
+
+    def _set_fingers(self, target_m: float, *, force: float | None = None, velocity: float | None = None,
+                     reset: bool = False) -> None:
+        self._finger_target = target_m
+        if force is not None:
+            self._finger_force = force
+        for j in self.finger_joints:
+            if reset:
+                self.client.resetJointState(self.arm_id, j, target_m, 0.0)
+            kwargs = {"maxVelocity": velocity} if velocity else {}
+            self.client.setJointMotorControl2(self.arm_id, j, pb.POSITION_CONTROL, targetPosition=target_m,
+                                              force=self._finger_force, **kwargs)
+
+    def gripper(self, open_: bool, duration: float | None = None, *, pace: Callable[[float], None] | None = None) -> None:
+        """Open or close the fingers over ``duration`` s (default: the model's gripper time)."""
+        d = self.model.gripper_seconds if duration is None else duration
+        gg = self.geometry
+        travel = (gg.open_half_gap_mm - gg.closed_half_gap_mm) * 1e-3
+        target = (gg.open_half_gap_mm if open_ else gg.closed_half_gap_mm) * 1e-3
+        start_level, retained_level, start_units = self._grip_levels
+        force = self._force_n(retained_level if open_ else start_level)
+        velocity = travel / max(FINGER_TRAVEL_FRACTION * d, self.dt)  # the fingers really move
+        with self.lock:
+            self._set_fingers(target, force=max(force, self._force_n(MIN_GRIP_LEVEL)), velocity=velocity)
+        n = max(1, int(round(d / self.dt)))
+        every = max(1, int(round(self.scene.physics.rate_hz / PACE_HZ)))
+        for k in range(1, n + 1):
+            with self.lock:
+                self.step()
+            if pace is not None and (k % every == 0 or k == n):
+                pace(k * self.dt)
+        with self.lock:
+            if not open_:
+                hold_after = start_units * self.scene.gripper.start_time_unit_s
+                if hold_after > d:
+                    self.step(int(round((hold_after - d) / self.dt)))
+                self._set_fingers(target, force=max(self._force_n(retained_level), self._force_n(MIN_GRIP_LEVEL)),
+                                 velocity=velocity)
+            self.settle()
+
+    @_locked
+    def finger_positions_mm(self) -> tuple[float, float]:
+        """Distance of each finger's inner face from the gripper axis (mm)."""
+        states = self.client.getJointStates(self.arm_id, self.finger_joints)
+        return tuple(s[0] * 1e3 for s in states)  # type: ignore[return-value]
+
+    # -- object -------------------------------------------------------------------------------
+    @_locked
+    def place_object(self, x_mm: float, y_mm: float, yaw_deg: float = 0.0) -> None:
+        """Stand the object upright at (x, y) on the table, at rest."""
+        h = self.scene.object.height_mm
+        q = self.client.getQuaternionFromEuler([0.0, 0.0, math.radians(yaw_deg)])
+        self.client.resetBasePositionAndOrientation(self.object_id, [x_mm * 1e-3, y_mm * 1e-3, h / 2.0 * 1e-3], q)
+        self.client.resetBaseVelocity(self.object_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def grasp_height_mm(self) -> float:
+        """Tool-point height of a grasp: the object's top plus the clearance."""
+        return self.scene.object.height_mm + self.scene.grasp.clearance_mm
+
+    def hover_height_mm(self) -> float:
+        """Tool-point height of the hover pose above the object."""
+        return self.grasp_height_mm() + self.scene.grasp.hover_mm
+
+    def vertical_ik(self, x_mm: float, y_mm: float, z_mm: float) -> tuple[float, ...] | None:
+        """Commanded joints of a vertical gripper at (x, y, z), None if out of reach/limits."""
+        try:
+            j = self.model.inverse(x_mm, y_mm, z_mm, PITCH_DOWN_DEG, 0.0, check=False)
+        except LimitError:
+            return None
+        return j if self.model.within_limits(j) else None
+
+    @_locked
+    def placement_problem(self, x_mm: float, y_mm: float) -> str:
+        """Why the object may not go to (x, y): "" if it is reachable at grasp and hover
+        height and seen by both cameras now and with the gripper hovering above it."""
+        grasp = self.vertical_ik(x_mm, y_mm, self.grasp_height_mm())
+        hover = self.vertical_ik(x_mm, y_mm, self.hover_height_mm())
+        if grasp is None or hover is None:
+            return "out of reach"
+        saved_obj = self.client.getBasePositionAndOrientation(self.object_id)
+        self.place_object(x_mm, y_mm)
+        margin = self.scene.object.region.margin_px
+        try:
+            _, obj = self._targets(margin_px=margin)
+            if not obj.valid:
+                return "not seen by both cameras now: " + "; ".join(r for r in obj.reasons if r)
+            saved = self.client.getJointStates(self.arm_id, self.arm_joints)
+            q = self._physical_rad(hover)
+            for j, v in zip(self.arm_joints, q):
+                self.client.resetJointState(self.arm_id, j, float(v), 0.0)
+            try:
+                grip, obj = self._targets(margin_px=margin)
+            finally:
+                for j, st in zip(self.arm_joints, saved):
+                    self.client.resetJointState(self.arm_id, j, st[0], st[1])
+            if not obj.valid:
+                return "object not seen at the hover pose: " + "; ".join(r for r in obj.reasons if r)
+            if not grip.valid:
+                return "gripper not seen at the hover pose: " + "; ".join(r for r in grip.reasons if r)
+            return ""
+        finally:
+            self.client.resetBasePositionAndOrientation(self.object_id, saved_obj[0], saved_obj[1])
+
+    @_locked
+    def random_object_position(self, rng: np.random.Generator | None = None) -> tuple[float, float]:
+        """A random (x, y) in the scene's placement region around the turret's present
+        direction that passes :meth:`placement_problem`; seeded by the twin's rng."""
+        g = rng if rng is not None else self.rng
+        reg = self.scene.object.region
+        waist = self.physical_joints()[0]
+        last = ""
+        for _ in range(reg.max_tries):
+            r = math.sqrt(g.uniform(reg.r_min_mm**2, reg.r_max_mm**2))
+            a = math.radians(waist + g.uniform(-reg.half_angle_deg, reg.half_angle_deg))
+            x, y = r * math.sin(a), r * math.cos(a)
+            last = self.placement_problem(x, y)
+            if not last:
+                return x, y
+        raise RuntimeError(f"no valid object placement found in {reg.max_tries} tries (last: {last})")
+
+    @_locked
+    def place_object_random(self, rng: np.random.Generator | None = None) -> tuple[float, float]:
+        """Place the object at :meth:`random_object_position`; returns (x, y) in mm."""
+        g = rng if rng is not None else self.rng
+        x, y = self.random_object_position(g)
+        self.place_object(x, y, float(g.uniform(0.0, 360.0)))
+        log.debug("object placed at (%.1f, %.1f) mm", x, y)
+        return x, y
+
+    # -- ground truth ------------------------------------------------------------------------------
+    @_locked
+    def link_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position (mm) and 3x3 rotation of a link frame (joint name = child link)."""
+        idx = -1 if name == "base" else self.joint_index[name]
+        if idx == -1:
+            pos, orn = self.client.getBasePositionAndOrientation(self.arm_id)
+        else:
+            st = self.client.getLinkState(self.arm_id, idx, computeForwardKinematics=True)
+            pos, orn = st[4], st[5]
+        rot = np.array(self.client.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return np.array(pos) * 1e3, rot
+
+    @_locked
+    def gripper_position_mm(self) -> np.ndarray:
+        """The marker centre (the physical tool point), mm."""
+        return self._link_pos(self.tool_link) * 1e3
+
+    @_locked
+    def object_position_mm(self) -> np.ndarray:
+        """The object's centre, mm."""
+        return np.array(self.client.getBasePositionAndOrientation(self.object_id)[0]) * 1e3
+
+    @_locked
+    def object_held(self) -> bool:
+        """True if both fingers touch the object and it is off the table."""
+        c = self.client
+        touching = all(c.getContactPoints(self.arm_id, self.object_id, j, -1) for j in self.finger_joints)
+        off_table = not c.getContactPoints(self.object_id, self.table_id)
+        return bool(touching and off_table)
+
+    @_locked
+    def object_lifted(self) -> bool:
+        """True if the object's centre is above its resting height by more than LIFTED_MM."""
+        return bool(self.object_position_mm()[2] > self.scene.object.height_mm / 2.0 + LIFTED_MM)
+
+    @_locked
+    def ground_truth(self) -> GroundTruth:
+        """Exact positions and projections now (for evaluation only)."""
+        self._update_cameras()
+        grip, obj = self._targets()
+        g = self.gripper_position_mm()
+        r = self.scene.marker.radius_mm * 1e-3
+        blobs = tuple(tuple(float(v) for v in cam.sphere_image_centroid(g * 1e-3, r)) if grip.valid_in(ci) else None
+                      for ci, cam in enumerate(self.cameras))
+        return GroundTruth(
+            time=self.clock.now(),
+            gripper_mm=tuple(float(v) for v in g),  # type: ignore[arg-type]
+            object_mm=tuple(float(v) for v in self.object_position_mm()),  # type: ignore[arg-type]
+            gripper=grip,
+            object=obj,
+            gripper_blob_uv=blobs,  # type: ignore[arg-type]
+            held=self.object_held(),
+            commanded_joints=self._commanded,
+            physical_joints=self.physical_joints(),
+            joint_offsets=self.joint_offsets,  # type: ignore[arg-type]
+        )
+
+    # -- cameras ------------------------------------------------------------------------------------
+    def _link_pos(self, idx: int) -> np.ndarray:
+        return np.array(self.client.getLinkState(self.arm_id, idx, computeForwardKinematics=True)[4])
+
+    def _update_cameras(self, turret_state: Sequence[Any] | None = None) -> None:
+        """Move the cameras with the turret (only if the turret link moved)."""
+        st = turret_state if turret_state is not None else self._get_link_state(self.arm_id, self.turret_link, 0, 1)
+        key = (st[4], st[5])
+        if key == self._turret_key:
+            return
+        rot = np.array(self.client.getMatrixFromQuaternion(st[5])).reshape(3, 3)
+        pos = np.array(st[4])
+        for cam in self.cameras:
+            cam.set_turret_pose(pos, rot)
+        self._turret_key = key
+
+    def _targets(self, *, noise_rng: np.random.Generator | None = None, margin_px: float = 0.0) -> tuple[TargetPoint, TargetPoint]:
+        """Gripper marker and object centre in both cameras (geometric mode): exact
+        projection (plus noise with ``noise_rng``), field-of-view and ray-test occlusion."""
+        turret, tool = self._get_link_states(self.arm_id, self._camera_links, 0, 1)
+        self._update_cameras(turret)
+        g = tool[4]
+        o = self._get_base_pose(self.object_id)[0]
+        pts = np.array([g, o])
+        c0, c1 = (tuple(cam.centre) for cam in self.cameras)
+        hits = self._ray_test_batch([c0, c0, c1, c1], [g, o, g, o])
+        noise = None
+        if noise_rng is not None:
+            noise = noise_rng.standard_normal((2, 2, 2))
+        cols: list[list[tuple[tuple[float, float] | None, str]]] = [[], []]
+        for ci, cam in enumerate(self.cameras):
+            uv = cam.project(pts)
+            why = cam.visibility(pts, uv, margin_px=margin_px)
+            if noise is not None and cam.spec.noise_px > 0.0:
+                uv = uv + cam.spec.noise_px * noise[ci]
+            for ti in (0, 1):
+                hit = hits[2 * ci + ti]
+                reason = why[ti]
+                if not reason and hit[0] >= 0 and not (ti == 1 and hit[0] == self.object_id):
+                    reason = f"occluded by the {self._body_name(hit[0], hit[1])}"
+                cols[ti].append((None, reason) if reason else ((float(uv[ti, 0]), float(uv[ti, 1])), ""))
+        (ga, gra), (gb, grb) = cols[0]
+        (oa, ora), (ob, orb) = cols[1]
+        return TargetPoint((ga, gb), (gra, grb)), TargetPoint((oa, ob), (ora, orb))
+
+    def _body_name(self, body: int, link: int) -> str:
+        if body == self.arm_id:
+            return self.link_name.get(link, f"link {link}")
+        if body == self.object_id:
+            return "object"
+        if body == self.table_id:
+            return "table"
+        return f"body {body}"
+
+    @_locked
+    def observe_geometric(self, rng: np.random.Generator | None = None, *, timestamp: float | None = None) -> Observation:
+        """An :class:`Observation` from the geometric cameras with their noise (no clock
+        change; :class:`~sim_twin.twin.observer.GeometricObserver` adds frame time)."""
+        grip, obj = self._targets(noise_rng=rng if rng is not None else self.noise_rng)
+        t = self.clock.now() if timestamp is None else timestamp
+        cam = self.cameras[0]
+        return Observation(grip, obj, (t, t), (cam.width, cam.height), {"source": "twin-geometric"})
+
+    def render(self, camera: int, *, noise: bool = True) -> np.ndarray:
+        """A BGR uint8 image from camera 0 or 1."""
+        return self._render(camera, noise, False)[0]
+
+    def render_with_segmentation(self, camera: int, *, noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(BGR image, segmentation mask: body + ((link + 1) << 24), -1 background)."""
+        return self._render(camera, noise, True)  # type: ignore[return-value]
+
+    @_locked
+    def _render(self, camera: int, noise: bool, segmentation: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        self._update_cameras()
+        cam = self.cameras[camera]
+        if not self._paint_table:
+            return cam.render(self.client, noise=noise, rng=self.noise_rng, segmentation=segmentation)
+        # Speed trick (measured-pitfalls.md): the table covers most pixels and the
+        # renderer's cost is per pixel; take it out of view, paint its flat colour into
+        # the background instead. No physics step happens in between.
+        pos, orn = self.client.getBasePositionAndOrientation(self.table_id)
+        self.client.resetBasePositionAndOrientation(self.table_id, [pos[0], pos[1], TABLE_AWAY_M], orn)
+        try:
+            return cam.render(self.client, table_bgr=self.table_bgr, noise=noise, rng=self.noise_rng, segmentation=segmentation)
+        finally:
+            self.client.resetBasePositionAndOrientation(self.table_id, pos, orn)
+
+    # -- scene events ---------------------------------------------------------------------------------
+    @_locked
+    def apply_event(self, event: Event | str) -> None:
+        """Apply a scene change now (camera mount/intrinsics, joint offset, new placement)."""
+        ev = Event.parse(event) if isinstance(event, str) else event
+        ev.validate()
+        if ev.target == "object":
+            self.place_object_random()
+        elif ev.target == "joint":
+            i = JOINT_NAMES.index(ev.field)
+            self._offsets[i] = ev.apply_to(float(self._offsets[i]))
+            q = self._physical_rad(self._commanded)
+            for j, v in zip(self.arm_joints, q):
+                self.client.resetJointState(self.arm_id, j, float(v), 0.0)
+            self._drive(q, np.zeros(5))
+        else:
+            idx = self.scene.camera_index(ev.target)
+            spec = apply_camera_event(self.scene.cameras[idx], ev)
+            self.scene = self.scene.with_camera(idx, spec)
+            self.cameras[idx] = TwinCamera(spec, self.scene.render, self.noise_rng)
+            self._turret_key = None
+        log.info("scene event %s applied", ev)
+
+    def apply_events_for_trial(self, trial: int, events: Sequence[Event] | None = None) -> list[Event]:
+        """Apply the events scheduled for ``trial`` (the scene file's, or ``events``)."""
+        due = events_due(self.scene.events if events is None else events, trial)
+        for ev in due:
+            self.apply_event(ev)
+        return due
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated physics seconds per wall-clock second spent stepping so far."""
+        return self.sim_time / self.physics_wall_s if self.physics_wall_s > 0 else math.inf

@@ -1,0 +1,100 @@
+"""Benchmark of the PyBullet twin: rendered pairs/s, geometric observations/s, real-time factor.
+
+Run: ``python -m tools.bench_twin`` (prints figures; no pass/fail). Targets on a 2-core
+machine (issue 3): at least 15 rendered stereo pairs/s at 512x512 and 5,000 geometric
+stereo observations/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+
+#: Targets of the issue.
+TARGET_PAIRS_S = 15.0
+TARGET_GEOMETRIC_S = 5000.0
+
+
+def _poses(twin, n: int):  # type: ignore[no-untyped-def]
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    out = []
+    while len(out) < n:
+        r, a, z = rng.uniform(320, 450), math.radians(rng.uniform(-35, 35)), rng.uniform(50, 160)
+        j = twin.vertical_ik(r * math.sin(a), r * math.cos(a), z)
+        if j is not None:
+            out.append(j)
+    return out
+
+
+def bench_render(twin, pairs: int) -> float:  # type: ignore[no-untyped-def]
+    poses = _poses(twin, 8)
+    twin.render(0)
+    t0 = time.perf_counter()
+    for k in range(pairs):
+        twin.set_joints(poses[k % len(poses)])
+        twin.render(0)
+        twin.render(1)
+    return pairs / (time.perf_counter() - t0)
+
+
+def bench_geometric(twin, n: int) -> float:  # type: ignore[no-untyped-def]
+    from sim_twin.twin import GeometricObserver
+
+    obs = GeometricObserver(twin, seed=0)
+    twin.set_joints(_poses(twin, 1)[0])
+    obs.observe()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        obs.observe()
+    return n / (time.perf_counter() - t0)
+
+
+def bench_move(twin) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(simulated seconds, real-time factor) of a large joint move at SP 4."""
+    a, b = _poses(twin, 2)
+    twin.set_joints(a)
+    duration = twin.model.move_duration([y - x for x, y in zip(a, b)], 4)
+    t0 = time.perf_counter()
+    twin.move(a, b, duration)
+    wall = time.perf_counter() - t0
+    simulated = duration + twin.scene.physics.settle_s
+    return simulated, simulated / wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim_twin.twin import Twin, load_scene
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--pairs", type=int, default=60, help="rendered stereo pairs to time")
+    p.add_argument("--observations", type=int, default=20000, help="geometric observations to time")
+    args = p.parse_args(argv)
+
+    scene = load_scene()
+    with Twin(scene=scene, seed=1) as twin:
+        pairs = bench_render(twin, args.pairs)
+        geo = bench_geometric(twin, args.observations)
+        sim_s, rtf = bench_move(twin)
+    plain = dataclasses.replace(scene, cameras=tuple(dataclasses.replace(c, distortion=(0.0,) * 5, pixel_noise=0.0)
+                                                     for c in scene.cameras))
+    with Twin(scene=plain, seed=1) as twin:
+        pairs_plain = bench_render(twin, args.pairs)
+    with Twin(scene=plain, seed=1, render_table=True) as twin:
+        pairs_table = bench_render(twin, max(10, args.pairs // 3))
+
+    w, h = scene.cameras[0].width, scene.cameras[0].height
+    print(f"rendered stereo pairs/s at {w}x{h} (default scene: distortion remap, pixel noise): {pairs:7.1f}"
+          f"   (target >= {TARGET_PAIRS_S:g})")
+    print(f"rendered stereo pairs/s, no distortion, no noise:                        {pairs_plain:7.1f}")
+    print(f"rendered stereo pairs/s, table rendered instead of painted:              {pairs_table:7.1f}")
+    print(f"geometric stereo observations/s:                                          {geo:7.0f}"
+          f"   (target >= {TARGET_GEOMETRIC_S:g})")
+    print(f"real-time factor during a {sim_s:.2f} s move (physics at {scene.physics.rate_hz:g} Hz):        {rtf:7.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
