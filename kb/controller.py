@@ -70,6 +70,10 @@ class GraspConfig:
     lift_follow_px: float = 6.0
     #: Joint pose each grasp starts from; None: where the arm is.
     ready_joints: tuple[float, float, float, float, float] | None = None
+    #: The vertical probe motion that measures the approach goal's direction (mm), made
+    #: when the gripper is within ``probe_below_px`` of the provisional goal.
+    probe_mm: float = 30.0
+    probe_below_px: float = 15.0
     #: Recall rule: "eq5" (the paper's eq. 5 interpolation) or "directed" (eq. 5 over
     #: vectors carried to the target by the recorded Jacobians, section 3.1).
     recall: str = "eq5"
@@ -136,6 +140,65 @@ def height_above(d_cam: np.ndarray, v_cam: np.ndarray) -> tuple[float, float]:
     return along, lateral
 
 
+class HoverGoal:
+    """The approach goal ``G - O = hover_mm * v`` with ``v`` measured, not extrapolated.
+
+    ``v`` is the image velocity (px per mm up, both cameras) of the arm's own vertical
+    tool motion at the target. A goal computed from an *estimated* Jacobian would
+    extrapolate its errors over the whole hover height and name a 4-D point that is the
+    image of no 3-D point (unreachable: the servo stalls). A measured ``v`` is the image
+    of a real displacement, so the goal is consistent. It comes from the knowledge base
+    (recalled) or from one vertical probe motion near the target; until then the goal is
+    provisional, from the Jacobian. If the servo makes no progress with a recalled ``v``
+    (after a camera moved, say), it is measured afresh.
+    """
+
+    def __init__(self, hover_mm: float, probe_mm: float, probe_below_px: float, vertical: np.ndarray | None = None) -> None:
+        self.hover_mm = hover_mm
+        self.probe_mm = probe_mm
+        self.probe_below_px = probe_below_px
+        self.vertical = None if vertical is None else np.asarray(vertical, dtype=float)
+        self.measured = False
+        self.recalled = vertical is not None
+        self._stalls = 0
+        self._last_err = float("inf")
+
+    def __call__(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm) -> np.ndarray:
+        if self.vertical is not None:
+            return self.hover_mm * self.vertical
+        if jacobian is None:
+            raise ValueError("a provisional hover goal needs a Jacobian")
+        return self.hover_mm * vertical_image_velocity(jacobian, arm)
+
+    def wants_probe(self, err: float) -> bool:
+        """Measure v when close to a provisional goal, or when a recalled v leads nowhere."""
+        if self.measured:
+            return False
+        if self.vertical is None:
+            return err < self.probe_below_px
+        self._stalls = self._stalls + 1 if err > 0.8 * self._last_err else 0
+        self._last_err = err
+        return self._stalls >= 2 and err > 1.0
+
+    def probe(self, arm: Arm, observer: Observer, obs: Observation) -> Observation:
+        """One vertical motion: v is the gripper's image displacement per mm.
+
+        Up by ``probe_mm`` (away from the object); where that leaves the joint limits,
+        down by half of it (the fingers still clear the object's top from the hover).
+        """
+        g0 = obs.gripper.point("gripper")
+        for dz in (self.probe_mm, -0.5 * self.probe_mm):
+            try:
+                arm.move_straight(0.0, 0.0, dz)
+            except LimitError:
+                continue
+            new = observer.observe()
+            self.vertical = (new.gripper.point("gripper") - g0) / dz
+            self.measured = True
+            return new
+        raise LimitError("no room for a vertical probe motion within the joint limits")
+
+
 class GraspController:
     """Grasps with the knowledge base (``kb``) or, without one, by trial and error only."""
 
@@ -148,6 +211,7 @@ class GraspController:
         *,
         clock: Clock | None = None,
         on_learned: Callable[[KnowledgeBase], None] | None = None,
+        on_phase: Callable[[str, GraspOutcome], None] | None = None,
     ) -> None:
         self.arm = arm
         self.observer = observer
@@ -155,18 +219,15 @@ class GraspController:
         self.config = config or GraspConfig()
         self.clock = clock or RealClock()
         self.on_learned = on_learned
+        #: Called with "approached", "at_grasp" and "lifted": where evaluation code (the
+        #: campaign on the twin) may look at ground truth. The controller learns nothing back.
+        self.on_phase = on_phase
         self.servo = TrialAndError(arm, observer, self.config.servo)
 
     # -- the approach target -------------------------------------------------------------
     def key_point(self, obs: Observation) -> np.ndarray:
         """P0, the knowledge base's index point for this object."""
         return obs.object.point("object") + np.asarray(self.config.key_offset_px, dtype=float)
-
-    def approach_goal(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm) -> np.ndarray:
-        """The wanted G - O: ``hover_mm`` above the object (see the module docstring)."""
-        if jacobian is None:  # no Jacobian yet: the key rule's fixed offset
-            return np.asarray(self.config.key_offset_px, dtype=float)
-        return self.config.hover_mm * vertical_image_velocity(jacobian, arm)
 
     # -- the cycle ----------------------------------------------------------------------
     def grasp(self, check: GraspCheck | None = None) -> GraspOutcome:
@@ -197,6 +258,7 @@ class GraspController:
 
         result = ServoResult(success=False)
         jac0 = None
+        vertical0 = None
         first_obs: Observation | None = None
         recall = None
         if self.kb is not None:
@@ -205,8 +267,9 @@ class GraspController:
             out.used_kb = True
             result.motions += 1
             obs = first_obs = self.observer.observe()
-            jac0 = recall.jacobian
-        result = self.servo.run(self.approach_goal, obs, jac0, result)
+            jac0, vertical0 = recall.jacobian, recall.vertical
+        goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical0)
+        result = self.servo.run(goal, obs, jac0, result)
         out.approach_motions, out.test_motions = result.motions, result.test_motions
         out.errors_px = result.errors
         if result.goal is not None and result.observation is not None:
@@ -220,14 +283,22 @@ class GraspController:
             out.reason = f"approach failed: {result.reason}"
             return
         out.recall_close = out.used_kb and result.motions == 1
+        self._phase("approached", out)
+        q = self.arm.joints
+        control = (q[0] - w0, q[1], q[2])
+        assert result.observation is not None and result.jacobian is not None
+        secant = self._descend_grasp_lift(out, result.observation, result.jacobian, check)
         if self.kb is not None:
-            q = self.arm.joints
-            control = (q[0] - w0, q[1], q[2])
-            out.learned_points = self.kb.learn(p0, control, recalled_was_close=out.recall_close, jacobian=result.jacobian)
+            # Learned once the descent has measured the vertical at the target (or, if it
+            # did not get that far, with the approach's own measurement).
+            vertical = secant if secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
+            out.learned_points = self.kb.learn(p0, control, recalled_was_close=out.recall_close, jacobian=result.jacobian, vertical=vertical)
             if self.on_learned is not None:
                 self.on_learned(self.kb)
-        assert result.observation is not None and result.jacobian is not None
-        self._descend_grasp_lift(out, result.observation, result.jacobian, check)
+
+    def _phase(self, name: str, out: GraspOutcome) -> None:
+        if self.on_phase is not None:
+            self.on_phase(name, out)
 
     def _recall_motion(self, recall: Recall, w0: float) -> bool:
         """Move to the recalled control words in one motion; False if they are unusable."""
@@ -244,9 +315,10 @@ class GraspController:
         self.arm.move_joints(delta)
         return True
 
-    def _descend_grasp_lift(self, out: GraspOutcome, obs: Observation, jac: np.ndarray, check: GraspCheck | None) -> None:
+    def _descend_grasp_lift(self, out: GraspOutcome, obs: Observation, jac: np.ndarray, check: GraspCheck | None) -> np.ndarray | None:
         """Descend with the arm's straight tool motion, measuring the vertical in the
-        images, servo onto the grasp point, close, lift and check."""
+        images, servo onto the grasp point, close, lift and check. Returns the measured
+        vertical image velocity (None if the descent did not get that far)."""
         cfg = self.config
         g0 = obs.gripper.point("gripper")
         drop = cfg.first_descent_mm
@@ -259,10 +331,10 @@ class GraspController:
         out.hover_lateral_px = float(max(laterals))
         if max(laterals) > cfg.align_tolerance_px:
             out.reason = f"descent not over the object: {max(laterals):.1f} px beside its vertical"
-            return
+            return secant
         if not np.all(np.isfinite(heights)) or abs(heights[0] - heights[1]) > cfg.height_agreement_mm:
             out.reason = f"cameras disagree on the height above the object: {heights[0]:.1f} / {heights[1]:.1f} mm"
-            return
+            return secant
         # The grasp point in the images: grasp_mm above the object along the measured vertical.
         grasp_goal = cfg.grasp_mm * secant
         servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo)
@@ -271,13 +343,15 @@ class GraspController:
         out.grasp_error_px = res.error_px
         if not res.success:
             out.reason = f"gripper not brought onto the grasp point: {res.reason or f'{res.error_px:.1f} px off'}"
-            return
+            return secant
         obs2 = res.observation
         assert obs2 is not None
+        self._phase("at_grasp", out)
         self.arm.close_gripper()
         self.arm.move_straight(0.0, 0.0, cfg.lift_mm)
         out.grasp_motions += 1
         obs3 = self.observer.observe()
+        self._phase("lifted", out)
         out.held_in_images = self._held_in_images(obs2, obs3)
         out.success = check() if check is not None else bool(out.held_in_images)
         if not out.success:
@@ -289,6 +363,7 @@ class GraspController:
             out.grasp_motions += 2
         else:
             self.arm.open_gripper()
+        return secant
 
     def _held_in_images(self, before: Observation, after: Observation) -> bool | None:
         """True if the object moved up with the gripper in every camera that sees it."""

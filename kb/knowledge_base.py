@@ -33,6 +33,7 @@ import logging
 import os
 import tempfile
 from collections.abc import Sequence
+import dataclasses
 from dataclasses import dataclass
 from itertools import product
 from pathlib import Path
@@ -131,6 +132,7 @@ class Recall:
 
     control: np.ndarray  # (C0', C1, C2)
     jacobian: np.ndarray | None  # 4x3, if any contributing corner holds one
+    vertical: np.ndarray | None  # 4, if any contributing corner holds one
     indices: np.ndarray  # the 16 corners
     weights: np.ndarray  # their eq. (4) weights
     used: np.ndarray  # bool per corner: held data and contributed
@@ -157,6 +159,10 @@ class KnowledgeBase:
         self.anchor = np.zeros((n, N_IMAGE))
         self.jacobian = np.zeros((n, N_IMAGE, N_CONTROL))
         self.has_jacobian = np.zeros(n, dtype=bool)
+        #: The measured image velocity of a vertical tool motion at the support point
+        #: (px per mm, both cameras): what the grasp controller's approach goal needs.
+        self.vertical = np.zeros((n, N_IMAGE))
+        self.has_vertical = np.zeros(n, dtype=bool)
         self.updates = np.zeros(n, dtype=np.int64)  # eq. (6) updates per support point
         self.inits = np.zeros(n, dtype=np.int64)  # 4.3 initialisations per support point
         self.n_events = 0  # grasps recorded with :meth:`learn`
@@ -182,7 +188,16 @@ class KnowledgeBase:
         if jac_used.any():
             wj = w[jac_used]
             jac = (wj[:, None, None] * self.jacobian[idx[jac_used]]).sum(axis=0) / wj.sum()
-        return Recall(control=control, jacobian=jac, indices=idx, weights=w, used=used)
+        vert = self._blend(self.vertical, self.has_vertical, idx, w, used)
+        return Recall(control=control, jacobian=jac, vertical=vert, indices=idx, weights=w, used=used)
+
+    @staticmethod
+    def _blend(values: np.ndarray, present: np.ndarray, idx: np.ndarray, w: np.ndarray, used: np.ndarray) -> np.ndarray | None:
+        sel = used & present[idx]
+        if not sel.any():
+            return None
+        ws = w[sel]
+        return np.tensordot(ws, values[idx[sel]], axes=1) / ws.sum()
 
     def recall_directed(self, target: Sequence[float]) -> Recall | None:
         """Eq. (5) over control words first carried to P by each corner's Jacobian.
@@ -204,7 +219,7 @@ class KnowledgeBase:
             vectors[k] = vectors[k] + np.linalg.pinv(self.jacobian[n]) @ (p - self.anchor[n])
         wu = w[used]
         control = (wu[:, None] * vectors[used]).sum(axis=0) / wu.sum()
-        return Recall(control=control, jacobian=base.jacobian, indices=idx, weights=w, used=used)
+        return dataclasses.replace(base, control=control)
 
     # -- learning (4.2, 4.3) -------------------------------------------------------------
     def learn(
@@ -214,6 +229,7 @@ class KnowledgeBase:
         *,
         recalled_was_close: bool = False,
         jacobian: np.ndarray | None = None,
+        vertical: np.ndarray | None = None,
     ) -> int:
         """Record that ``control`` brought the gripper to ``target``; the points changed.
 
@@ -244,17 +260,26 @@ class KnowledgeBase:
             self.anchor[idx[relearn]] = olda + w[relearn, None] * (p - olda)
             self.updates[idx[relearn]] += 1
             changed += int(relearn.sum())
-        if jacobian is not None:
-            jac = np.asarray(jacobian, dtype=float)
-            if jac.shape == (N_IMAGE, N_CONTROL) and np.all(np.isfinite(jac)):
-                fresh = ~self.has_jacobian[idx]
-                self.jacobian[idx[fresh]] = jac
-                self.has_jacobian[idx[fresh]] = True
-                blend = ~fresh & (w > 0.0)
-                oldj = self.jacobian[idx[blend]]
-                self.jacobian[idx[blend]] = oldj + w[blend, None, None] * (jac - oldj)
+        self._learn_extra(self.jacobian, self.has_jacobian, idx, w, jacobian, (N_IMAGE, N_CONTROL))
+        self._learn_extra(self.vertical, self.has_vertical, idx, w, vertical, (N_IMAGE,))
         self.n_events += 1
         return changed
+
+    @staticmethod
+    def _learn_extra(values: np.ndarray, present: np.ndarray, idx: np.ndarray, w: np.ndarray, new: np.ndarray | None, shape: tuple[int, ...]) -> None:
+        """4.3 and eq. (6) for a per-support-point extra (Jacobian, vertical velocity)."""
+        if new is None:
+            return
+        x = np.asarray(new, dtype=float)
+        if x.shape != shape or not np.all(np.isfinite(x)):
+            return
+        fresh = ~present[idx]
+        values[idx[fresh]] = x
+        present[idx[fresh]] = True
+        blend = ~fresh & (w > 0.0)
+        old = values[idx[blend]]
+        wb = w[blend].reshape((-1,) + (1,) * len(shape))
+        values[idx[blend]] = old + wb * (x - old)
 
     def forget(self) -> None:
         """Discard everything (the paper's 'complete restart with an empty base')."""
@@ -274,6 +299,7 @@ class KnowledgeBase:
             "filled": int(filled.sum()),
             "fill_fraction": float(filled.mean()),
             "with_jacobian": int(self.has_jacobian.sum()),
+            "with_vertical": int(self.has_vertical.sum()),
             "updates_total": int(self.updates.sum()),
             "updates_max": int(self.updates.max(initial=0)),
             "updates_mean_filled": float(self.updates[filled].mean()) if filled.any() else 0.0,
@@ -289,6 +315,8 @@ class KnowledgeBase:
             "anchor": self.anchor.astype("<f8"),
             "jacobian": self.jacobian.astype("<f8"),
             "has_jacobian": self.has_jacobian.astype("u1"),
+            "vertical": self.vertical.astype("<f8"),
+            "has_vertical": self.has_vertical.astype("u1"),
             "updates": self.updates.astype("<i8"),
             "inits": self.inits.astype("<i8"),
         }
@@ -322,6 +350,8 @@ class KnowledgeBase:
                 "valid": (n,),
                 "jacobian": (n, N_IMAGE, N_CONTROL),
                 "has_jacobian": (n,),
+                "vertical": (n, N_IMAGE),
+                "has_vertical": (n,),
                 "updates": (n,),
                 "inits": (n,),
             }
@@ -329,7 +359,7 @@ class KnowledgeBase:
                 spec = payload["arrays"][name]
                 arr = np.frombuffer(base64.b64decode(spec["data"], validate=True), dtype=np.dtype(spec["dtype"]))
                 arr = arr.reshape(shape)
-                setattr(kb, name, arr.astype(bool) if name in ("valid", "has_jacobian") else arr.astype(getattr(kb, name).dtype))
+                setattr(kb, name, arr.astype(bool) if name.startswith("has_") or name == "valid" else arr.astype(getattr(kb, name).dtype))
         except (KeyError, TypeError, ValueError) as exc:
             raise KnowledgeBaseFileError(f"{origin} is malformed: {exc}") from exc
         return kb

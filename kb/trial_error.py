@@ -59,6 +59,12 @@ class ServoConfig:
     limit_margin_deg: float = 2.0
     #: Test motions of a re-measurement near the goal are this fraction of ``test_step_deg``.
     remeasure_step_fraction: float = 0.5
+    #: Broyden corrections only from motions whose predicted image change is at least
+    #: this (px): smaller ones are dominated by image noise and would spoil the Jacobian.
+    min_update_px: float = 4.0
+    #: The goal is evaluated once more, with the Jacobian of the neighbourhood, when the
+    #: error first falls below this (px); None: never.
+    refine_goal_below_px: float | None = 12.0
 
 
 @dataclass
@@ -78,7 +84,9 @@ class ServoResult:
     goal: np.ndarray | None = None
 
 
-#: goal(observation, jacobian, arm) -> the wanted d = G - O.
+#: goal(observation, jacobian, arm) -> the wanted d = G - O. A goal object may also have
+#: ``wants_probe(error_px) -> bool`` and ``probe(arm, observer, obs) -> Observation``: the
+#: servo then lets it make one measuring motion (counted as a test motion) when it asks.
 GoalFn = Callable[[Observation, np.ndarray | None, Arm], np.ndarray]
 
 
@@ -187,11 +195,27 @@ class TrialAndError:
                 jacobian, obs = self.measure_jacobian(result, obs)
             jac = np.array(jacobian, dtype=float)
             target = goal(obs, jac, self.arm)
+            refined = cfg.refine_goal_below_px is None
             stalls = 0
             while True:
                 d = difference(obs)
                 e = d - target
                 err = max_camera_error(e)
+                if not refined and err < cfg.refine_goal_below_px:
+                    target = goal(obs, jac, self.arm)
+                    refined = True
+                    e = d - target
+                    err = max_camera_error(e)
+                wants = getattr(goal, "wants_probe", None)
+                if wants is not None and wants(err) and result.motions < cfg.max_motions:
+                    q0 = np.array(self.arm.joints[:3])
+                    obs = goal.probe(self.arm, self.observer, obs)  # type: ignore[attr-defined]
+                    result.motions += 1
+                    result.test_motions += 1
+                    jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, difference(obs) - d)
+                    target = goal(obs, jac, self.arm)
+                    stalls = 0
+                    continue
                 result.error_px, result.observation, result.jacobian, result.goal = err, obs, jac, target
                 result.errors.append(err)
                 if err <= cfg.tolerance_px:
@@ -220,7 +244,8 @@ class TrialAndError:
                 result.motions += 1
                 obs = self.observer.observe()
                 d_new = difference(obs)
-                jac = broyden_update(jac, sent, d_new - d)
+                if np.max(np.abs(jac @ sent)) >= cfg.min_update_px:
+                    jac = broyden_update(jac, sent, d_new - d)
                 new_err = max_camera_error(d_new - target)
                 stalls = stalls + 1 if new_err > cfg.progress_ratio * err else 0
         except NotVisibleError as exc:

@@ -50,6 +50,16 @@ def quantize(values: Sequence[float]) -> JointVector:
     return tuple(0.0 if abs(v) < 1e-12 else round(v, 1) for v in out)  # type: ignore[return-value]
 
 
+def _exact(values: Sequence[float]) -> JointVector:
+    """Joint angles as the drive unit holds them: no wire rounding, float noise removed.
+
+    The controller computes the joints of a Cartesian move (MP, DW) at its own
+    resolution and adds relative increments to them, so the host's count must not round
+    them to 0.1 deg (that drifts by up to ~1 mm at the tool and trips the WH check).
+    """
+    return tuple(0.0 if abs(v) < 1e-9 else round(float(v), 6) for v in values)  # type: ignore[return-value]
+
+
 class Arm(ABC):
     """A Movemaster arm, real or simulated. Use as a context manager."""
 
@@ -123,7 +133,7 @@ class Arm(ABC):
         big = max(abs(v) for v in d)
         if big > self.model.max_move_deg:
             raise LimitError(f"a joint increment of {big:.1f} deg exceeds the {self.model.max_move_deg:g} deg cap of one move")
-        target = quantize([a + b for a, b in zip(start, d)])
+        target = _exact([a + b for a, b in zip(start, d)])
         self.model.check_joints(target)
         if any(d):
             self._do_move_joints(d, target)
@@ -146,7 +156,7 @@ class Arm(ABC):
     def move_pose(self, pose: Pose) -> JointVector:
         """Move the tool point to an absolute pose (MP); returns the new joint count."""
         self._require_homed()
-        target = quantize(self.model.inverse(pose.x, pose.y, pose.z, pose.pitch, pose.roll, check=False))
+        target = _exact(self.model.inverse(pose.x, pose.y, pose.z, pose.pitch, pose.roll, check=False))
         self.model.check_joints(target)
         self._do_move_pose(pose, target)
         self._joints = target
@@ -156,7 +166,7 @@ class Arm(ABC):
         """Relative Cartesian move of the tool point (DW); returns the new joint count."""
         start = self._require_homed()
         x, y, z, p, r = self.model.forward(start)
-        target = quantize(self.model.inverse(x + dx, y + dy, z + dz, p, r, check=False))
+        target = _exact(self.model.inverse(x + dx, y + dy, z + dz, p, r, check=False))
         self.model.check_joints(target)
         self._do_move_straight((dx, dy, dz), target)
         self._joints = target

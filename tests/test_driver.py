@@ -326,11 +326,14 @@ def test_pose_and_straight_moves() -> None:
     assert arm.joints == pytest.approx(goal_joints, abs=0.11)
     start = arm.joints
     x, y, z, p, r = RV_M2.forward(start)
-    target = quantize(RV_M2.inverse(x, y, z - 10, p, r))
+    # The drive unit computes a Cartesian move's joints at its own resolution: the host
+    # keeps them unrounded (rounding to 0.1 deg would drift ~1 mm from WH over moves).
+    target = RV_M2.inverse(x, y, z - 10, p, r)
     fake.add(("DW +0.0,+0.0,-10.0", None), ("ER", OK), ("WH", wh(target)))
     arm.move_straight(0, 0, -10)
     assert fake.mismatches == [] and fake.script == []
-    assert arm.joints == target
+    assert arm.joints == pytest.approx(target, abs=1e-6)
+    assert RV_M2.forward(arm.joints)[2] == pytest.approx(z - 10, abs=1e-6)
 
 
 def test_stored_positions() -> None:

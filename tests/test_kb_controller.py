@@ -112,7 +112,8 @@ def test_knowledge_base_learns_and_cuts_the_approach_motions():
     assert all(o.success for o in outs), [o.reason for o in outs if not o.success]
     early = np.mean([o.approach_motions for o in outs[:10]])
     late = np.mean([o.approach_motions for o in outs[-30:]])
-    assert outs[0].used_kb is False and outs[0].test_motions == 3
+    # No base yet: three joint test motions and one vertical probe of the hover goal.
+    assert outs[0].used_kb is False and outs[0].test_motions == 4
     assert np.mean([o.used_kb for o in outs[-30:]]) > 0.9
     assert late < 0.6 * early
     assert kb.n_filled > 100 and kb.stats()["updates_total"] > 0

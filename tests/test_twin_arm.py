@@ -45,7 +45,7 @@ def test_motions_take_their_duration_on_the_simulated_clock() -> None:
         # The observer shares the clock and adds the frame time of a stereo pair.
         t2 = clock.now()
         GeometricObserver(twin).observe()
-        assert clock.now() - t2 == pytest.approx(twin.scene.timing.frame_time_s)
+        assert clock.now() - t2 == pytest.approx(twin.scene.timing.frame_time_s + twin.scene.timing.processing_time_s)
         arm.close()
         assert twin.client is not None  # a shared twin stays open
 

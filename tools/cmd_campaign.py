@@ -1,9 +1,68 @@
-"""Subcommands of `rvm2` for this part (filled in by its issue)."""
+"""``rvm2 campaign``: learning grasp campaigns on the simulated twin."""
 
 from __future__ import annotations
 
 import argparse
+import logging
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add this module's subcommands to `rvm2`."""
+    """Add ``rvm2 campaign``."""
+    p = sub.add_parser(
+        "campaign",
+        help="run N grasps on the twin with one or more strategies side by side",
+        description="Grasp objects placed at random (seeded) on the PyBullet twin with the paper's "
+        "knowledge base, trial and error alone, or the calibrated oracle, on the same placements.",
+    )
+    p.add_argument("--trials", type=int, default=200, help="grasps per strategy (default 200)")
+    p.add_argument("--strategies", default="paper,trial-and-error", help="comma list of paper, trial-and-error, oracle")
+    p.add_argument("--seed", type=int, default=1, help="seed of the placements and image noise")
+    p.add_argument("--scene", help="scene TOML file (default: the built-in scene)")
+    p.add_argument("--model", help="robot model name (RV-M2, RV-M1) or TOML file")
+    p.add_argument("--backend", choices=("serial", "inprocess"), default="serial", help="drive the twin through rvm2sim:// (default) or in-process")
+    p.add_argument("--cameras", choices=("geometric", "rendered"), default="geometric", help="camera mode (rendered: TinyRenderer frames through the vision pipeline)")
+    p.add_argument("--event", action="append", default=[], metavar="EVENT", help='scene event, e.g. "camera1.yaw+5@100" (repeatable)')
+    p.add_argument("--speed", type=int, default=None, help="SP level of the motions (default 5)")
+    p.add_argument("--no-wire", action="store_true", help="do not count 9600-baud wire time")
+    p.add_argument("--recall", choices=("eq5", "directed"), default="eq5", help="recall rule (eq. 5, or eq. 5 over Jacobian-carried vectors)")
+    p.add_argument("--update-rule", choices=("paper", "always"), default="paper", help="when eq. 6 relearns")
+    p.add_argument("--kb-dir", help="save each base here after every update and resume from it")
+    p.add_argument("--workers", type=int, default=2, help="strategies run in parallel processes (default 2)")
+    p.add_argument("--out", default="results/campaign", help="folder for campaign.json, .csv and plots")
+    p.add_argument("--json", dest="json_path", help="also write the campaign JSON here")
+    p.add_argument("--no-plots", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.campaign import DEFAULT_SPEED, CampaignConfig, format_table, run_campaign, write_outputs
+
+    cfg = CampaignConfig(
+        trials=args.trials,
+        strategies=tuple(s.strip() for s in args.strategies.split(",") if s.strip()),
+        seed=args.seed,
+        scene=args.scene,
+        model=args.model,
+        backend=args.backend,
+        cameras=args.cameras,
+        events=tuple(args.event),
+        speed=DEFAULT_SPEED if args.speed is None else args.speed,
+        wire=not args.no_wire,
+        recall=args.recall,
+        update_rule=args.update_rule,
+        kb_dir=args.kb_dir,
+        workers=args.workers,
+    )
+    if cfg.cameras == "rendered":
+        logging.getLogger("rvm2").warning("rendered mode renders two 512x512 images per observation: expect ~0.1 s per observation")
+    result = run_campaign(cfg)
+    paths = write_outputs(result, args.out, plots=not args.no_plots)
+    if args.json_path:
+        from kb.records import write_json
+
+        write_json(args.json_path, result["records"], {k: v for k, v in result.items() if k != "records"})
+        paths.append(Path(args.json_path))
+    print(format_table(result))
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0

@@ -81,6 +81,9 @@ class RegionSpec:
     half_angle_deg: float = 35.0
     #: The object's image point must lie this far inside each image.
     margin_px: float = 25.0
+    #: Grasp and hover poses must keep this far from every joint limit (degrees), so a
+    #: controller approaching by trial and error has room to move around them.
+    joint_margin_deg: float = 6.0
     max_tries: int = 500
 
 

@@ -435,20 +435,22 @@ class Twin:
         """Tool-point height of the hover pose above the object."""
         return self.grasp_height_mm() + self.scene.grasp.hover_mm
 
-    def vertical_ik(self, x_mm: float, y_mm: float, z_mm: float) -> tuple[float, ...] | None:
-        """Commanded joints of a vertical gripper at (x, y, z), None if out of reach/limits."""
+    def vertical_ik(self, x_mm: float, y_mm: float, z_mm: float, margin_deg: float | None = None) -> tuple[float, ...] | None:
+        """Commanded joints of a vertical gripper at (x, y, z), None if out of reach or
+        closer than ``margin_deg`` (default: the model's margin) to a joint limit."""
         try:
             j = self.model.inverse(x_mm, y_mm, z_mm, PITCH_DOWN_DEG, 0.0, check=False)
         except LimitError:
             return None
-        return j if self.model.within_limits(j) else None
+        return j if self.model.within_limits(j, margin=margin_deg) else None
 
     @_locked
     def placement_problem(self, x_mm: float, y_mm: float) -> str:
         """Why the object may not go to (x, y): "" if it is reachable at grasp and hover
         height and seen by both cameras now and with the gripper hovering above it."""
-        grasp = self.vertical_ik(x_mm, y_mm, self.grasp_height_mm())
-        hover = self.vertical_ik(x_mm, y_mm, self.hover_height_mm())
+        margin = max(self.model.limit_margin_deg, self.scene.object.region.joint_margin_deg)
+        grasp = self.vertical_ik(x_mm, y_mm, self.grasp_height_mm(), margin)
+        hover = self.vertical_ik(x_mm, y_mm, self.hover_height_mm(), margin)
         if grasp is None or hover is None:
             return "out of reach"
         saved_obj = self.client.getBasePositionAndOrientation(self.object_id)
