@@ -249,9 +249,14 @@ class GraspController:
         if cfg.ready_joints is not None and tuple(self.arm.joints) != tuple(cfg.ready_joints):
             self.arm.move_to_joints(cfg.ready_joints)
         self.arm.open_gripper()
+        reset = getattr(self.observer, "reset", None)
+        if callable(reset):  # a new grasp, a new object: trackers start with a full search
+            reset()
+        self.servo.memory.forget()
         obs = self.observer.observe()
         o = obs.object.point("object")
         obs.gripper.point("gripper")
+        self.servo.memory.object_point(obs, self.arm.joints[0], None)  # the first sighting
         p0 = self.key_point(obs)
         out.object_px, out.target_px = o.tolist(), p0.tolist()
         w0 = self.arm.joints[0]
@@ -277,7 +282,7 @@ class GraspController:
             if first_obs is None and result.errors:  # after the first servo step
                 out.first_error_px = result.errors[min(1, len(result.errors) - 1)]
             elif first_obs is not None:
-                out.first_error_px = max_camera_error(difference(first_obs) - result.goal)
+                out.first_error_px = max_camera_error(self.servo.difference(first_obs, result.jacobian) - result.goal)
         out.final_error_px = result.error_px if result.errors else None
         if not result.success:
             out.reason = f"approach failed: {result.reason}"
@@ -326,7 +331,7 @@ class GraspController:
         out.grasp_motions += 1
         obs1 = self.observer.observe()
         secant = (g0 - obs1.gripper.point("gripper")) / drop  # measured px per mm up, both cameras
-        d1 = difference(obs1)
+        d1 = self.servo.difference(obs1, jac)
         heights, laterals = zip(*(height_above(d1[2 * c : 2 * c + 2], secant[2 * c : 2 * c + 2]) for c in (0, 1)))
         out.hover_lateral_px = float(max(laterals))
         if max(laterals) > cfg.align_tolerance_px:
@@ -337,7 +342,7 @@ class GraspController:
             return secant
         # The grasp point in the images: grasp_mm above the object along the measured vertical.
         grasp_goal = cfg.grasp_mm * secant
-        servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo)
+        servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo, memory=self.servo.memory)
         res = servo.run(lambda *_: grasp_goal, obs1, jac)
         out.grasp_motions += res.motions
         out.grasp_error_px = res.error_px

@@ -33,7 +33,7 @@ import logging
 import os
 import tempfile
 from collections.abc import Sequence
-import dataclasses
+import functools
 from dataclasses import dataclass
 from itertools import product
 from pathlib import Path
@@ -53,6 +53,8 @@ FILE_FORMAT = "rvm2-knowledge-base"
 FILE_VERSION = 1
 #: When to apply the relearning of eq. 6: the paper's rule, or after every grasp.
 UPDATE_RULES = ("paper", "always")
+#: The 16 corner offsets of a 4-D grid cell (0/1 per axis).
+_CORNER_OFFSETS = np.array(list(product((0, 1), repeat=N_IMAGE)))
 
 
 class KnowledgeBaseFileError(ValueError):
@@ -73,18 +75,18 @@ class Grid:
             if extent <= 0 or abs(extent / self.grid_constant - round(extent / self.grid_constant)) > 1e-9:
                 raise ValueError(f"image size {self.image_size} is not a multiple of the grid constant {self.grid_constant}")
 
-    @property
+    @functools.cached_property
     def extent(self) -> np.ndarray:
         """Upper bound of each image coordinate (u1, v1, u2, v2)."""
         w, h = self.image_size
         return np.array([w, h, w, h], dtype=float)
 
-    @property
+    @functools.cached_property
     def shape(self) -> tuple[int, int, int, int]:
         """Support points per axis: 9 per axis for the paper's 512 px / 64 px."""
         return tuple(int(round(e / self.grid_constant)) + 1 for e in self.extent)  # type: ignore[return-value]
 
-    @property
+    @functools.cached_property
     def size(self) -> int:
         """Number of support points (6,561 for the paper's grid)."""
         return int(np.prod(self.shape))
@@ -112,30 +114,65 @@ class Grid:
         """The 16 corners of the cell holding ``point`` and their eq. (4) weights.
 
         Returns (indices, weights) or None if the point lies outside the grid. A point on
-        the upper border belongs to the last cell.
+        the upper border belongs to the last cell. (Scalar arithmetic for the cell and
+        precomputed index offsets: this runs once per recall and per update.)
         """
-        p = np.asarray(point, dtype=float)
-        if not self.contains(p):
+        try:
+            p = [float(x) for x in point]
+        except (TypeError, ValueError):
             return None
-        cell = np.minimum(np.floor(p / self.grid_constant).astype(int), np.array(self.shape) - 2)
-        offsets = np.array(list(product((0, 1), repeat=N_IMAGE)))  # 16 x 4
-        ijkl = cell + offsets
-        indices = np.ravel_multi_index(ijkl.T, self.shape)
-        dist = np.linalg.norm(ijkl * self.grid_constant - p, axis=1)
-        weights = 1.0 - dist / self.d_max
-        return indices.astype(np.int64), np.clip(weights, 0.0, 1.0)
+        if len(p) != N_IMAGE:
+            return None
+        g = self.grid_constant
+        shape = self.shape
+        base = 0
+        frac = []
+        for x, ext, n in zip(p, self.extent_tuple, shape):
+            if not (0.0 <= x <= ext):  # also False for NaN
+                return None
+            c = min(int(x // g), n - 2)
+            base = base * n + c
+            frac.append(x / g - c)
+        d = np.sqrt(((np.array(frac) - _CORNER_OFFSETS) ** 2).sum(axis=1))
+        weights = 1.0 - d * (g / self.d_max)
+        np.clip(weights, 0.0, 1.0, out=weights)
+        return base + self.corner_index_offsets, weights
+
+    @functools.cached_property
+    def extent_tuple(self) -> tuple[float, float, float, float]:
+        return tuple(float(e) for e in self.extent)  # type: ignore[return-value]
+
+    @functools.cached_property
+    def corner_index_offsets(self) -> np.ndarray:
+        """Flat-index offsets of the 16 corners from a cell's lowest corner (eq. 1 strides)."""
+        return np.ravel_multi_index(_CORNER_OFFSETS.T, self.shape).astype(np.int64)
 
 
-@dataclass(frozen=True)
 class Recall:
-    """The result of a recall: the control words and where they came from."""
+    """The result of a recall: the control words and where they came from.
 
-    control: np.ndarray  # (C0', C1, C2)
-    jacobian: np.ndarray | None  # 4x3, if any contributing corner holds one
-    vertical: np.ndarray | None  # 4, if any contributing corner holds one
-    indices: np.ndarray  # the 16 corners
-    weights: np.ndarray  # their eq. (4) weights
-    used: np.ndarray  # bool per corner: held data and contributed
+    The recalled Jacobian and vertical image velocity are blended from the same corners
+    with the same weights when first asked for (most callers want the control words).
+    """
+
+    def __init__(self, kb: KnowledgeBase, control: np.ndarray, indices: np.ndarray, weights: np.ndarray, used: np.ndarray) -> None:
+        self.control = control  # (C0', C1, C2)
+        self.indices = indices  # the 16 corners
+        self.weights = weights  # their eq. (4) weights
+        self.used = used  # bool per corner: held data and contributed
+        self._kb = kb
+
+    @functools.cached_property
+    def jacobian(self) -> np.ndarray | None:
+        """4x3 image Jacobian, if any contributing corner holds one."""
+        kb = self._kb
+        return kb._blend(kb.jacobian, kb.has_jacobian, self.indices, self.weights, self.used)
+
+    @functools.cached_property
+    def vertical(self) -> np.ndarray | None:
+        """Image velocity of a vertical tool motion (4), if any contributing corner holds one."""
+        kb = self._kb
+        return kb._blend(kb.vertical, kb.has_vertical, self.indices, self.weights, self.used)
 
     @property
     def n_used(self) -> int:
@@ -182,14 +219,8 @@ class KnowledgeBase:
         if not used.any():
             return None
         wu = w[used]
-        control = (wu[:, None] * self.control[idx[used]]).sum(axis=0) / wu.sum()
-        jac_used = used & self.has_jacobian[idx]
-        jac = None
-        if jac_used.any():
-            wj = w[jac_used]
-            jac = (wj[:, None, None] * self.jacobian[idx[jac_used]]).sum(axis=0) / wj.sum()
-        vert = self._blend(self.vertical, self.has_vertical, idx, w, used)
-        return Recall(control=control, jacobian=jac, vertical=vert, indices=idx, weights=w, used=used)
+        control = wu @ self.control[idx[used]] / wu.sum()
+        return Recall(self, control, idx, w, used)
 
     @staticmethod
     def _blend(values: np.ndarray, present: np.ndarray, idx: np.ndarray, w: np.ndarray, used: np.ndarray) -> np.ndarray | None:
@@ -197,7 +228,8 @@ class KnowledgeBase:
         if not sel.any():
             return None
         ws = w[sel]
-        return np.tensordot(ws, values[idx[sel]], axes=1) / ws.sum()
+        flat = values[idx[sel]].reshape(ws.size, -1)
+        return (ws @ flat).reshape(values.shape[1:]) / ws.sum()
 
     def recall_directed(self, target: Sequence[float]) -> Recall | None:
         """Eq. (5) over control words first carried to P by each corner's Jacobian.
@@ -214,12 +246,14 @@ class KnowledgeBase:
         p = np.asarray(target, dtype=float)
         idx, w, used = base.indices, base.weights, base.used
         vectors = self.control[idx].copy()
-        for k in np.flatnonzero(used & self.has_jacobian[idx]):
-            n = idx[k]
-            vectors[k] = vectors[k] + np.linalg.pinv(self.jacobian[n]) @ (p - self.anchor[n])
+        ks = np.flatnonzero(used & self.has_jacobian[idx])
+        if ks.size:
+            n = idx[ks]
+            pinvs = np.linalg.pinv(self.jacobian[n])  # (k, 3, 4), one stacked call
+            vectors[ks] += np.einsum("kij,kj->ki", pinvs, p - self.anchor[n])
         wu = w[used]
         control = (wu[:, None] * vectors[used]).sum(axis=0) / wu.sum()
-        return dataclasses.replace(base, control=control)
+        return Recall(self, control, idx, w, used)
 
     # -- learning (4.2, 4.3) -------------------------------------------------------------
     def learn(

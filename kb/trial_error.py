@@ -105,6 +105,45 @@ def difference(obs: Observation) -> np.ndarray:
     return obs.gripper.point("gripper") - obs.object.point("object")
 
 
+class ObjectMemory:
+    """Bridges gaps in the object's detection while the arm moves around it.
+
+    The object is at rest in the world and the cameras turn with the waist, so between
+    two sightings it moves in the images only by the waist motion: by ``-J[:, 0]`` per
+    degree (J is the Jacobian of d = G - O; the gripper does not move in the images when
+    the waist turns). A camera that does not see the object validly (the gripper or a
+    finger in front of it) gets the object's last valid position carried over that way.
+    Only for the object: the gripper is what is being controlled and must be seen.
+    """
+
+    def __init__(self) -> None:
+        self.point: np.ndarray | None = None
+        self.waist: float = 0.0
+        self.bridged = 0
+
+    def forget(self) -> None:
+        self.point = None
+        self.bridged = 0
+
+    def object_point(self, obs: Observation, waist: float, jacobian: np.ndarray | None) -> np.ndarray:
+        o = np.array(obs.object.as_list(), dtype=float)
+        missing = [c for c in (0, 1) if not obs.object.valid_in(c)]
+        if missing:
+            if self.point is None or jacobian is None:
+                obs.object.point("object")  # raises NotVisibleError with the reasons
+            predicted = self.point - np.asarray(jacobian)[:, 0] * (waist - self.waist)
+            for c in missing:
+                o[2 * c : 2 * c + 2] = predicted[2 * c : 2 * c + 2]
+            self.bridged += 1
+            log.debug("object not seen by camera(s) %s (%s): position carried over the waist motion", [c + 1 for c in missing], obs.object.reasons)
+        self.point, self.waist = o, waist
+        return o
+
+    def difference(self, obs: Observation, waist: float, jacobian: np.ndarray | None) -> np.ndarray:
+        """d = G - O with gaps in the object's detection bridged."""
+        return obs.gripper.point("gripper") - self.object_point(obs, waist, jacobian)
+
+
 def dls_step(jacobian: np.ndarray, error: np.ndarray, damping: float) -> np.ndarray:
     """Damped least-squares step that reduces ``error``: argmin |J dq + e|^2 + l^2 |dq|^2."""
     j = np.asarray(jacobian, dtype=float)
@@ -130,10 +169,16 @@ def cap_step(dq: np.ndarray, caps: tuple[float, ...]) -> np.ndarray:
 class TrialAndError:
     """The servo. ``goal(obs, jacobian, arm)`` gives the wanted value of d = G - O."""
 
-    def __init__(self, arm: Arm, observer: Observer, config: ServoConfig | None = None) -> None:
+    def __init__(self, arm: Arm, observer: Observer, config: ServoConfig | None = None, memory: ObjectMemory | None = None) -> None:
         self.arm = arm
         self.observer = observer
         self.config = config or ServoConfig()
+        self.memory = memory or ObjectMemory()
+        self._jac: np.ndarray | None = None
+
+    def difference(self, obs: Observation, jacobian: np.ndarray | None = None) -> np.ndarray:
+        """d = G - O for ``obs``, bridging gaps in the object's detection (:class:`ObjectMemory`)."""
+        return self.memory.difference(obs, self.arm.joints[0], self._jac if jacobian is None else jacobian)
 
     # -- motions --------------------------------------------------------------------
     def _feasible(self, dq: np.ndarray) -> bool:
@@ -155,7 +200,7 @@ class TrialAndError:
     def measure_jacobian(self, result: ServoResult, obs: Observation, scale: float = 1.0) -> tuple[np.ndarray, Observation]:
         """One test motion per control word; the Jacobian of d and the last observation."""
         jac = np.zeros((4, 3))
-        d = difference(obs)
+        d = self.difference(obs)
         for i in range(3):
             step = np.zeros(3)
             step[i] = self.config.test_step_deg[i] * scale
@@ -167,10 +212,11 @@ class TrialAndError:
             result.motions += 1
             result.test_motions += 1
             obs = self.observer.observe()
-            d_new = difference(obs)
+            d_new = self.difference(obs)
             jac[:, i] = (d_new - d) / sent[i]
             d = d_new
         log.debug("measured Jacobian\n%s", jac)
+        self._jac = jac
         return jac, obs
 
     # -- the approach ---------------------------------------------------------------
@@ -194,11 +240,12 @@ class TrialAndError:
             if jacobian is None:
                 jacobian, obs = self.measure_jacobian(result, obs)
             jac = np.array(jacobian, dtype=float)
+            self._jac = jac
             target = goal(obs, jac, self.arm)
             refined = cfg.refine_goal_below_px is None
             stalls = 0
             while True:
-                d = difference(obs)
+                d = self.difference(obs)
                 e = d - target
                 err = max_camera_error(e)
                 if not refined and err < cfg.refine_goal_below_px:
@@ -212,7 +259,7 @@ class TrialAndError:
                     obs = goal.probe(self.arm, self.observer, obs)  # type: ignore[attr-defined]
                     result.motions += 1
                     result.test_motions += 1
-                    jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, difference(obs) - d)
+                    jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, self.difference(obs) - d)
                     target = goal(obs, jac, self.arm)
                     stalls = 0
                     continue
@@ -243,9 +290,10 @@ class TrialAndError:
                 sent = self._move(dq)
                 result.motions += 1
                 obs = self.observer.observe()
-                d_new = difference(obs)
+                d_new = self.difference(obs)
                 if np.max(np.abs(jac @ sent)) >= cfg.min_update_px:
                     jac = broyden_update(jac, sent, d_new - d)
+                self._jac = jac
                 new_err = max_camera_error(d_new - target)
                 stalls = stalls + 1 if new_err > cfg.progress_ratio * err else 0
         except NotVisibleError as exc:

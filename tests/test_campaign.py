@@ -1,0 +1,95 @@
+"""Short campaigns on the twin: every strategy, both backends, events, files, resumption."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from kb.knowledge_base import KnowledgeBase, KnowledgeBaseFileError
+from tools.campaign import CampaignConfig, format_table, run_campaign, write_outputs
+from tools.cli import main as rvm2
+
+REQUIRED = {"strategy", "index", "success", "approach_motions", "test_motions", "used_kb", "first_error_px", "final_error_px", "final_error_mm", "sim_seconds"}
+
+
+@pytest.fixture(scope="module")
+def serial_result():
+    cfg = CampaignConfig(trials=12, strategies=("paper", "trial-and-error", "oracle"), seed=4, workers=1)
+    return run_campaign(cfg, show_progress=False)
+
+
+def test_serial_campaign_grasps_and_learns(serial_result):
+    recs = serial_result["records"]
+    assert len(recs) == 36
+    by = {s: [r for r in recs if r.strategy == s] for s in ("paper", "trial-and-error", "oracle")}
+    for s, rs in by.items():
+        assert [r.index for r in rs] == list(range(1, 13))
+        assert sum(r.success for r in rs) >= 11, [r.reason for r in rs if not r.success]
+    assert all(r.approach_motions == 1 for r in by["oracle"])
+    paper, tae = by["paper"], by["trial-and-error"]
+    assert not paper[0].used_kb and any(r.used_kb for r in paper[4:])
+    assert paper[-1].kb_filled > 16
+    assert sum(r.approach_motions for r in paper[6:]) < sum(r.approach_motions for r in tae[6:])
+    for r in paper + tae:
+        if r.success:
+            assert r.final_error_px <= 1.5 and r.final_error_mm < 5.0 and r.sim_seconds > 1.0
+            # The grasp point comes from the secant of the first descent step: a few mm of
+            # perspective bias, mostly vertical, inside the gripper's window (~8 mm).
+            assert r.grasp_error_mm is not None and r.grasp_error_mm < 8.0
+
+
+def test_same_placements_for_every_strategy(serial_result):
+    # The first observation of the object is the same picture for every strategy
+    # (same placement, same ready pose); the image noise differs only by the draw.
+    recs = serial_result["records"]
+    assert len({r.seed for r in recs}) == 1
+
+
+def test_outputs_have_the_schema_and_plots(serial_result, tmp_path):
+    paths = write_outputs(serial_result, tmp_path)
+    names = {p.name for p in paths}
+    assert {"campaign.json", "campaign.csv", "learning_curve.png", "kb_fill.png"} <= names
+    doc = json.loads((tmp_path / "campaign.json").read_text())
+    assert len(doc["trials"]) == 36 and all(REQUIRED <= set(t) for t in doc["trials"])
+    assert (tmp_path / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = format_table(serial_result)
+    assert "paper" in table and "trial-and-error" in table and "grasps/s" in table
+
+
+def test_inprocess_backend_and_an_event(tmp_path):
+    cfg = CampaignConfig(trials=8, strategies=("paper",), seed=6, backend="inprocess", events=("camera1.yaw+5@5",), workers=1, kb_dir=str(tmp_path))
+    res = run_campaign(cfg, show_progress=False)
+    recs = res["records"]
+    assert sum(r.success for r in recs) >= 7
+    assert recs[4].events == ["camera1.yaw+5@5"] and all(not r.events for i, r in enumerate(recs) if i != 4)
+    assert "camera1.yaw+5@5" in res["recovery"]
+    # The base was saved after every update and can be resumed.
+    kb = KnowledgeBase.load(tmp_path / "kb-paper.json")
+    reached = sum(r.final_error_px is not None and r.final_error_px <= 1.5 for r in recs)  # learned from these
+    assert kb.n_events == reached and kb.n_filled > 0
+    res2 = run_campaign(CampaignConfig(trials=2, strategies=("paper",), seed=7, backend="inprocess", workers=1, kb_dir=str(tmp_path)), show_progress=False)
+    assert res2["records"][0].used_kb
+
+
+def test_a_corrupt_base_is_refused_and_kept(tmp_path):
+    path = tmp_path / "kb-paper.json"
+    path.write_bytes(b'{"format": "rvm2-knowledge-base", "version": 1, "sha256": "0", "payload": {}}')
+    with pytest.raises(KnowledgeBaseFileError):
+        run_campaign(CampaignConfig(trials=1, strategies=("paper",), backend="inprocess", workers=1, kb_dir=str(tmp_path)), show_progress=False)
+    assert path.read_bytes().startswith(b'{"format"')
+    assert rvm2(["campaign", "--trials", "1", "--strategies", "paper", "--backend", "inprocess", "--kb-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "1"]) == 1
+
+
+def test_cli_campaign_writes_json(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert rvm2(["campaign", "--trials", "3", "--strategies", "trial-and-error,oracle", "--out", str(out), "--json", str(tmp_path / "x.json"), "--no-plots", "--workers", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "trial-and-error" in text and "oracle" in text
+    doc = json.loads((tmp_path / "x.json").read_text())
+    assert len(doc["trials"]) == 6
+
+
+def test_bad_strategy_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown strategies"):
+        run_campaign(CampaignConfig(trials=1, strategies=("magic",)), show_progress=False)
