@@ -74,6 +74,9 @@ class GraspConfig:
     #: when the gripper is within ``probe_below_px`` of the provisional goal.
     probe_mm: float = 30.0
     probe_below_px: float = 15.0
+    #: If the first look does not see the object (the gripper in the line of sight), lift
+    #: the tool by this much and look again (mm); 0: don't.
+    look_again_mm: float = 80.0
     #: Recall rule: "eq5" (the paper's eq. 5 interpolation) or "directed" (eq. 5 over
     #: vectors carried to the target by the recorded Jacobians, section 3.1).
     recall: str = "eq5"
@@ -153,15 +156,21 @@ class HoverGoal:
     (after a camera moved, say), it is measured afresh.
     """
 
-    def __init__(self, hover_mm: float, probe_mm: float, probe_below_px: float, vertical: np.ndarray | None = None) -> None:
+    def __init__(self, hover_mm: float, probe_mm: float, probe_below_px: float, vertical: np.ndarray | None = None, max_probes: int = 3) -> None:
         self.hover_mm = hover_mm
         self.probe_mm = probe_mm
         self.probe_below_px = probe_below_px
         self.vertical = None if vertical is None else np.asarray(vertical, dtype=float)
-        self.measured = False
         self.recalled = vertical is not None
+        self.max_probes = max_probes
+        self.probes = 0  # measurements made; the goal uses their mean
+        self._sum = np.zeros(4)
         self._stalls = 0
         self._last_err = float("inf")
+
+    @property
+    def measured(self) -> bool:
+        return self.probes > 0
 
     def __call__(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm) -> np.ndarray:
         if self.vertical is not None:
@@ -171,11 +180,13 @@ class HoverGoal:
         return self.hover_mm * vertical_image_velocity(jacobian, arm)
 
     def wants_probe(self, err: float) -> bool:
-        """Measure v when close to a provisional goal, or when a recalled v leads nowhere."""
-        if self.measured:
-            return False
+        """Measure v when close to a provisional goal; measure (again) when the servo makes
+        no progress toward a recalled or measured one: a stale v after a camera moved, or
+        image noise in one measurement, leaves the goal slightly out of reach."""
         if self.vertical is None:
             return err < self.probe_below_px
+        if self.probes >= self.max_probes:
+            return False
         self._stalls = self._stalls + 1 if err > 0.8 * self._last_err else 0
         self._last_err = err
         return self._stalls >= 2 and err > 1.0
@@ -193,8 +204,10 @@ class HoverGoal:
             except LimitError:
                 continue
             new = observer.observe()
-            self.vertical = (new.gripper.point("gripper") - g0) / dz
-            self.measured = True
+            self._sum += (new.gripper.point("gripper") - g0) / dz
+            self.probes += 1
+            self.vertical = self._sum / self.probes  # a recalled v is replaced, measurements averaged
+            self._stalls, self._last_err = 0, float("inf")
             return new
         raise LimitError("no room for a vertical probe motion within the joint limits")
 
@@ -254,6 +267,12 @@ class GraspController:
             reset()
         self.servo.memory.forget()
         obs = self.observer.observe()
+        extra_motions = 0
+        if not obs.object.valid and cfg.look_again_mm > 0:
+            log.info("object not seen at the start (%s): lifting the gripper out of the way", "; ".join(r for r in obs.object.reasons if r))
+            self.arm.move_straight(0.0, 0.0, cfg.look_again_mm)
+            extra_motions = 1
+            obs = self.observer.observe()
         o = obs.object.point("object")
         obs.gripper.point("gripper")
         self.servo.memory.object_point(obs, self.arm.joints[0], None)  # the first sighting
@@ -261,7 +280,7 @@ class GraspController:
         out.object_px, out.target_px = o.tolist(), p0.tolist()
         w0 = self.arm.joints[0]
 
-        result = ServoResult(success=False)
+        result = ServoResult(success=False, motions=extra_motions)
         jac0 = None
         vertical0 = None
         first_obs: Observation | None = None
