@@ -143,7 +143,9 @@ def test_object_out_of_sight_fails_cleanly_and_learns_nothing():
     out = ctl.grasp()
     assert not out.success and "object" in out.reason and "not visible" in out.reason
     assert kb.n_filled == 0
-    assert arm.joints == READY  # nothing moved but the return to the ready pose
+    # The only motion: lifting the gripper out of the line of sight to look again.
+    lifted = np.array(arm.model.tool_point(arm.joints)) - arm.model.tool_point(READY)
+    assert np.allclose(lifted, [0.0, 0.0, ctl.config.look_again_mm], atol=1e-6)
 
 
 def test_directed_recall_is_closer_than_eq5_on_the_same_base():
