@@ -390,12 +390,21 @@ class GraspController:
         return secant
 
     def _held_in_images(self, before: Observation, after: Observation) -> bool | None:
-        """True if the object moved up with the gripper in every camera that sees it."""
+        """True if the object moved up with the gripper in every camera that can tell.
+
+        The object's position before the lift is its last sighting (bridged if a finger
+        hid it); after the lift a partly hidden blob still counts as evidence of where it
+        is (the closed fingers usually take a bite out of it). None: no camera can tell.
+        """
         verdicts = []
+        o_before = self.servo.memory.point
         for cam in (0, 1):
-            if not (before.object.valid_in(cam) and after.object.valid_in(cam) and after.gripper.valid_in(cam) and before.gripper.valid_in(cam)):
+            g0, g1 = before.gripper.uv[cam], after.gripper.uv[cam]
+            o0 = before.object.uv[cam] if before.object.valid_in(cam) else (None if o_before is None else tuple(o_before[2 * cam : 2 * cam + 2]))
+            o1 = after.object.seen_at(cam)
+            if g0 is None or g1 is None or o0 is None or o1 is None:
                 continue
-            dg = np.subtract(after.gripper.uv[cam], before.gripper.uv[cam])
-            do = np.subtract(after.object.uv[cam], before.object.uv[cam])
+            dg = np.subtract(g1, g0)
+            do = np.subtract(o1, o0)
             verdicts.append(float(np.hypot(*(dg - do))) <= self.config.lift_follow_px and float(np.hypot(*dg)) > self.config.lift_follow_px)
         return all(verdicts) if verdicts else None

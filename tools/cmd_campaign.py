@@ -8,7 +8,12 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add ``rvm2 campaign``."""
+    """Add ``rvm2 campaign`` and ``rvm2 grasp``."""
+    _register_campaign(sub)
+    register_grasp(sub)
+
+
+def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "campaign",
         help="run N grasps on the twin with one or more strategies side by side",
@@ -66,3 +71,21 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(result))
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
+
+
+def register_grasp(sub: argparse._SubParsersAction) -> None:
+    """Add ``rvm2 grasp`` (a real arm with two real cameras)."""
+    p = sub.add_parser(
+        "grasp",
+        help="grasp with a real arm and two cameras, learning into a knowledge base",
+        description="Home the arm on PORT and grasp objects the user places, with the same controller as on the twin.",
+    )
+    p.add_argument("port", help="serial port: /dev/ttyUSB0, COM3, rvm2sim://, socket://host:port ...")
+    p.add_argument("--camera", action="append", default=[], help="camera 1 then camera 2: device index, /dev/videoN, URL, video file or image folder")
+    p.add_argument("--kb", help="knowledge-base file (created if missing, saved after every update); without it: trial and error only")
+    p.add_argument("--trials", type=int, default=1, help="grasps to make (default 1)")
+    p.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
+    p.add_argument("--speed", type=int, default=3, help="SP level (capped by the model)")
+    p.add_argument("--vision-config", help="TOML file with colour ranges (see rvm2 vision tune)")
+    p.add_argument("--yes", action="store_true", help="do not ask before homing and before each grasp")
+    p.set_defaults(func=lambda args: __import__("tools.grasp", fromlist=["main_grasp"]).main_grasp(args))

@@ -27,6 +27,10 @@ class TargetPoint:
 
     uv: tuple[tuple[float, float] | None, tuple[float, float] | None]
     reasons: tuple[str, str] = ("", "")
+    #: Where a blob was seen in a camera whose detection is not valid (partly hidden,
+    #: say): evidence for checks such as "did the object come up?", never a position
+    #: to steer by. None where nothing was seen or the detection is valid.
+    candidates: tuple[tuple[float, float] | None, tuple[float, float] | None] = (None, None)
 
     @classmethod
     def from_point(cls, point: Sequence[float]) -> TargetPoint:
@@ -40,6 +44,10 @@ class TargetPoint:
 
     def valid_in(self, camera: int) -> bool:
         return self.uv[camera] is not None
+
+    def seen_at(self, camera: int) -> tuple[float, float] | None:
+        """The valid position, else the invalid candidate's (for evidence only)."""
+        return self.uv[camera] if self.uv[camera] is not None else self.candidates[camera]
 
     @property
     def valid(self) -> bool:

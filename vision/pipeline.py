@@ -140,4 +140,5 @@ class VisionObserver:
 def _target_point(dets: list[Detection]) -> TargetPoint:
     uv = tuple(d.uv if d.valid else None for d in dets)
     reasons = tuple("" if d.valid else (d.reason or d.kind) for d in dets)
-    return TargetPoint(uv, reasons)  # type: ignore[arg-type]
+    cands = tuple(d.best.centroid if (not d.valid and d.best is not None) else None for d in dets)
+    return TargetPoint(uv, reasons, cands)  # type: ignore[arg-type]

@@ -1,0 +1,57 @@
+"""The real-arm path: MovemasterArm over a serial URL and two frame sources through the
+vision pipeline, as ``rvm2 grasp`` runs it (here the drive unit is the virtual one with
+the twin behind it, and the frames are the twin's rendered cameras)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from kb.knowledge_base import KnowledgeBase
+from movemaster.clock import SimulatedClock
+from movemaster.driver import MovemasterArm
+from sim_twin import sessions
+from sim_twin.twin import Twin
+from sim_twin.twin.arm import TwinBackend
+from sim_twin.twin.observer import TwinCameraSource
+from tools.cli import main as rvm2
+from tools.grasp import run_grasps
+from vision import synthetic
+from vision.pipeline import VisionObserver
+
+
+def test_real_arm_code_path_grasps_and_learns(tmp_path):
+    clock = SimulatedClock()
+    twin = Twin(clock=clock, seed=11)
+    sessions.register("real-path", backend=TwinBackend(twin), clock=clock, model=twin.model, wire=True, replace=True)
+    rng = np.random.default_rng(3)
+    kb_path = tmp_path / "kb.json"
+    try:
+        observer = VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1))
+        with MovemasterArm("rvm2sim://?session=real-path", twin.model) as arm, observer:
+            def place(i: int) -> bool:
+                twin.place_object(*twin.random_object_position(rng))
+                return True
+
+            outs = run_grasps(arm, observer, kb_path, 3, before_each=place)
+            held = [o.held_in_images for o in outs]
+    finally:
+        sessions.unregister("real-path")
+        twin.close()
+    assert sum(o.success for o in outs) >= 2, [o.reason for o in outs]
+    assert all(h for h, o in zip(held, outs) if o.success)  # judged from the images alone
+    kb = KnowledgeBase.load(kb_path)
+    assert kb.n_events >= 2 and kb.n_filled >= 16
+
+
+def test_cli_grasp_with_still_images_fails_cleanly(tmp_path, capsys):
+    for cam in ("a", "b"):
+        d = tmp_path / cam
+        d.mkdir()
+        img, _ = synthetic.scene(gripper=(250.0, 150.0, 8.0), obj=(260.0, 300.0, 14.0, 20.0))
+        for k in range(400):  # still pictures: the arm moves, the images do not
+            cv2.imwrite(str(d / f"{k:04d}.png"), img)
+    code = rvm2(["grasp", "rvm2sim://", "--camera", str(tmp_path / "a"), "--camera", str(tmp_path / "b"), "--kb", str(tmp_path / "kb.json"), "--yes", "--trials", "1"])
+    out = capsys.readouterr().out
+    assert code == 0 and "grasp 1: failed:" in out and "0 of 1 grasps succeeded" in out
+    assert not (tmp_path / "kb.json").exists()  # nothing was learned from a failed approach
