@@ -40,7 +40,7 @@ from vision.errors import NotVisibleError
 from vision.observation import Observation, Observer
 
 from .knowledge_base import KnowledgeBase, Recall
-from .trial_error import ServoConfig, ServoResult, TrialAndError, camera_errors, difference, max_camera_error
+from .trial_error import ServoConfig, ServoResult, TrialAndError, max_camera_error
 
 log = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ def test_serial_campaign_grasps_and_learns(serial_result):
     recs = serial_result["records"]
     assert len(recs) == 36
     by = {s: [r for r in recs if r.strategy == s] for s in ("paper", "trial-and-error", "oracle")}
-    for s, rs in by.items():
+    for rs in by.values():
         assert [r.index for r in rs] == list(range(1, 13))
         assert sum(r.success for r in rs) >= 11, [r.reason for r in rs if not r.success]
     assert all(r.approach_motions == 1 for r in by["oracle"])

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 
 from kb.controller import GraspConfig, GraspController, vertical_joint_direction

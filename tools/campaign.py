@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import multiprocessing as mp
 import sys
 import time
@@ -454,7 +453,7 @@ def plot(result: dict, out: Path, window: int = 10) -> list[Path]:
         for s, rows in fills.items():
             ax.plot([r["index"] for r in rows], [r["filled"] for r in rows], label=f"{s}: support points with data")
             ax.plot([r["index"] for r in rows], [r["updates_total"] / 16 for r in rows], "--", label=f"{s}: eq. (6) updates / 16")
-        for t, ev in event_trials:
+        for t, _ in event_trials:
             ax.axvline(t, color="k", ls="--", lw=0.8)
         ax.set_xlabel("trial")
         ax.set_ylabel("count")

@@ -200,7 +200,6 @@ def arm_urdf(model: RobotModel, scene: Scene) -> str:
 
     # Tool point with the marker sphere (visual only: it neither collides nor blocks
     # rays); its mesh (sphere_obj) must be written next to the URDF file.
-    mr = scene.marker.radius_mm * MM
     mc = (*scene.marker.colour, 1.0)
     mt = MASS_KG["tool"]
     parts.append(
