@@ -236,6 +236,7 @@ class GraspController:
         #: campaign on the twin) may look at ground truth. The controller learns nothing back.
         self.on_phase = on_phase
         self.servo = TrialAndError(arm, observer, self.config.servo)
+        self._first_waist = 0.0  # waist angle of the observation after the recall motion
 
     # -- the approach target -------------------------------------------------------------
     def key_point(self, obs: Observation) -> np.ndarray:
@@ -291,17 +292,21 @@ class GraspController:
             out.used_kb = True
             result.motions += 1
             obs = first_obs = self.observer.observe()
+            self._first_waist = self.arm.joints[0]
             jac0, vertical0 = recall.jacobian, recall.vertical
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical0)
         result = self.servo.run(goal, obs, jac0, result)
         out.approach_motions, out.test_motions = result.motions, result.test_motions
         out.errors_px = result.errors
-        if result.goal is not None and result.observation is not None:
-            out.approach_goal_px = (result.observation.object.point("object") + result.goal).tolist()
+        if result.goal is not None and self.servo.memory.point is not None:
+            # The object where the servo last had it (bridged if a finger hid it).
+            out.approach_goal_px = (self.servo.memory.point + result.goal).tolist()
             if first_obs is None and result.errors:  # after the first servo step
                 out.first_error_px = result.errors[min(1, len(result.errors) - 1)]
             elif first_obs is not None:
-                out.first_error_px = max_camera_error(self.servo.difference(first_obs, result.jacobian) - result.goal)
+                # Reporting only: the memory keeps the servo's latest sighting.
+                d_first = first_obs.gripper.point("gripper") - self.servo.memory.object_point(first_obs, self._first_waist, result.jacobian, update=False)
+                out.first_error_px = max_camera_error(d_first - result.goal)
         out.final_error_px = result.error_px if result.errors else None
         if not result.success:
             out.reason = f"approach failed: {result.reason}"

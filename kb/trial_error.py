@@ -125,7 +125,7 @@ class ObjectMemory:
         self.point = None
         self.bridged = 0
 
-    def object_point(self, obs: Observation, waist: float, jacobian: np.ndarray | None) -> np.ndarray:
+    def object_point(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
         o = np.array(obs.object.as_list(), dtype=float)
         missing = [c for c in (0, 1) if not obs.object.valid_in(c)]
         if missing:
@@ -134,14 +134,15 @@ class ObjectMemory:
             predicted = self.point - np.asarray(jacobian)[:, 0] * (waist - self.waist)
             for c in missing:
                 o[2 * c : 2 * c + 2] = predicted[2 * c : 2 * c + 2]
-            self.bridged += 1
+            self.bridged += update
             log.debug("object not seen by camera(s) %s (%s): position carried over the waist motion", [c + 1 for c in missing], obs.object.reasons)
-        self.point, self.waist = o, waist
+        if update:
+            self.point, self.waist = o, waist
         return o
 
-    def difference(self, obs: Observation, waist: float, jacobian: np.ndarray | None) -> np.ndarray:
-        """d = G - O with gaps in the object's detection bridged."""
-        return obs.gripper.point("gripper") - self.object_point(obs, waist, jacobian)
+    def difference(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
+        """d = G - O with gaps in the object's detection bridged (``update``: remember O)."""
+        return obs.gripper.point("gripper") - self.object_point(obs, waist, jacobian, update=update)
 
 
 def dls_step(jacobian: np.ndarray, error: np.ndarray, damping: float) -> np.ndarray:
