@@ -212,3 +212,17 @@ def test_file_is_json_without_pickle(tmp_path):
     filled_kb().save(path)
     doc = json.loads(path.read_text())
     assert doc["format"] == "rvm2-knowledge-base" and doc["version"] == 1 and len(doc["sha256"]) == 64
+
+
+def test_cli_kb_prints_statistics_and_refuses_a_corrupt_file(tmp_path, capsys):
+    from tools.cli import main as rvm2
+
+    path = tmp_path / "kb.json"
+    filled_kb().save(path)
+    assert rvm2(["kb", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "6561 support points" in out and "grasps learned: 20" in out
+    bad = tmp_path / "bad.json"
+    bad.write_bytes(path.read_bytes()[:500])
+    assert rvm2(["kb", str(bad)]) == 1
+    assert "not a knowledge-base file" in capsys.readouterr().err

@@ -21,7 +21,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tools.cmd_sim",  # virtual-port
     "tools.cmd_twin",  # snapshot
     "tools.cmd_vision",  # cameras, vision view/tune
-    "tools.cmd_campaign",  # campaign
+    "tools.cmd_campaign",  # campaign, grasp
+    "tools.cmd_kb",  # kb
 )
 
 

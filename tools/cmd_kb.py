@@ -1,0 +1,35 @@
+"""``rvm2 kb FILE``: check a knowledge-base file and print its statistics."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``rvm2 kb``."""
+    p = sub.add_parser("kb", help="check a knowledge-base file and print its statistics",
+                       description="Verify a knowledge base (format, version, checksum) and print how many support "
+                       "points hold data and how often they were updated.")
+    p.add_argument("file")
+    p.add_argument("--top", type=int, default=5, help="list the most updated support points (default 5)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from kb.knowledge_base import KnowledgeBase
+
+    kb = KnowledgeBase.load(args.file)  # a corrupt or foreign file raises a clear error
+    s = kb.stats()
+    g = kb.grid
+    print(f"{args.file}: grid constant {g.grid_constant:g} px over {g.image_size[0]}x{g.image_size[1]} images, "
+          f"{g.size} support points ({'x'.join(map(str, g.shape))}), update rule {kb.update_rule!r}")
+    print(f"  holding data: {s['filled']} ({s['fill_fraction']:.1%}); with a Jacobian: {s['with_jacobian']}; with a vertical velocity: {s['with_vertical']}")
+    print(f"  grasps learned: {s['grasps_learned']}; eq. (6) updates: {s['updates_total']} in all, {s['updates_mean_filled']:.1f} per filled point, at most {s['updates_max']}")
+    for n in np.argsort(-kb.updates)[: args.top]:
+        if kb.updates[n] == 0:
+            break
+        c = kb.control[n]
+        print(f"  point {n} at {tuple(int(x) for x in g.coordinates(n))}: {kb.updates[n]} updates, C = ({c[0]:+.1f}, {c[1]:+.1f}, {c[2]:+.1f}) deg")
+    return 0
