@@ -35,7 +35,7 @@ import numpy as np
 
 from movemaster.arm import Arm, JointVector
 from movemaster.clock import Clock, RealClock
-from movemaster.errors import LimitError, MovemasterError
+from movemaster.errors import LimitError, MovemasterError, NotConnectedError
 from vision.errors import NotVisibleError
 from vision.observation import Observation, Observer
 
@@ -252,6 +252,8 @@ class GraspController:
             self._grasp(out, check)
         except NotVisibleError as exc:
             out.reason = out.reason or f"not visible: {exc}"
+        except NotConnectedError:
+            raise  # the port is gone: that ends the session, not just this grasp
         except (LimitError, MovemasterError) as exc:
             out.reason = out.reason or f"arm: {exc}"
         finally:

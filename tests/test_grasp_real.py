@@ -55,3 +55,32 @@ def test_cli_grasp_with_still_images_fails_cleanly(tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0 and "grasp 1: failed:" in out and "0 of 1 grasps succeeded" in out
     assert not (tmp_path / "kb.json").exists()  # nothing was learned from a failed approach
+
+
+def test_a_vanishing_port_stops_the_session_and_keeps_the_base(tmp_path):
+    import pytest
+
+    from movemaster.errors import NotConnectedError
+    from sim_twin.controller import FaultPlan
+    from sim_twin.twin.observer import GeometricObserver
+
+    clock = SimulatedClock()
+    twin = Twin(clock=clock, seed=12)
+    # Enough commands for two or three grasps, then the port disappears.
+    sessions.register("vanish", backend=TwinBackend(twin), clock=clock, model=twin.model, faults=FaultPlan(vanish_after=160), replace=True)
+    rng = np.random.default_rng(5)
+    kb_path = tmp_path / "kb.json"
+    done = []
+    try:
+        arm = MovemasterArm("rvm2sim://?session=vanish", twin.model)
+        arm.connect()
+        with pytest.raises(NotConnectedError):
+            run_grasps(arm, GeometricObserver(twin, seed=1), kb_path, 20,
+                       before_each=lambda i: twin.place_object(*twin.random_object_position(rng)) or True,
+                       report=lambda i, o: done.append(o))
+    finally:
+        sessions.unregister("vanish")
+        twin.close()
+    assert 1 <= len(done) < 20
+    kb = KnowledgeBase.load(kb_path)  # intact: saved atomically after every update
+    assert kb.n_events == sum(o.final_error_px is not None and o.final_error_px <= 1.5 for o in done)
