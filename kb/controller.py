@@ -101,6 +101,7 @@ class GraspOutcome:
     final_error_px: float | None = None
     grasp_motions: int = 0
     sim_seconds: float = 0.0
+    approach_seconds: float | None = None  # from the start of the grasp to the approach target
     target_px: list[float] | None = None
     object_px: list[float] | None = None
     approach_goal_px: list[float] | None = None
@@ -237,6 +238,7 @@ class GraspController:
         self.on_phase = on_phase
         self.servo = TrialAndError(arm, observer, self.config.servo)
         self._first_waist = 0.0  # waist angle of the observation after the recall motion
+        self._t0 = 0.0  # clock time at the start of the grasp in progress
 
     # -- the approach target -------------------------------------------------------------
     def key_point(self, obs: Observation) -> np.ndarray:
@@ -247,7 +249,7 @@ class GraspController:
     def grasp(self, check: GraspCheck | None = None) -> GraspOutcome:
         """One whole grasp cycle. ``check`` (optional) decides success after the lift."""
         out = GraspOutcome()
-        t0 = self.clock.now()
+        t0 = self._t0 = self.clock.now()
         try:
             self._grasp(out, check)
         except NotVisibleError as exc:
@@ -314,6 +316,7 @@ class GraspController:
             out.reason = f"approach failed: {result.reason}"
             return
         out.recall_close = out.used_kb and result.motions == 1
+        out.approach_seconds = self.clock.now() - self._t0
         self._phase("approached", out)
         q = self.arm.joints
         control = (q[0] - w0, q[1], q[2])

@@ -34,6 +34,7 @@ class TrialRecord:
     final_error_mm: float | None  # twin ground truth; None on a real arm
     sim_seconds: float  # motions, wire time, frame and processing time of the whole cycle
     grasp_motions: int = 0  # descent, grasp servo, lift and put-down motions
+    approach_seconds: float | None = None  # simulated seconds until the approach target was reached
     recall_close: bool = False  # the recalled motion alone reached the target
     kb_filled: int = 0  # support points holding data after this trial
     hover_lateral_mm: float | None = None  # ground truth: gripper beside the object's vertical at the approach target
@@ -87,6 +88,7 @@ def window_summary(records: Sequence[TrialRecord]) -> dict:
         "test_motions": _mean(r.test_motions for r in records),
         "used_kb": _mean(float(r.used_kb) for r in records),
         "sim_seconds": _mean(r.sim_seconds for r in records),
+        "approach_seconds": _mean(r.approach_seconds for r in records),
         "first_error_px": _mean(r.first_error_px for r in records),
         "final_error_px_mean": _mean(r.final_error_px for r in records if r.success),
         "final_error_px_max": _max(r.final_error_px for r in records if r.success),
@@ -119,6 +121,8 @@ def summarize(records: Sequence[TrialRecord], *, early: tuple[int, int], late: t
             out["late_motion_ratio"] = p["approach_motions"] / t["approach_motions"]
         if p["sim_seconds"] is not None and t["sim_seconds"]:
             out["late_seconds_ratio"] = p["sim_seconds"] / t["sim_seconds"]
+        if p["approach_seconds"] is not None and t["approach_seconds"]:
+            out["late_approach_seconds_ratio"] = p["approach_seconds"] / t["approach_seconds"]
     return out
 
 

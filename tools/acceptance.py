@@ -61,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
             "late_motion_ratio": res["summary"]["late_motion_ratio"],
             "late_seconds_ratio": res["summary"]["late_seconds_ratio"],
             "late_paper_seconds": s["paper"]["late"]["sim_seconds"],
+            "late_paper_approach_seconds": s["paper"]["late"]["approach_seconds"],
+            "late_tae_approach_seconds": s["trial-and-error"]["late"]["approach_seconds"],
+            "late_approach_seconds_ratio": res["summary"]["late_approach_seconds_ratio"],
             "late_tae_seconds": s["trial-and-error"]["late"]["sim_seconds"],
             "early_paper_seconds": s["paper"]["early"]["sim_seconds"],
             "recovery_baseline": rec["baseline_motions"],
@@ -76,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         f"  success: paper {m['success_paper']:.1%}, trial-and-error {m['success_tae']:.1%}, oracle {m['success_oracle']:.1%}   (target >= 99% for paper and trial-and-error)",
         f"  final error: max {max(r['final_px_max'] for r in rows):.2f} px (target <= 1.5), max {max(r['final_mm_max'] for r in rows):.2f} mm, mean {m['final_mm_mean']:.2f} mm (target <= 3 mm)",
         f"  late approach motions: paper {m['late_paper_motions']:.2f}, trial-and-error {m['late_tae_motions']:.2f}, oracle {m['late_oracle_motions']:.2f}; ratio {m['late_motion_ratio']:.3f} (target <= 0.333)",
-        f"  late simulated seconds: paper {m['late_paper_seconds']:.1f} s, trial-and-error {m['late_tae_seconds']:.1f} s, ratio {m['late_seconds_ratio']:.3f}",
+        f"  late simulated seconds per grasp: paper {m['late_paper_seconds']:.1f} s, trial-and-error {m['late_tae_seconds']:.1f} s, ratio {m['late_seconds_ratio']:.3f}; "
+        f"to the approach target: {m['late_paper_approach_seconds']:.2f} s / {m['late_tae_approach_seconds']:.2f} s, ratio {m['late_approach_seconds_ratio']:.3f}",
         f"  relearning after {args.event}: back within 1.25x of trials 80-99 after "
         + ", ".join(str(r["recovery_trials"]) for r in rows)
         + f" trials (target <= 40); failed grasps after the event: {sum(r['event_failures'] for r in rows)} (target 0); peak motions {m['event_peak_motions']:.0f}",

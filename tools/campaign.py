@@ -149,6 +149,7 @@ class OracleController:
             target = arm.model.inverse_vertical(obj_mm[0], obj_mm[1], obj_mm[2] + cfg.hover_mm, q[4])
             arm.move_to_joints(target)
             out.approach_motions = 1
+            out.approach_seconds = self.twin.clock.now() - t0
             out.final_error_px = 0.0
             out.first_error_px = 0.0
             if self.on_phase:
@@ -257,6 +258,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                     final_error_mm=evaluator.final_error_mm,
                     sim_seconds=out.sim_seconds,
                     grasp_motions=out.grasp_motions,
+                    approach_seconds=out.approach_seconds,
                     recall_close=out.recall_close,
                     kb_filled=kb.n_filled if kb is not None else 0,
                     hover_lateral_mm=evaluator.hover_lateral_mm,
@@ -382,9 +384,12 @@ def format_table(result: dict) -> str:
             f"{f(w['all']['final_error_px_max']):>9} {f(w['all']['final_error_mm_max']):>9}"
         )
     if "late_motion_ratio" in s:
+        p, t = s["strategies"]["paper"]["late"], s["strategies"]["trial-and-error"]["late"]
         lines.append(
             f"late trials {l0}-{l1}: paper / trial-and-error = {s['late_motion_ratio']:.2f} in approach motions, "
-            f"{s['late_seconds_ratio']:.2f} in simulated seconds"
+            f"{s['late_seconds_ratio']:.2f} in simulated seconds per grasp ({p['sim_seconds']:.1f} s / {t['sim_seconds']:.1f} s), "
+            f"{s.get('late_approach_seconds_ratio', float('nan')):.2f} in seconds to the approach target "
+            f"({p['approach_seconds']:.1f} s / {t['approach_seconds']:.1f} s)"
         )
     for ev, per in result.get("recovery", {}).items():
         for name, r in per.items():
