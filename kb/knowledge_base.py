@@ -30,6 +30,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import math
 import os
 import tempfile
 from collections.abc import Sequence
@@ -55,6 +56,9 @@ FILE_VERSION = 1
 UPDATE_RULES = ("paper", "always")
 #: The 16 corner offsets of a 4-D grid cell (0/1 per axis).
 _CORNER_OFFSETS = np.array(list(product((0, 1), repeat=N_IMAGE)))
+_CORNER_LIST = [tuple(o) for o in _CORNER_OFFSETS.tolist()]
+_CORNER_F = _CORNER_OFFSETS.astype(float)
+_CORNER_SQ = (_CORNER_F**2).sum(axis=1)  # |o|^2 of each corner offset
 
 
 class KnowledgeBaseFileError(ValueError):
@@ -110,13 +114,11 @@ class Grid:
         p = np.asarray(point, dtype=float)
         return bool(p.shape == (N_IMAGE,) and np.all(np.isfinite(p)) and np.all(p >= 0.0) and np.all(p <= self.extent))
 
-    def corners(self, point: Sequence[float]) -> tuple[np.ndarray, np.ndarray] | None:
-        """The 16 corners of the cell holding ``point`` and their eq. (4) weights.
-
-        Returns (indices, weights) or None if the point lies outside the grid. A point on
-        the upper border belongs to the last cell. (Scalar arithmetic for the cell and
-        precomputed index offsets: this runs once per recall and per update.)
-        """
+    def cell(self, point: Sequence[float]) -> tuple[int, tuple[float, float, float, float]] | None:
+        """(flat index of the cell's lowest corner, position inside the cell in units of
+        the grid constant), or None outside the grid. A point on the upper border belongs
+        to the last cell. Plain Python: it runs once per recall and per update, where
+        numpy's per-call overhead on 4 numbers would dominate."""
         try:
             p = [float(x) for x in point]
         except (TypeError, ValueError):
@@ -124,19 +126,32 @@ class Grid:
         if len(p) != N_IMAGE:
             return None
         g = self.grid_constant
-        shape = self.shape
         base = 0
         frac = []
-        for x, ext, n in zip(p, self.extent_tuple, shape):
+        for x, ext, n in zip(p, self.extent_tuple, self.shape):
             if not (0.0 <= x <= ext):  # also False for NaN
                 return None
             c = min(int(x // g), n - 2)
             base = base * n + c
             frac.append(x / g - c)
-        d = np.sqrt(((np.array(frac) - _CORNER_OFFSETS) ** 2).sum(axis=1))
-        weights = 1.0 - d * (g / self.d_max)
-        np.clip(weights, 0.0, 1.0, out=weights)
-        return base + self.corner_index_offsets, weights
+        return base, tuple(frac)  # type: ignore[return-value]
+
+    def cell_weights(self, frac: Sequence[float]) -> np.ndarray:
+        """Eq. (4) for the 16 corners of a cell, from the position inside it (one matrix
+        product: |f - o|^2 = |f|^2 - 2 o.f + |o|^2)."""
+        f = np.array(frac)
+        d2 = _CORNER_SQ - 2.0 * (_CORNER_F @ f) + float(f @ f)
+        w = 1.0 - (self.grid_constant / self.d_max) * np.sqrt(np.abs(d2))
+        return np.maximum(w, 0.0, out=w)
+
+    def corners(self, point: Sequence[float]) -> tuple[np.ndarray, np.ndarray] | None:
+        """The 16 corners of the cell holding ``point`` and their eq. (4) weights, as
+        arrays (indices, weights); None if the point lies outside the grid."""
+        cell = self.cell(point)
+        if cell is None:
+            return None
+        base, frac = cell
+        return base + self.corner_index_offsets, self.cell_weights(frac)
 
     @functools.cached_property
     def extent_tuple(self) -> tuple[float, float, float, float]:
@@ -147,20 +162,38 @@ class Grid:
         """Flat-index offsets of the 16 corners from a cell's lowest corner (eq. 1 strides)."""
         return np.ravel_multi_index(_CORNER_OFFSETS.T, self.shape).astype(np.int64)
 
+    @functools.cached_property
+    def corner_index_list(self) -> list[int]:
+        return self.corner_index_offsets.tolist()
+
 
 class Recall:
     """The result of a recall: the control words and where they came from.
 
-    The recalled Jacobian and vertical image velocity are blended from the same corners
-    with the same weights when first asked for (most callers want the control words).
+    The corners' indices, weights and use, and the recalled Jacobian and vertical image
+    velocity (blended from the same corners with the same weights), are computed when
+    first asked for: most callers want only the control words.
     """
 
-    def __init__(self, kb: KnowledgeBase, control: np.ndarray, indices: np.ndarray, weights: np.ndarray, used: np.ndarray) -> None:
+    def __init__(self, kb: KnowledgeBase, control: np.ndarray, indices: Sequence[int], frac: Sequence[float], valid: Sequence[bool]) -> None:
         self.control = control  # (C0', C1, C2)
-        self.indices = indices  # the 16 corners
-        self.weights = weights  # their eq. (4) weights
-        self.used = used  # bool per corner: held data and contributed
+        self._indices, self._frac, self._valid = indices, frac, valid
         self._kb = kb
+
+    @functools.cached_property
+    def indices(self) -> np.ndarray:
+        """The 16 corners (flat indices, eq. 1)."""
+        return np.asarray(self._indices, dtype=np.int64)
+
+    @functools.cached_property
+    def weights(self) -> np.ndarray:
+        """Their eq. (4) weights."""
+        return self._kb.grid.cell_weights(self._frac)
+
+    @functools.cached_property
+    def used(self) -> np.ndarray:
+        """Per corner: held data and contributed."""
+        return np.asarray(self._valid, dtype=bool) & (self.weights > 0.0)
 
     @functools.cached_property
     def jacobian(self) -> np.ndarray | None:
@@ -188,20 +221,26 @@ class KnowledgeBase:
         self.grid = grid or Grid()
         self.update_rule = update_rule
         n = self.grid.size
-        self.control = np.zeros((n, N_CONTROL))
+        # Control words and anchors side by side, so that one learning step reads and
+        # writes the 16 corners once; ``control`` and ``anchor`` are views of it.
+        self._rows = np.zeros((n, N_CONTROL + N_IMAGE))
+        self.control = self._rows[:, :N_CONTROL]
         self.valid = np.zeros(n, dtype=bool)
         #: The image point each support point's control words belong to: the target of
         #: 4.3's initialisation, then blended toward each relearned target with eq. (6)'s
         #: weights. Used by :meth:`recall_directed`.
-        self.anchor = np.zeros((n, N_IMAGE))
+        self.anchor = self._rows[:, N_CONTROL:]
         self.jacobian = np.zeros((n, N_IMAGE, N_CONTROL))
         self.has_jacobian = np.zeros(n, dtype=bool)
         #: The measured image velocity of a vertical tool motion at the support point
         #: (px per mm, both cameras): what the grasp controller's approach goal needs.
         self.vertical = np.zeros((n, N_IMAGE))
         self.has_vertical = np.zeros(n, dtype=bool)
-        self.updates = np.zeros(n, dtype=np.int64)  # eq. (6) updates per support point
-        self.inits = np.zeros(n, dtype=np.int64)  # 4.3 initialisations per support point
+        # Per support point: eq. (6) updates and 4.3 initialisations (views of one array,
+        # so a learning step counts both with one read and one write).
+        self._counts = np.zeros((n, 2), dtype=np.int64)
+        self.updates = self._counts[:, 0]
+        self.inits = self._counts[:, 1]
         self.n_events = 0  # grasps recorded with :meth:`learn`
 
     # -- recall (4.1) -----------------------------------------------------------------
@@ -211,16 +250,30 @@ class KnowledgeBase:
         None when P lies outside the grid or no corner of its cell holds data (or only
         corners of zero weight do): the caller then falls back to trial and error.
         """
-        found = self.grid.corners(target)
-        if found is None:
+        cell = self.grid.cell(target)
+        if cell is None:
             return None
-        idx, w = found
-        used = self.valid[idx] & (w > 0.0)
-        if not used.any():
+        base, frac = cell
+        idx = base + self.grid.corner_index_offsets
+        valid = self.valid[idx].tolist()
+        if not any(valid):
             return None
-        wu = w[used]
-        control = wu @ self.control[idx[used]] / wu.sum()
-        return Recall(self, control, idx, w, used)
+        rows = self.control[idx].tolist()
+        f0, f1, f2, f3 = frac
+        k = self.grid.grid_constant / self.grid.d_max
+        s0 = s1 = s2 = den = 0.0
+        for ok, (a, b, c, d), (c0, c1, c2) in zip(valid, _CORNER_LIST, rows):
+            if ok:  # eq. (4), then the sums of eq. (5)
+                wk = 1.0 - k * math.sqrt((f0 - a) ** 2 + (f1 - b) ** 2 + (f2 - c) ** 2 + (f3 - d) ** 2)
+                if wk > 0.0:
+                    s0 += wk * c0
+                    s1 += wk * c1
+                    s2 += wk * c2
+                    den += wk
+        if den <= 0.0:
+            return None
+        control = np.array((s0 / den, s1 / den, s2 / den))
+        return Recall(self, control, idx, frac, valid)
 
     @staticmethod
     def _blend(values: np.ndarray, present: np.ndarray, idx: np.ndarray, w: np.ndarray, used: np.ndarray) -> np.ndarray | None:
@@ -253,7 +306,7 @@ class KnowledgeBase:
             vectors[ks] += np.einsum("kij,kj->ki", pinvs, p - self.anchor[n])
         wu = w[used]
         control = (wu[:, None] * vectors[used]).sum(axis=0) / wu.sum()
-        return Recall(self, control, idx, w, used)
+        return Recall(self, control, base._indices, base._frac, base._valid)
 
     # -- learning (4.2, 4.3) -------------------------------------------------------------
     def learn(
@@ -271,29 +324,33 @@ class KnowledgeBase:
         are relearned with eq. (6) unless the recalled motion alone was already close
         enough (``recalled_was_close``) and the update rule is the paper's.
         """
-        found = self.grid.corners(target)
-        if found is None:
+        try:
+            c = [float(x) for x in control]
+        except (TypeError, ValueError):
+            c = []
+        if len(c) != N_CONTROL or not all(map(math.isfinite, c)):
+            raise ValueError(f"a control-word vector needs {N_CONTROL} finite values, got {control!r}")
+        cell = self.grid.cell(target)
+        if cell is None:
             log.debug("target %s is outside the grid: nothing learned", target)
             return 0
-        idx, w = found
-        c = np.asarray(control, dtype=float)
-        if c.shape != (N_CONTROL,) or not np.all(np.isfinite(c)):
-            raise ValueError(f"a control-word vector needs {N_CONTROL} finite values, got {control!r}")
-        p = np.asarray(target, dtype=float)
-        new = ~self.valid[idx]
-        self.control[idx[new]] = c
-        self.anchor[idx[new]] = p
-        self.valid[idx[new]] = True
-        self.inits[idx[new]] += 1
-        changed = int(new.sum())
-        relearn = ~new & (w > 0.0)
-        if self.update_rule == "always" or not recalled_was_close:
-            old = self.control[idx[relearn]]
-            self.control[idx[relearn]] = old + w[relearn, None] * (c - old)
-            olda = self.anchor[idx[relearn]]
-            self.anchor[idx[relearn]] = olda + w[relearn, None] * (p - olda)
-            self.updates[idx[relearn]] += 1
-            changed += int(relearn.sum())
+        base, frac = cell
+        idx = base + self.grid.corner_index_offsets
+        w = self.grid.cell_weights(frac)
+        valid = self.valid[idx]
+        relearn = self.update_rule == "always" or not recalled_was_close
+        # One step for both rules: eq. (6) with weight w where a corner holds data (or 0
+        # if it is not to be relearned), 4.3's initialisation (weight 1) where it does not.
+        coef = np.where(valid, w if relearn else 0.0, 1.0)
+        rows = self._rows[idx]
+        rows += coef[:, None] * (np.array(c + [float(x) for x in target]) - rows)
+        self._rows[idx] = rows
+        self.valid[idx] = True
+        counts = np.empty((idx.size, 2), dtype=np.int64)
+        counts[:, 0] = valid & (coef > 0.0)  # relearned by eq. (6)
+        counts[:, 1] = ~valid  # initialised by 4.3
+        self._counts[idx] += counts
+        changed = int(counts.sum())
         self._learn_extra(self.jacobian, self.has_jacobian, idx, w, jacobian, (N_IMAGE, N_CONTROL))
         self._learn_extra(self.vertical, self.has_vertical, idx, w, vertical, (N_IMAGE,))
         self.n_events += 1
@@ -393,7 +450,7 @@ class KnowledgeBase:
                 spec = payload["arrays"][name]
                 arr = np.frombuffer(base64.b64decode(spec["data"], validate=True), dtype=np.dtype(spec["dtype"]))
                 arr = arr.reshape(shape)
-                setattr(kb, name, arr.astype(bool) if name.startswith("has_") or name == "valid" else arr.astype(getattr(kb, name).dtype))
+                getattr(kb, name)[...] = arr  # in place: control and anchor are views
         except (KeyError, TypeError, ValueError) as exc:
             raise KnowledgeBaseFileError(f"{origin} is malformed: {exc}") from exc
         return kb
