@@ -46,6 +46,17 @@ def clock_pacer(clock: Clock, *, advance_simulated: bool) -> Callable[[float], N
     return lambda t: clock.sleep(t0 + t - clock.now())
 
 
+def _twin_or_build(
+    twin: Twin | None, model: RobotModel | str | Path | None, scene: Scene | str | Path | None, clock: Clock | None, seed: int | None
+) -> tuple[Twin, bool]:
+    """The twin to use, and whether it was built here (and so is owned by the caller)."""
+    if twin is None:
+        return Twin(model, scene, clock=clock, seed=seed), True
+    if model is not None or scene is not None or clock is not None or seed is not None:
+        raise ValueError("pass either a twin or the arguments to build one, not both")
+    return twin, False
+
+
 class TwinArm(Arm):
     """The :class:`~movemaster.arm.Arm` interface carried out in-process on a twin.
 
@@ -63,11 +74,7 @@ class TwinArm(Arm):
         seed: int | None = None,
         own_twin: bool | None = None,
     ) -> None:
-        built = twin is None
-        if twin is None:
-            twin = Twin(model, scene, clock=clock, seed=seed)
-        elif model is not None or scene is not None or clock is not None or seed is not None:
-            raise ValueError("pass either a twin or the arguments to build one, not both")
+        twin, built = _twin_or_build(twin, model, scene, clock, seed)
         self.twin = twin
         self._own_twin = built if own_twin is None else own_twin
         super().__init__(twin.model)
@@ -150,11 +157,7 @@ class TwinBackend(MotionBackend):
         pace_real_time: bool = True,
         own_twin: bool | None = None,
     ) -> None:
-        built = twin is None
-        if twin is None:
-            twin = Twin(model, scene, clock=clock, seed=seed)
-        elif model is not None or scene is not None or clock is not None or seed is not None:
-            raise ValueError("pass either a twin or the arguments to build one, not both")
+        twin, built = _twin_or_build(twin, model, scene, clock, seed)
         self._own_twin = built if own_twin is None else own_twin
         self.twin = twin
         self.model = twin.model
