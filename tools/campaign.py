@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import multiprocessing as mp
+import queue as queue_module
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -34,6 +35,8 @@ from kb.knowledge_base import Grid, KnowledgeBase
 from kb.records import TrialRecord, moving_average, recovery, summarize, write_csv, write_json
 from movemaster.arm import Arm
 from movemaster.clock import SimulatedClock
+from movemaster.errors import MovemasterError
+from vision.errors import VisionError
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +170,7 @@ class OracleController:
                 arm.move_straight(0.0, 0.0, -cfg.lift_mm)
                 arm.open_gripper()
                 arm.move_straight(0.0, 0.0, cfg.hover_mm - cfg.grasp_mm)
-        except Exception as exc:  # an oracle failure is a result, not a crash
+        except (MovemasterError, VisionError, ValueError) as exc:  # a failure is a result, not a crash
             out.reason = f"oracle: {exc}"
         out.sim_seconds = self.twin.clock.now() - t0
         return out
@@ -333,7 +336,7 @@ def run_campaign(cfg: CampaignConfig, *, show_progress: bool = True) -> dict:
                         s, _ = queue.get(timeout=0.2)
                         if bar:
                             bar.update(1, s)
-                    except Exception:  # queue.Empty
+                    except queue_module.Empty:
                         pass
                 for s, recs, fill in pending.get():
                     results[s] = (recs, fill)
