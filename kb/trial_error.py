@@ -261,6 +261,7 @@ class TrialAndError:
                     result.motions += 1
                     result.test_motions += 1
                     jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, self.difference(obs) - d)
+                    self._jac = jac
                     target = goal(obs, jac, self.arm)
                     stalls = 0
                     continue
@@ -280,10 +281,9 @@ class TrialAndError:
                     stalls = 0
                     continue
                 dq = cap_step(dls_step(jac, e, cfg.damping), cfg.max_step_deg)
-                if np.all(np.abs(dq) < 0.05):  # below the arm's resolution: nudge the largest
+                if np.all(np.abs(dq) < 0.05):  # below the arm's 0.1 deg: one step of the largest
                     k = int(np.argmax(np.abs(dq)))
-                    dq = np.zeros(3)
-                    dq[k] = 0.1 * np.sign(dls_step(jac, e, cfg.damping)[k] or 1.0)
+                    dq = np.where(np.arange(3) == k, np.copysign(0.1, dq[k]), 0.0)
                 dq = self._shrink_to_limits(dq)
                 if dq is None:
                     result.reason = "the next step would leave the joint limits"
