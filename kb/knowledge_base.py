@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import ctypes
+import importlib.machinery
 import hashlib
 import json
 import logging
@@ -59,6 +61,39 @@ _CORNER_OFFSETS = np.array(list(product((0, 1), repeat=N_IMAGE)))
 _CORNER_LIST = [tuple(o) for o in _CORNER_OFFSETS.tolist()]
 _CORNER_F = _CORNER_OFFSETS.astype(float)
 _CORNER_SQ = (_CORNER_F**2).sum(axis=1)  # |o|^2 of each corner offset
+
+
+def _load_kernel() -> ctypes.CDLL | None:
+    """The optional C kernel built next to this file (``setup.py``), or None.
+
+    Same arithmetic as the numpy path (tests check they agree), about five times faster
+    per recall and update: numpy's per-call overhead dominates on 16 corners. Set
+    ``RVM2_KB_KERNEL=0`` to use numpy.
+    """
+    if os.environ.get("RVM2_KB_KERNEL", "1") == "0":
+        return None
+    here = Path(__file__).resolve().parent
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = here / f"_kernel{suffix}"
+        if not path.exists():
+            continue
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as exc:
+            log.info("knowledge-base kernel %s does not load (%s): using numpy", path, exc)
+            return None
+        dp, up, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_uint8), ctypes.POINTER(ctypes.c_int64)
+        i64 = ctypes.c_int64
+        lib.kb_recall.argtypes = [dp, i64, up, ip, i64, dp, ctypes.c_double, dp, dp, up]
+        lib.kb_recall.restype = ctypes.c_int
+        lib.kb_learn.argtypes = [dp, i64, up, ip, ip, i64, dp, ctypes.c_double, dp, ctypes.c_int, dp]
+        lib.kb_learn.restype = ctypes.c_int
+        return lib
+    log.info("knowledge-base kernel not built: using numpy")
+    return None
+
+
+_KERNEL = _load_kernel()
 
 
 class KnowledgeBaseFileError(ValueError):
@@ -175,15 +210,15 @@ class Recall:
     first asked for: most callers want only the control words.
     """
 
-    def __init__(self, kb: KnowledgeBase, control: np.ndarray, indices: Sequence[int], frac: Sequence[float], valid: Sequence[bool]) -> None:
+    def __init__(self, kb: KnowledgeBase, control: np.ndarray, base: int, frac: Sequence[float], valid: Sequence[bool]) -> None:
         self.control = control  # (C0', C1, C2)
-        self._indices, self._frac, self._valid = indices, frac, valid
+        self._base, self._frac, self._valid = base, frac, valid
         self._kb = kb
 
     @functools.cached_property
     def indices(self) -> np.ndarray:
         """The 16 corners (flat indices, eq. 1)."""
-        return np.asarray(self._indices, dtype=np.int64)
+        return self._base + self._kb.grid.corner_index_offsets
 
     @functools.cached_property
     def weights(self) -> np.ndarray:
@@ -215,7 +250,7 @@ class Recall:
 class KnowledgeBase:
     """Support points with control words, their optional Jacobians and statistics."""
 
-    def __init__(self, grid: Grid | None = None, *, update_rule: str = "paper") -> None:
+    def __init__(self, grid: Grid | None = None, *, update_rule: str = "paper", use_kernel: bool = True) -> None:
         if update_rule not in UPDATE_RULES:
             raise ValueError(f"update rule {update_rule!r} is not one of {UPDATE_RULES}")
         self.grid = grid or Grid()
@@ -242,6 +277,19 @@ class KnowledgeBase:
         self.updates = self._counts[:, 0]
         self.inits = self._counts[:, 1]
         self.n_events = 0  # grasps recorded with :meth:`learn`
+        self._kernel = _KERNEL if use_kernel else None
+        if self._kernel is not None:  # the arrays above are never reallocated: point at them once
+            dp, up, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_uint8), ctypes.POINTER(ctypes.c_int64)
+            self._offsets = np.ascontiguousarray(self.grid.corner_index_offsets, dtype=np.int64)
+            self._c = (
+                self._rows.ctypes.data_as(dp),
+                self.valid.ctypes.data_as(up),
+                self._counts.ctypes.data_as(ip),
+                self._offsets.ctypes.data_as(ip),
+            )
+            self._c_frac, self._c_out, self._c_w = (ctypes.c_double * 4)(), (ctypes.c_double * 3)(), (ctypes.c_double * 16)()
+            self._c_used, self._c_target = (ctypes.c_uint8 * 16)(), (ctypes.c_double * (N_CONTROL + N_IMAGE))()
+            self._k = self.grid.grid_constant / self.grid.d_max
 
     # -- recall (4.1) -----------------------------------------------------------------
     def recall(self, target: Sequence[float]) -> Recall | None:
@@ -254,6 +302,12 @@ class KnowledgeBase:
         if cell is None:
             return None
         base, frac = cell
+        if self._kernel is not None:
+            rows_p, valid_p, _, offsets_p = self._c
+            self._c_frac[:] = frac
+            if not self._kernel.kb_recall(rows_p, N_CONTROL + N_IMAGE, valid_p, offsets_p, base, self._c_frac, self._k, self._c_out, self._c_w, self._c_used):
+                return None
+            return Recall(self, np.array(self._c_out[:]), base, frac, self._c_used[:])
         idx = base + self.grid.corner_index_offsets
         valid = self.valid[idx].tolist()
         if not any(valid):
@@ -273,7 +327,7 @@ class KnowledgeBase:
         if den <= 0.0:
             return None
         control = np.array((s0 / den, s1 / den, s2 / den))
-        return Recall(self, control, idx, frac, valid)
+        return Recall(self, control, base, frac, valid)
 
     @staticmethod
     def _blend(values: np.ndarray, present: np.ndarray, idx: np.ndarray, w: np.ndarray, used: np.ndarray) -> np.ndarray | None:
@@ -306,7 +360,7 @@ class KnowledgeBase:
             vectors[ks] += np.einsum("kij,kj->ki", pinvs, p - self.anchor[n])
         wu = w[used]
         control = (wu[:, None] * vectors[used]).sum(axis=0) / wu.sum()
-        return Recall(self, control, base._indices, base._frac, base._valid)
+        return Recall(self, control, base._base, base._frac, base._valid)
 
     # -- learning (4.2, 4.3) -------------------------------------------------------------
     def learn(
@@ -335,10 +389,21 @@ class KnowledgeBase:
             log.debug("target %s is outside the grid: nothing learned", target)
             return 0
         base, frac = cell
+        relearn = self.update_rule == "always" or not recalled_was_close
+        if self._kernel is not None:
+            rows_p, valid_p, counts_p, offsets_p = self._c
+            self._c_frac[:] = frac
+            self._c_target[:] = c + [float(x) for x in target]
+            changed = self._kernel.kb_learn(rows_p, N_CONTROL + N_IMAGE, valid_p, counts_p, offsets_p, base, self._c_frac, self._k, self._c_target, int(relearn), self._c_w)
+            if jacobian is not None or vertical is not None:
+                idx, w = base + self.grid.corner_index_offsets, np.array(self._c_w[:])
+                self._learn_extra(self.jacobian, self.has_jacobian, idx, w, jacobian, (N_IMAGE, N_CONTROL))
+                self._learn_extra(self.vertical, self.has_vertical, idx, w, vertical, (N_IMAGE,))
+            self.n_events += 1
+            return changed
         idx = base + self.grid.corner_index_offsets
         w = self.grid.cell_weights(frac)
         valid = self.valid[idx]
-        relearn = self.update_rule == "always" or not recalled_was_close
         # One step for both rules: eq. (6) with weight w where a corner holds data (or 0
         # if it is not to be relearned), 4.3's initialisation (weight 1) where it does not.
         coef = np.where(valid, w if relearn else 0.0, 1.0)
@@ -374,7 +439,7 @@ class KnowledgeBase:
 
     def forget(self) -> None:
         """Discard everything (the paper's 'complete restart with an empty base')."""
-        self.__init__(self.grid, update_rule=self.update_rule)  # type: ignore[misc]
+        self.__init__(self.grid, update_rule=self.update_rule, use_kernel=self._kernel is not None)  # type: ignore[misc]
 
     # -- statistics -----------------------------------------------------------------
     @property

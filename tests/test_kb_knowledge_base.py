@@ -226,3 +226,60 @@ def test_cli_kb_prints_statistics_and_refuses_a_corrupt_file(tmp_path, capsys):
     bad.write_bytes(path.read_bytes()[:500])
     assert rvm2(["kb", str(bad)]) == 1
     assert "not a knowledge-base file" in capsys.readouterr().err
+
+
+# -- the optional C kernel agrees with the numpy path ----------------------------------------
+def test_kernel_is_built_where_a_compiler_exists():
+    import shutil
+
+    from kb import knowledge_base
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler: the knowledge base runs on its numpy path")
+    if knowledge_base.os.environ.get("RVM2_KB_KERNEL") == "0":
+        pytest.skip("RVM2_KB_KERNEL=0")
+    assert knowledge_base._KERNEL is not None, "kb/_kernel.c was not built: run pip install -e ."
+
+
+@pytest.mark.parametrize("rule", ["paper", "always"])
+def test_kernel_and_numpy_learn_and_recall_the_same(rule):
+    from kb import knowledge_base
+
+    if knowledge_base._KERNEL is None:
+        pytest.skip("the C kernel is not built")
+    fast, ref = KnowledgeBase(update_rule=rule), KnowledgeBase(update_rule=rule, use_kernel=False)
+    assert fast._kernel is not None and ref._kernel is None
+    rng = np.random.default_rng(21)
+    for i in range(300):
+        p = rng.uniform(0, 512, 4) if i % 7 else np.array([512.0, 0.0, 256.0, 64.0])  # borders too
+        c = rng.uniform(-60, 60, 3)
+        extras = {"jacobian": rng.normal(size=(4, 3)), "vertical": rng.normal(size=4)} if i % 3 == 0 else {}
+        close = bool(i % 5 == 0)
+        assert fast.learn(p, c, recalled_was_close=close, **extras) == ref.learn(p, c, recalled_was_close=close, **extras)
+    for name in ("control", "anchor", "valid", "updates", "inits", "jacobian", "has_jacobian", "vertical", "has_vertical"):
+        assert np.allclose(getattr(fast, name), getattr(ref, name), rtol=0, atol=1e-9), name
+    for _ in range(500):
+        q = rng.uniform(0, 512, 4)
+        a, b = fast.recall(q), ref.recall(q)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert np.allclose(a.control, b.control, atol=1e-9)
+            assert np.array_equal(a.used, b.used) and np.allclose(a.weights, b.weights)
+            assert (a.jacobian is None) == (b.jacobian is None)
+            if a.jacobian is not None:
+                assert np.allclose(a.jacobian, b.jacobian)
+    assert fast.recall((600, 0, 0, 0)) is None and fast.learn((-1, 0, 0, 0), (1, 2, 3)) == 0
+
+
+def test_kernel_pointers_survive_load_and_forget(tmp_path):
+    kb = filled_kb()
+    path = tmp_path / "kb.json"
+    kb.save(path)
+    back = KnowledgeBase.load(path)
+    p = np.array([100.0, 100.0, 100.0, 100.0])
+    back.learn(p, (1.0, 2.0, 3.0))
+    assert np.allclose(back.recall(p).control, KnowledgeBase.from_dict(back.to_dict(), origin="x").recall(p).control)
+    back.forget()
+    assert back.n_filled == 0 and back.recall(p) is None
+    back.learn(p, (4.0, 5.0, 6.0))
+    assert np.allclose(back.recall(p).control, (4.0, 5.0, 6.0))
