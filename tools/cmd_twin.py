@@ -32,23 +32,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_snapshot)
 
 
-def _simple_blobs(image, rgb: tuple[float, float, float]):  # type: ignore[no-untyped-def]
-    """Fallback detection: HSV hue threshold around the colour + moments."""
-    import cv2
-    import numpy as np
-
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
-    h = cv2.cvtColor(np.uint8([[[int(255 * rgb[2]), int(255 * rgb[1]), int(255 * rgb[0])]]]), cv2.COLOR_BGR2HSV)[0, 0, 0]
-    lo, hi = (int(h) - 10) % 180, (int(h) + 10) % 180
-    hue = hsv[:, :, 0]
-    in_hue = (hue >= lo) & (hue <= hi) if lo <= hi else (hue >= lo) | (hue <= hi)
-    mask = (in_hue & (hsv[:, :, 1] > 100) & (hsv[:, :, 2] > 50)).astype(np.uint8)
-    m = cv2.moments(mask, binaryImage=True)
-    if m["m00"] == 0:
-        return None, 0
-    return (m["m10"] / m["m00"], m["m01"] / m["m00"]), int(m["m00"])
-
-
 def _annotate(image, gt_uv, det_uv, det_area: int, colour, label: str):  # type: ignore[no-untyped-def]
     import cv2
 
@@ -70,6 +53,8 @@ def run_snapshot(args: argparse.Namespace) -> int:
     import cv2
 
     from sim_twin.twin import Twin
+    from vision.config import default_gripper, default_object
+    from vision.detect import detect
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -87,11 +72,6 @@ def run_snapshot(args: argparse.Namespace) -> int:
                 raise ValueError(f"the object at ({x:.0f}, {y:.0f}) has no hover pose")
             twin.set_joints(hover)
         gt = twin.ground_truth()
-        try:  # the vision package's detector, when present
-            from vision.config import default_gripper, default_object
-            from vision.detect import detect
-        except ImportError:
-            detect = None  # type: ignore[assignment]
         lines = [f"scene {twin.scene.origin}", f"model {twin.model.name}",
                  f"joints {', '.join(f'{j:.1f}' for j in twin.commanded_joints)}",
                  f"gripper {tuple(round(v, 1) for v in gt.gripper_mm)} mm", f"object {tuple(round(v, 1) for v in gt.object_mm)} mm"]
@@ -101,17 +81,14 @@ def run_snapshot(args: argparse.Namespace) -> int:
             cv2.imwrite(str(out / f"{name}.png"), image)
             ann = image.copy()
             texts = []
-            for target, truth, colour, rgb in (
-                ("gripper", gt.gripper_blob_uv[ci] if gt.gripper.valid_in(ci) else None, GRIPPER_BGR, twin.scene.marker.colour),
-                ("object", gt.object.uv[ci], OBJECT_BGR, twin.scene.object.colour),
+            for target, truth, colour, config in (
+                ("gripper", gt.gripper_blob_uv[ci] if gt.gripper.valid_in(ci) else None, GRIPPER_BGR, default_gripper()),
+                ("object", gt.object.uv[ci], OBJECT_BGR, default_object()),
             ):
-                if detect is not None:
-                    det = detect(image, default_gripper() if target == "gripper" else default_object())
-                    uv, area = (det.uv, det.area) if det.valid else (None, det.area)
-                    if not det.valid:
-                        lines.append(f"{name} {target}: {det.kind}: {det.reason}")
-                else:
-                    uv, area = _simple_blobs(image, rgb)
+                det = detect(image, config)
+                uv, area = (det.uv, det.area) if det.valid else (None, det.area)
+                if not det.valid:
+                    lines.append(f"{name} {target}: {det.kind}: {det.reason}")
                 texts.append(_annotate(ann, truth, uv, area, colour, target))
             for k, text in enumerate(texts):
                 cv2.putText(ann, text, (5, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
