@@ -36,6 +36,7 @@ import numpy as np
 from movemaster.arm import Arm, JointVector
 from movemaster.clock import Clock, RealClock
 from movemaster.errors import LimitError, MovemasterError, NotConnectedError
+from movemaster.model import RobotModel
 from vision.errors import NotVisibleError
 from vision.observation import Observation, Observer
 
@@ -43,6 +44,16 @@ from .knowledge_base import KnowledgeBase, Recall
 from .trial_error import ServoConfig, ServoResult, TrialAndError, max_camera_error
 
 log = logging.getLogger(__name__)
+
+
+#: Ready pose of every grasp: gripper vertical 150 mm above the table, straight ahead
+#: (used on the twin and on a real arm, so a base learned on one has the other's geometry).
+READY_XYZ_MM = (0.0, 400.0, 150.0)
+
+
+def ready_joints(model: RobotModel, xyz_mm: tuple[float, float, float] = READY_XYZ_MM) -> tuple[float, ...]:
+    """Joint angles of the ready pose (0.1 deg, as they go on the wire)."""
+    return tuple(round(x, 1) for x in model.inverse_vertical(*xyz_mm))
 
 
 @dataclass(frozen=True)

@@ -197,10 +197,6 @@ class Grid:
         """Flat-index offsets of the 16 corners from a cell's lowest corner (eq. 1 strides)."""
         return np.ravel_multi_index(_CORNER_OFFSETS.T, self.shape).astype(np.int64)
 
-    @functools.cached_property
-    def corner_index_list(self) -> list[int]:
-        return self.corner_index_offsets.tolist()
-
 
 class Recall:
     """The result of a recall: the control words and where they came from.

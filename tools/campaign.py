@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kb.controller import GraspConfig, GraspController, GraspOutcome
+from kb.controller import GraspConfig, GraspController, GraspOutcome, ready_joints
 from kb.knowledge_base import Grid, KnowledgeBase
 from kb.records import TrialRecord, moving_average, recovery, summarize, write_csv, write_json
 from movemaster.arm import Arm
@@ -43,8 +43,6 @@ log = logging.getLogger(__name__)
 STRATEGIES = ("paper", "trial-and-error", "oracle")
 #: Speed level of the campaign's motions (SP 0..9); the paper gives none.
 DEFAULT_SPEED = 5
-#: Ready pose of every grasp: gripper vertical 150 mm above the table, straight ahead.
-READY_XYZ_MM = (0.0, 400.0, 150.0)
 
 
 @dataclass
@@ -213,7 +211,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     events = [Event.parse(e) for e in cfg.events] + list(twin.scene.events)
     arm, release = _make_arm(cfg, twin, clock, f"campaign-{strategy}-{cfg.seed}")
     observer = _make_observer(cfg, twin, seed=cfg.seed * 1000 + 7)
-    ready = tuple(round(x, 1) for x in twin.model.inverse_vertical(*READY_XYZ_MM))
+    ready = ready_joints(twin.model)
     gcfg = dataclasses.replace(GraspConfig(ready_joints=ready, recall=cfg.recall), **cfg.grasp)
     evaluator = Evaluator(twin, gcfg)
     kb = None

@@ -14,22 +14,13 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from kb.controller import GraspConfig, GraspController, GraspOutcome
+from kb.controller import GraspConfig, GraspController, GraspOutcome, ready_joints
 from kb.knowledge_base import Grid, KnowledgeBase
 from movemaster.arm import Arm
 from movemaster.clock import RealClock
 from vision.observation import Observer
 
 log = logging.getLogger(__name__)
-
-#: Ready pose of every grasp: gripper vertical 150 mm above the table, straight ahead
-#: (the same as the twin campaign's, so a base learned there has the same geometry).
-READY_XYZ_MM = (0.0, 400.0, 150.0)
-
-
-def ready_joints(arm: Arm) -> tuple[float, ...]:
-    return tuple(round(x, 1) for x in arm.model.inverse_vertical(*READY_XYZ_MM))
-
 
 def run_grasps(
     arm: Arm,
@@ -46,7 +37,7 @@ def run_grasps(
     arm.home()
     arm.set_speed(min(speed, arm.model.max_speed_level))
     ctl = GraspController(
-        arm, observer, kb, GraspConfig(ready_joints=ready_joints(arm)), clock=RealClock(), on_learned=(lambda b: b.save(kb_path)) if kb_path else None
+        arm, observer, kb, GraspConfig(ready_joints=ready_joints(arm.model)), clock=RealClock(), on_learned=(lambda b: b.save(kb_path)) if kb_path else None
     )
     outs = []
     for i in range(1, n + 1):
@@ -56,7 +47,7 @@ def run_grasps(
         outs.append(out)
         if report:
             report(i, out)
-    arm.move_to_joints(ready_joints(arm))
+    arm.move_to_joints(ready_joints(arm.model))
     return outs
 
 
