@@ -17,10 +17,10 @@ dimension, given by the other camera (the disparity): a 1-D base.
 
 **What it stores.**
 * Base 1 over camera 1's ``(u1, v1)`` and base 2 over camera 2's ``(u2, v2)``: support
-  points on a 2-D grid (``grid_constant``, default 32 px: 17x17 = 289 points at most
-  per 512x512 image), each a local linear model of the control words and the goal's
-  vertical with two covariances, Kalman-updated (:mod:`._support`, 248 bytes a point:
-  at most 72 KB a base).
+  points on a 2-D grid (``grid_constant``, default 48 px: 11x11 = 121 points at most
+  per 512x512 image; 32 px was no better late and twice as slow to learn), each a local
+  linear model of the control words and the goal's vertical with two covariances,
+  Kalman-updated (:mod:`._support`, 248 bytes a point: at most 30 KB a base).
 * The correspondence: where camera 2 sees a point of the table that camera 1 sees at
   ``(u1, v1)``, a quadratic fit of ``u2`` (6 coefficients and their 6x6 information,
   recursive least squares). Its residual ``s = u2 - u2_table(u1, v1)`` (px) is the
@@ -69,16 +69,19 @@ class FactoredMemory(FileMemory):
     name = "factored"
     source = "the paper, section 6, future work 4 (two 2-D and one 1-D knowledge base instead of one 4-D)"
 
-    def __init__(self, image_size: tuple[int, int] = (512, 512), *, grid_constant: float = 32.0,
+    def __init__(self, image_size: tuple[int, int] = (512, 512), *, grid_constant: float = 48.0,
                  q: tuple[float, float] = (0.02, 0.002), error_memory: float = 0.3, table_px: float = 6.0,
-                 nearest: int = 4, **lesson_options: float) -> None:
+                 nearest: int = 4, prior_scale: float = 1.5, **lesson_options: float) -> None:
+        """``prior_scale``: a new support point's slope starts at this times the Jacobian's
+        pseudo-inverse in its camera's two coordinates (the other camera's image moves too
+        when an object on the table does, which one camera's columns leave out)."""
         super().__init__(**lesson_options)
         w, h = image_size
         self.image_size = (int(w), int(h))
         self.bases = [SupportGrid(2, grid_constant, (w, h), slope_var=(100.0, 0.2)) for _ in range(2)]
         self.heights = SupportGrid(1, S_GRID_PX, (2 * S_RANGE_PX,), value_var=1.0, slope_var=(1.0, 0.05))
         self.q, self.error_memory, self.table_px = tuple(q), float(error_memory), float(table_px)
-        self.nearest = int(nearest)
+        self.nearest, self.prior_scale = int(nearest), float(prior_scale)
         self.limit = RateLimit()
         self.forget()
 
@@ -179,7 +182,7 @@ class FactoredMemory(FileMemory):
         prior = slope_prior(lesson.jacobian)
         changed = 0
         for k in (0, 1):  # the pseudo-inverse of the Jacobian in this camera's two coordinates as the prior slope
-            changed += self.bases[k].teach(p[2 * k: 2 * k + 2], y - dy, weight, self.lessons, prior[:, 2 * k: 2 * k + 2],
+            changed += self.bases[k].teach(p[2 * k: 2 * k + 2], y - dy, weight, self.lessons, self.prior_scale * prior[:, 2 * k: 2 * k + 2],
                                            self.q, vw, lesson.jacobian)
         if got is not None and self.lessons >= 10 and abs(s) < S_RANGE_PX:  # the 1-D base, once the 2-D bases know the table
             changed += self.heights.teach(np.array([s + S_RANGE_PX]), y - got[0], weight, self.lessons,

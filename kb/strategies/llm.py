@@ -20,7 +20,9 @@ Jacobian (4x3, for the recall) and a count: 52 numbers, 416 bytes a node, 26.6 K
 
 **Learning** (RMS's rules with the servo's result as the target): the winner ``s``
 and its lattice neighbours (``h_rs = exp(-|r - s|^2 / 2 sigma^2)``) move toward the
-input, ``dw_r = eps h_rs (u - w_r)``; their outputs and maps by the error-correction
+input, ``dw_r = eps h_rs (u - w_r)``, each carrying its output along its own map
+(``theta_r += A_r dw_r``, so that a move does not by itself change what the node
+says about the input space); their outputs and maps by the error-correction
 rule ``d theta_r = eps' h_rs (y - theta_r - A_r (u - w_r))`` and
 ``dA_r = eps' h_rs (y - theta_r - A_r (u - w_r)) (u - w_r)^T / |u - w_r|^2``. ``eps``,
 ``eps'`` and ``sigma`` fall geometrically over the first ``anneal`` lessons and then
@@ -52,8 +54,8 @@ class LLMMemory(FileMemory):
               "a local linear map per node for visuo-motor coordination with two cameras")
 
     def __init__(self, image_size: tuple[int, int] = (512, 512), *, lattice: tuple[int, int] = (8, 8), spacing_px: float = 40.0,
-                 eps: tuple[float, float] = (0.7, 0.1), eps_out: tuple[float, float] = (0.9, 0.3),
-                 sigma: tuple[float, float] = (2.5, 0.6), anneal: int = 150, blend_px: float = 20.0,
+                 eps: tuple[float, float] = (0.7, 0.1), eps_out: tuple[float, float] = (0.9, 0.5),
+                 sigma: tuple[float, float] = (2.5, 0.6), anneal: int = 150, blend_px: float = 30.0,
                  **lesson_options: float) -> None:
         super().__init__(**lesson_options)
         self.lattice = (int(lattice[0]), int(lattice[1]))
@@ -139,7 +141,9 @@ class LLMMemory(FileMemory):
                 s = int(fresh[np.argmin(d[fresh])])
                 nd["w"][s] = u
         h = np.exp(-0.5 * np.sum((self.grid - self.grid[s]) ** 2, axis=1) / sigma**2) * lesson.weight(self.close_trust)
-        nd["w"] += (eps * h)[:, None] * (u - nd["w"])
+        dw = (eps * h)[:, None] * (u - nd["w"])
+        nd["theta"] += np.einsum("kij,kj->ki", nd["a"], dw)  # a node's output moves with it along its map
+        nd["w"] += dw
         cols = slice(None) if lesson.vertical is not None else slice(0, N_CONTROL)
         off = u - nd["w"]
         miss = (y - nd["theta"] - np.einsum("kij,kj->ki", nd["a"], off))[:, cols]

@@ -19,7 +19,9 @@ with a long enough range covers the whole motion.
 
 Kinematic moves also need the world at rest (:meth:`FreeSpace.at_rest`): the object
 not moving (a released object still rocking, a falling one), the fingers not moving,
-the arm where it was commanded (not pushed off by a contact).
+the arm where it was commanded (not pushed off by a contact). Only what moves along a
+path needs the clearance: a finger that stays at its target beside the object while
+the other one opens needs only to be at rest.
 """
 
 from __future__ import annotations
@@ -46,9 +48,13 @@ REST_JOINT_RAD_S = 0.01
 
 
 class Path(Protocol):
-    """What :meth:`FreeSpace.free_until` walks: a parameter from its start to ``end``."""
+    """What :meth:`FreeSpace.free_until` walks: a parameter from its start to ``end``;
+    ``links``: the arm links that move along it (None: all); ``nearly``: links that move
+    by at most so many metres (they must stay clear by more than that)."""
 
     end: float
+    links: Sequence[int] | None
+    nearly: dict[int, float]
 
     def config(self, u: float) -> tuple[np.ndarray | None, np.ndarray | None]: ...
 
@@ -144,13 +150,14 @@ class FreeSpace:
         return all(abs(s[0] - q) <= REST_JOINT_RAD and abs(s[1] - dq) <= REST_JOINT_RAD_S
                    for s, q, dq in zip(states[:na], commanded_rad, qd))
 
-    def clearance(self, reach: float = QUERY_RANGE_M) -> float:
-        """Least distance (m) between the arm's moving links and any obstacle now, or
-        ``reach`` if nothing is that close (the fixed base on the table is left out)."""
+    def clearance(self, reach: float = QUERY_RANGE_M, links: Sequence[int] | None = None) -> float:
+        """Least distance (m) between the arm's ``links`` (default: every moving one; the
+        fixed base on the table is left out) and any obstacle now, or ``reach`` if
+        nothing is that close."""
         best = reach
         for body in self.obstacles():
             for p in self.client.getClosestPoints(self.arm_id, body, reach):
-                if p[3] >= 0 and p[8] < best:
+                if p[3] >= 0 and p[8] < best and (links is None or p[3] in links):
                     best = p[8]
         self.queries += 1
         return best
@@ -160,6 +167,9 @@ class FreeSpace:
         """How far (path parameter, ``start`` .. ``path.end``) the arm keeps the margin;
         ``path.end`` if all the way. The joint states are restored before returning."""
         c, arm = self.client, self.arm_id
+        for link, travel in path.nearly.items():  # what barely moves must not reach anything
+            if self.clearance(travel + MIN_ADVANCE_M, [link]) <= travel:
+                return start
         saved = c.getJointStates(arm, self.all_joints)
         u = start
         try:
@@ -170,7 +180,7 @@ class FreeSpace:
                 if q_fingers is not None:
                     c.resetJointStatesMultiDof(arm, self.finger_joints, [[float(v)] for v in q_fingers])
                 left = path.bound(u, path.end)
-                d = self.clearance(min(QUERY_RANGE_M, self.margin + left + MIN_ADVANCE_M))
+                d = self.clearance(min(QUERY_RANGE_M, self.margin + left + MIN_ADVANCE_M), path.links)
                 if d > self.margin + left:
                     return path.end
                 if d < self.margin + MIN_ADVANCE_M:

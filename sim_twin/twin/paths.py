@@ -26,6 +26,8 @@ from movemaster.model import trapezoid_position
 
 #: Step for the numerical derivative of the set-point profile (s).
 PROFILE_DT = 1e-4
+#: A finger this close to its target (m) counts as staying put (its motor still creeps).
+NEAR_TARGET_M = 5e-4
 
 
 def profile(t: float, duration: float) -> tuple[float, float]:
@@ -83,6 +85,9 @@ class JointPath:
         #: Bound on any arm point's travel (m) over each segment.
         self.seg_bound = np.abs(self.deltas) @ lever
         self.end = 1.0
+        #: Every link moves along a joint path.
+        self.links = None
+        self.nearly: dict[int, float] = {}
 
     def _segment(self, f: float) -> int:
         return int(min(max(np.searchsorted(self.cuts, f, side="right") - 1, 0), len(self.deltas) - 1))
@@ -168,13 +173,19 @@ class JointPath:
 
 class FingerPath:
     """Both fingers (their half gaps, m) from ``start`` toward ``target`` at ``speed``
-    m/s, each stopping when it gets there; the parameter is time (s)."""
+    m/s, each stopping when it gets there; the parameter is time (s). ``joints``: the
+    fingers' joint (= link) indices, for :attr:`links`."""
 
-    def __init__(self, start: Sequence[float], target: float, speed: float) -> None:
+    def __init__(self, start: Sequence[float], target: float, speed: float, joints: Sequence[int] | None = None) -> None:
         self.start = np.asarray(start, dtype=float)
         self.target = float(target)
         self.speed = float(speed)
         gap = np.abs(self.target - self.start)
+        #: The links that move along the path, and those that move by less than
+        #: :data:`NEAR_TARGET_M` (a finger at or almost at its target): those only
+        #: need to be farther than that from everything, and at rest.
+        self.links = None if joints is None else [j for j, g in zip(joints, gap) if g > NEAR_TARGET_M]
+        self.nearly = {} if joints is None else {j: float(g) for j, g in zip(joints, gap) if g <= NEAR_TARGET_M}
         #: When the last finger arrives (s).
         self.end = float(gap.max() / self.speed) if self.speed > 0 and gap.size else 0.0
 
@@ -202,4 +213,4 @@ def steps_for(duration: float, dt: float) -> int:
     return max(1, math.ceil(duration / dt - 1e-9)) if duration > 0 else 0
 
 
-__all__ = ["PROFILE_DT", "FingerPath", "JointPath", "profile", "profiles", "steps_for"]
+__all__ = ["NEAR_TARGET_M", "PROFILE_DT", "FingerPath", "JointPath", "profile", "profiles", "steps_for"]

@@ -501,7 +501,7 @@ class Twin:
         every = self._pace_every()
         with self.lock:
             self._set_fingers(target, force=max(force, self._force_n(MIN_GRIP_LEVEL)), velocity=velocity)
-            fingers = FingerPath(self._finger_joint_positions(), target, velocity)
+            fingers = FingerPath(self._finger_joint_positions(), target, velocity, self.finger_joints)
             k = self._free_finger_steps(fingers, n) if self.fast_path else 0
         if k > 0:
             self._follow_fingers(fingers, 0, 0, k, n, every, pace)
@@ -518,7 +518,7 @@ class Twin:
                 pace(k * self.dt)
             if self.fast_path and k % FREE_CHECK_STEPS == 0 and k < n:
                 with self.lock:
-                    rest = FingerPath(self._finger_joint_positions(), target, velocity)
+                    rest = FingerPath(self._finger_joint_positions(), target, velocity, self.finger_joints)
                     free = (self._at_rest(self.physical_radians(self._commanded), fingers=False)
                             and self.free_space.free_until(rest) >= rest.end)
                 if free:
