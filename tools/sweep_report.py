@@ -8,8 +8,11 @@ Figures of one cell (windows as a campaign's: early = trials 1-50, late = the la
 * ``late_vs_oracle``: ``motions_late`` over the oracle's in the same scene, events and
   seed (where the sweep runs the oracle);
 * ``recall_only_late``: late grasps whose recall motion alone reached the target;
-* ``error_after_recall_px``: mean image error after the recall motion (late grasps that
-  recalled);
+* ``error_after_recall_px``: median image error after the recall motion (late grasps
+  that recalled);
+* ``curve_at_50``: the 10-trial mean of the approach motions at trial 50 (how far the
+  memory has learned by then);
+* ``failed``: grasps that failed, of all;
 * ``recovery:<event>``: trials after the event until the approach motions are back
   within 1.25 x their level before it (``kb.records.recovery``);
 * ``memory_items``: the memory's size after the last grasp (support points filled or
@@ -43,7 +46,9 @@ FIGURES = (
     ("motions_late", "motions late", "{:.2f}"),
     ("late_vs_oracle", "late / oracle", "{:.2f}"),
     ("recall_only_late", "recall only (late)", "{:.0%}"),
-    ("error_after_recall_px", "error after recall (px)", "{:.1f}"),
+    ("error_after_recall_px", "error after recall, median (px)", "{:.1f}"),
+    ("curve_at_50", "motions at trial 50 (10-trial mean)", "{:.2f}"),
+    ("failed", "failed grasps", "{:.1f}"),
     ("memory_items", "memory size", "{:.0f}"),
     ("memory_kib", "memory file (KiB)", "{:.0f}"),
 )
@@ -56,6 +61,11 @@ def _mean(values: Sequence[float | None]) -> float | None:
     return float(np.mean(v)) if v else None
 
 
+def _median(values: Sequence[float | None]) -> float | None:
+    v = [float(x) for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
 def cell_figures(records: Sequence[TrialRecord], doc: dict) -> dict[str, Any]:
     """One cell's figures from its records and campaign document."""
     n = doc["config"]["trials"]
@@ -66,8 +76,11 @@ def cell_figures(records: Sequence[TrialRecord], doc: dict) -> dict[str, Any]:
         "motions_early": _mean([r.approach_motions for r in early]),
         "motions_late": _mean([r.approach_motions for r in late]),
         "recall_only_late": _mean([float(r.recall_close) for r in late]) if any(r.used_kb for r in records) else None,
-        "error_after_recall_px": _mean([r.first_error_px for r in recalled]),
+        "error_after_recall_px": _median([r.first_error_px for r in recalled]),
+        "failed": float(sum(not r.success for r in records)),
     }
+    curve = moving_average([r.approach_motions for r in sorted(records, key=lambda r: r.index)], CURVE_WINDOW)
+    out["curve_at_50"] = float(curve[49]) if curve.size >= 50 else None
     for ev in doc["config"]["events"]:
         out[f"recovery:{ev}"] = recovery(list(records), Event.parse(ev).trial)["trials_to_recover"]
     fills = [f for fills in doc.get("kb_fill", {}).values() for f in fills]

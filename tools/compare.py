@@ -1,0 +1,192 @@
+"""``python -m tools.compare``: every memory side by side, and ``docs/strategies.md`` from it.
+
+Runs a sweep file (default ``sweeps/memories-default.toml``: every strategy on the
+default scene, with and without camera 1 turned, three seeds) with ``rvm2 sweep``'s
+engine (resumable: cells already done are kept), then writes the report: for each
+strategy its source and what it stores (from its module's docstring, the one place
+that says it), the sweep's table (:mod:`tools.sweep_report`), the goals of issue 9
+checked against the table, and the comparison plots copied beside the document.
+
+    python -m tools.compare                          # run what is missing, write docs/strategies.md
+    python -m tools.compare --no-run --out DIR       # only the report, from a finished sweep
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import logging
+import math
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from kb import strategies
+from tools.sweep import cells_of, events_label, load_sweep, run_sweep
+from tools.sweep_report import interval, write_summary
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_SWEEP = ROOT / "sweeps" / "memories-default.toml"
+DEFAULT_DOC = ROOT / "docs" / "strategies.md"
+
+#: Issue 9's goals: (figure, title, bound, True when at most / False when at least).
+GOALS = (
+    ("late_vs_oracle", "late approach motions / the oracle's", 1.2, True),
+    ("recall_only_late", "late grasps done by the recall motion alone", 0.8, False),
+    ("error_after_recall_px", "error after the recall motion, median (px)", 1.5, True),
+    ("curve_at_50", "10-trial mean of approach motions at trial 50", 1.5, True),
+)
+#: Trials to be back within 1.25x after a single event (issue 9).
+RECOVERY_GOAL = 10
+#: Not memories: the baseline and the calibrated limit.
+NOT_MEMORIES = (strategies.NO_MEMORY, "oracle")
+
+
+def strategy_text(name: str) -> tuple[str, str]:
+    """(source, docstring) of strategy ``name``'s module, read from the source file (the
+    docstring is the one place that says what a memory stores and where it comes from)."""
+    cls = type(strategies.make_memory(name, image_size=(512, 512)))
+    module = sys.modules[cls.__module__]
+    doc = ast.get_docstring(ast.parse(Path(module.__file__).read_text(encoding="utf-8"))) or ""
+    return str(getattr(cls, "source", "")), doc
+
+
+def _by_strategy(rows: Sequence[dict], events: str) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["status"] == "done" and r["events"] == events:
+            out.setdefault(r["strategy"], []).append(r)
+    return out
+
+
+def _mean_of(rows: Sequence[dict], key: str) -> float | None:
+    v = [float(r[key]) for r in rows if r.get(key) is not None and math.isfinite(float(r[key]))]
+    return interval(v)[0] if v else None
+
+
+def goals_table(rows: Sequence[dict]) -> tuple[str, str | None]:
+    """Markdown: issue 9's goals per memory on the cells without an event (mean over
+    seeds), the recovery after each event and the failures; and the best memory by its
+    late motions against the oracle's."""
+    quiet = _by_strategy(rows, "none")
+    names = [s for s in quiet if s not in NOT_MEMORIES]
+    event_labels = sorted({r["events"] for r in rows if r["events"] != "none"})
+    head = ["strategy", *[f"{t} ({'≤' if at_most else '≥'} {b:g})" for _, t, b, at_most in GOALS],
+            *[f"recovery after {e} (≤ {RECOVERY_GOAL})" for e in event_labels], "failed grasps (0)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    best, best_ratio = None, math.inf
+    for s in names:
+        cells = [s]
+        for key, _, bound, at_most in GOALS:
+            m = _mean_of(quiet[s], key)
+            if m is None:
+                cells.append("-")
+                continue
+            ok = m <= bound if at_most else m >= bound
+            cells.append((f"{m:.0%}" if key == "recall_only_late" else f"{m:.2f}") + (" ✓" if ok else " ✗"))
+        for e in event_labels:
+            got = _by_strategy(rows, e).get(s, [])
+            key = f"recovery:{e}"
+            v = [r.get(key) for r in got]
+            if not got:
+                cells.append("-")
+            elif any(x is None or (isinstance(x, float) and not math.isfinite(x)) for x in v):
+                cells.append(f"not back in {sum(x is None for x in v)} of {len(v)} seeds ✗")
+            else:
+                m = interval([float(x) for x in v])[0]
+                cells.append(f"{m:.1f}" + (" ✓" if m <= RECOVERY_GOAL else " ✗"))
+        fails = sum(float(r.get("failed") or 0) for r in rows if r["status"] == "done" and r["strategy"] == s)
+        cells.append(f"{fails:.0f}" + (" ✓" if fails == 0 else " ✗"))
+        lines.append("| " + " | ".join(cells) + " |")
+        ratio = _mean_of(quiet[s], "late_vs_oracle")
+        if ratio is not None and ratio < best_ratio:
+            best, best_ratio = s, ratio
+    return "\n".join(lines) + "\n", best
+
+
+def write_report(sweep: Path, out: Path, doc: Path) -> Path:
+    """``doc`` from the finished cells of ``sweep`` in ``out``; the plots go beside it."""
+    spec = load_sweep(sweep)
+    cells = cells_of(spec, sweep.parent)
+    summary, paths = write_summary(cells, out)
+    img_dir = doc.parent / "strategies"
+    img_dir.mkdir(parents=True, exist_ok=True)
+    images = []
+    for p in paths:
+        if p.suffix == ".png":
+            shutil.copyfile(p, img_dir / p.name)
+            images.append(f"{img_dir.name}/{p.name}")
+    goals, best = goals_table(summary["rows"])
+    rel = lambda p: p.resolve().relative_to(ROOT) if p.resolve().is_relative_to(ROOT) else p  # noqa: E731
+    parts: list[str] = [
+        "# Memories side by side",
+        "",
+        "Every strategy a grasp controller can use (`rvm2 campaign --strategies NAME,...`, `--strategies all`; "
+        "`rvm2 grasp --strategy NAME` on a real arm), what each stores, and how they compare on the twin. "
+        f"Generated by `python -m tools.compare` from the sweep `{rel(sweep)}` "
+        f"({len(cells)} cells: strategies {', '.join(spec.strategies)}; scenes {', '.join(spec.scenes)}; "
+        f"events {', '.join(e if isinstance(e, str) else events_label(e) for e in spec.events)}; seeds {', '.join(map(str, spec.seeds))}; "
+        f"{spec.trials} trials each, {spec.cameras} cameras). Regenerate with the same command; "
+        "the whole matrix of scenes and events is `sweeps/memories.toml` (a cluster's work: "
+        "`python -m tools.compare --sweep sweeps/memories.toml --out results/memories`).",
+        "",
+        "## The table",
+        "",
+        (out / "summary.md").read_text(encoding="utf-8").rstrip(),
+        "",
+        "## Issue 9's goals, per memory",
+        "",
+        "Without an event, mean over seeds; recovery: trials until the 10-trial mean of approach motions is "
+        "back within 1.25x its level before the event. ✓ met, ✗ missed.",
+        "",
+        goals.rstrip(),
+        "",
+        f"Closest to the oracle late: **{best}**." if best else "",
+        "",
+        "## Plots",
+        "",
+        *[f"![{Path(i).stem}]({i})" for i in images],
+        "",
+        "## The strategies",
+        "",
+        "`trial-and-error` has no memory (the paper's baseline: test motions and steps every grasp); "
+        "`oracle` is the calibrated limit on the twin (the grasp point's joint angles from the twin's own "
+        "kinematics, one motion), not a memory.",
+        "",
+    ]
+    for name in strategies.memory_names():
+        source, text = strategy_text(name)
+        parts += [f"### `{name}`", "", f"*Source:* {source}.", "", text.split("\n", 2)[2] if text.count("\n") > 1 else text, ""]
+    doc.write_text("\n".join(parts).rstrip() + "\n", encoding="utf-8")
+    log.info("wrote %s", doc)
+    return doc
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.compare", description=__doc__.split("\n\n")[0])
+    p.add_argument("--sweep", type=Path, default=DEFAULT_SWEEP, help="the sweep file (default: %(default)s)")
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "memories-default",
+                   help="the sweep's folder (default: %(default)s)")
+    p.add_argument("--doc", type=Path, default=DEFAULT_DOC, help="the report to write (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=None, help="cells at a time (default: one per core)")
+    p.add_argument("--no-run", action="store_true", help="do not run missing cells; report what is done")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if not args.sweep.exists():
+        p.error(f"no sweep file {args.sweep}")
+    if not args.no_run:
+        res: dict[str, Any] = run_sweep(args.sweep, args.out, workers=args.workers)
+        if res["failed"]:
+            log.warning("%d cells failed: %s", len(res["failed"]), ", ".join(res["failed"]))
+    elif not args.out.exists():
+        p.error(f"--no-run: no sweep folder {args.out}")
+    print(write_report(args.sweep, args.out, args.doc))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
