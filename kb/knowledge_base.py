@@ -21,7 +21,8 @@ directly approached"), blended with the same weights.
 Everything here is pure computation on arrays except :meth:`KnowledgeBase.save`,
 :meth:`KnowledgeBase.load` and :meth:`KnowledgeBase.open`, whose file format lives in
 :mod:`kb.storage`: a checksummed snapshot and journal in one file, one small appended
-record per save, one writer at a time (an advisory lock), no pickle.
+record per save, one writer at a time (an advisory lock), no pickle. About 500 lines:
+the grid, its recall, its relearning and its file round trip are one object's state.
 """
 
 from __future__ import annotations

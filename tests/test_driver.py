@@ -1,4 +1,6 @@
-"""MovemasterArm against a scripted fake port: exactly what is written, what comes back."""
+"""MovemasterArm against a scripted fake port: exactly what is written, what comes back.
+
+About 500 lines: one test per command and per way a reply can go wrong."""
 
 from __future__ import annotations
 

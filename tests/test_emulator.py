@@ -1,4 +1,6 @@
-"""The virtual controller speaks the protocol of rvm2-protocol.md, byte for byte."""
+"""The virtual controller speaks the protocol of rvm2-protocol.md, byte for byte.
+
+About 500 lines: one test per command family of the protocol document."""
 
 from __future__ import annotations
 

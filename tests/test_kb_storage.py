@@ -1,4 +1,6 @@
-"""The knowledge base's file (kb/storage.py): journal, compaction, every refusal, crashes, one writer."""
+"""The knowledge base's file (kb/storage.py): journal, compaction, every refusal, crashes, one writer.
+
+About 500 lines: every way a file can be refused or a writer interrupted, one test each."""
 
 from __future__ import annotations
 

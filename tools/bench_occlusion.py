@@ -1,6 +1,8 @@
 """Benchmark: the marker's and the object's detection accuracy on the twin's rendered
 frames, against its ground truth, with parts of the marker hidden and what real cameras
 do to images (run: ``python -m tools.bench_occlusion``; prints figures, no pass/fail).
+About 550 lines: one program printing one report (its views, occluders, camera effects
+and tables are used nowhere else).
 
 Cases, all from frames the twin renders with the arm placed at poses near the object
 (:meth:`Twin.set_joints`: vertical gripper, random wrist roll and finger gap):

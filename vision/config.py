@@ -1,6 +1,11 @@
 """Configuration of the vision pipeline: colour models, blob checks, the partly hidden
 marker's estimate, tracking, stereo pairing.
 
+Why about 650 lines in one file: it is the one place that names every number of the
+pipeline, and the numbers agree with each other (a colour model's floor with the blob
+checks, the sphere fit's sigma terms with the tracker's gates) and with the twin's
+scene; split up, the defaults that must be read together would not be.
+
 Every number the detector, tracker and grabber use is named once here, with defaults
 that match the twin's scene (``docs/design.md``): a green marker sphere RGB (0.10, 0.80,
 0.20) on the gripper, an orange cylinder RGB (0.90, 0.30, 0.05) as the object, and

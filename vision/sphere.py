@@ -1,5 +1,9 @@
 """A sphere target (the gripper's marker) measured from the visible part of its outline.
 
+Why about 580 lines in one file: one estimator in three stages that hand each other
+their private state (the outline's pixels, the rays, the fit's covariance); in modules
+of their own its helpers would become public names used by nothing else.
+
 A sphere images as a near-circle, and an occluder (a finger, the arm) only ever takes
 pixels away from it: the part of the blob's outline that is the sphere's silhouette
 still lies on the circle, the part that is the occluder's edge lies inside it. So:
