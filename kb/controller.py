@@ -205,6 +205,7 @@ class GraspController:
         #: campaign on the twin) may look at ground truth. The controller learns nothing back.
         self.on_phase = on_phase
         self.servo = TrialAndError(arm, observer, self.config.servo)
+        self.servo.lookout = self.config.ready_joints
         self._first_waist = 0.0  # waist angle of the observation after the recall motion
         self._t0 = 0.0  # clock time at the start of the grasp in progress
 
@@ -272,7 +273,7 @@ class GraspController:
                 # The hand, now over the object, hides it in a camera: its last sighting
                 # was before the recall motion's waist turn, too far to bridge. Look from
                 # above: at this waist it does not move in the images, so the bridge is exact.
-                obs = self._look_from_above(result)
+                obs = self.servo.look_from_above(result, cfg.look_again_mm)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical0)
         result = self.servo.run(goal, obs, jac0, result)
         reapproaches = cfg.reapproaches
@@ -337,27 +338,6 @@ class GraspController:
                 except NotVisibleError:
                     out.first_error_px = None  # the recall motion's view lacked the object
         out.final_error_px = result.error_px if result.errors else None
-
-    def _look_from_above(self, result: ServoResult) -> Observation:
-        """Lift the gripper out of the cameras' line of sight to the object, look, and come
-        back down; the object's sighting is kept (at rest, at this waist, it stays put in
-        the images). Two motions; none where there is no room to lift."""
-        cfg = self.config
-        for up in (cfg.look_again_mm, cfg.look_again_mm / 2):
-            try:
-                self.arm.move_straight(0.0, 0.0, up)
-            except LimitError:
-                continue
-            result.motions += 1
-            seen = self.observer.observe()
-            if seen.object.valid:
-                self.servo.memory.object_point(seen, self.arm.joints[0], None)
-            else:
-                log.info("object not seen from above either (%s)", "; ".join(r for r in seen.object.reasons if r))
-            self.arm.move_straight(0.0, 0.0, -up)
-            result.motions += 1
-            return self.observer.observe()
-        return self.observer.observe()
 
     def _look_again_from_ready(self, result: ServoResult) -> Observation:
         """Back to the ready pose, forget what was tracked, and look afresh."""

@@ -80,6 +80,14 @@ class ServoConfig:
     #: When a target stays out of sight after a motion, go back to the last pose at
     #: which both were seen and look from there, at most this often per approach.
     max_returns: int = 3
+    #: When progress stalls while the object is hidden in a camera (its position carried
+    #: over the waist motions, and with it any error of the Jacobian's waist column, which
+    #: the test motions cannot correct while it stays hidden), lift the gripper this far
+    #: straight up out of the line of sight, look, and come back (mm; 0: never), at most
+    #: ``max_resights`` times per approach. On the twin's rendered frames a finger hid the
+    #: object in camera 1 for a whole approach, which stalled at 16-28 px.
+    resight_mm: float = 80.0
+    max_resights: int = 2
 
 
 @dataclass
@@ -98,6 +106,7 @@ class ServoResult:
     errors: list[float] = field(default_factory=list)
     goal: np.ndarray | None = None
     relooks: int = 0  # looks again without motion (a target not seen, or not trusted)
+    resights: int = 0  # looks from above at an object a finger hid
     returns: int = 0  # motions back to the last pose where both targets were seen
     locked_steps: int = 0  # steps made with a joint held, the full step leaving the limits
 
@@ -150,32 +159,43 @@ class ObjectMemory:
     two sightings it moves in the images only by the waist motion: by ``-J[:, 0]`` per
     degree (J is the Jacobian of d = G - O; the gripper does not move in the images when
     the waist turns). A camera that does not see the object validly (the gripper or a
-    finger in front of it) gets the object's last valid position carried over that way.
-    Only for the object: the gripper is what is being controlled and must be seen.
+    finger in front of it) gets the object's last valid position in that camera carried
+    over the whole waist motion since, with the Jacobian of now (not step by step, which
+    would add up every step's error of the Jacobians along the way). Only for the
+    object: the gripper is what is being controlled and must be seen. ``carried``: the
+    last point given was carried in a camera (the servo looks again from above when it
+    stalls on one).
     """
 
     def __init__(self) -> None:
         self.point: np.ndarray | None = None
         self.waist: float = 0.0
         self.bridged = 0
+        self.carried = False
+        self._seen: list[tuple[np.ndarray, float] | None] = [None, None]  # per camera: last valid (u, v), waist
 
     def forget(self) -> None:
         self.point = None
         self.bridged = 0
+        self.carried = False
+        self._seen = [None, None]
 
     def object_point(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
         o = np.array(obs.object.as_list(), dtype=float)
         missing = [c for c in (0, 1) if not obs.object.valid_in(c)]
         if missing:
-            if self.point is None or jacobian is None:
+            if any(self._seen[c] is None for c in missing) or jacobian is None:
                 obs.object.point("object")  # raises NotVisibleError with the reasons
-            predicted = self.point - np.asarray(jacobian)[:, 0] * (waist - self.waist)
             for c in missing:
-                o[2 * c : 2 * c + 2] = predicted[2 * c : 2 * c + 2]
+                seen, at = self._seen[c]  # type: ignore[misc]  # checked just above
+                o[2 * c : 2 * c + 2] = seen - np.asarray(jacobian)[2 * c : 2 * c + 2, 0] * (waist - at)
             self.bridged += update
             log.debug("object not seen by camera(s) %s (%s): position carried over the waist motion", [c + 1 for c in missing], obs.object.reasons)
         if update:
-            self.point, self.waist = o, waist
+            self.point, self.waist, self.carried = o, waist, bool(missing)
+            for c in (0, 1):
+                if c not in missing:
+                    self._seen[c] = (o[2 * c : 2 * c + 2].copy(), waist)
         return o
 
     def difference(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
@@ -248,6 +268,9 @@ class TrialAndError:
         self.memory = memory or ObjectMemory()
         self._jac: np.ndarray | None = None
         self._last_seen: tuple[float, ...] | None = None  # joints of the last view of both targets
+        #: Joints from which the object is seen clear of the arm (the grasp's ready pose):
+        #: :meth:`look_from_above` looks from their height when a lift is not enough.
+        self.lookout: tuple[float, ...] | None = None
 
     def difference(self, obs: Observation, jacobian: np.ndarray | None = None) -> np.ndarray:
         """d = G - O for ``obs``, bridging gaps in the object's detection (:class:`ObjectMemory`)."""
@@ -361,6 +384,44 @@ class TrialAndError:
             log.debug("full step leaves the joint limits: step %s with joints held", best[1])
         return best[1]
 
+    def look_from_above(self, result: ServoResult, up_mm: float) -> Observation:
+        """Look at the object from out of the cameras' line of sight to it, and come back.
+
+        First ``up_mm`` (or half that where there is no room) straight up; if a camera
+        still does not see the object from there (the hand or the forearm still in
+        front of it) and the servo has a :attr:`lookout`, from the lookout's height at
+        this waist, which is where every grasp first saw the object. The object's
+        sighting is kept: at rest, at this waist, it stays put in the images. Two
+        motions (four when the lookout is needed); the observation after them."""
+        here = tuple(self.arm.joints)
+        for up in (up_mm, up_mm / 2) if up_mm > 0 else ():
+            try:
+                self.arm.move_straight(0.0, 0.0, up)
+            except LimitError:
+                continue
+            result.motions += 1
+            seen = self.observer.observe()
+            if seen.object.valid:
+                self.memory.object_point(seen, self.arm.joints[0], None)
+                self.arm.move_straight(0.0, 0.0, -up)
+                result.motions += 1
+                return self.observer.observe()
+            log.info("object not seen from %.0f mm above either (%s)", up, "; ".join(r for r in seen.object.reasons if r))
+            break
+        if self.lookout is not None:
+            high = (here[0], *self.lookout[1:4], here[4])
+            self.arm.move_to_joints(high)
+            result.motions += 1
+            seen = self.observer.observe()
+            if seen.object.valid:
+                self.memory.object_point(seen, self.arm.joints[0], None)
+            else:
+                log.info("object not seen from the lookout either (%s)", "; ".join(r for r in seen.object.reasons if r))
+        if tuple(self.arm.joints) != here:
+            self.arm.move_to_joints(here)
+            result.motions += 1
+        return self.observer.observe()
+
     # -- the approach ---------------------------------------------------------------
     def run(
         self,
@@ -392,6 +453,7 @@ class TrialAndError:
             refined = cfg.refine_goal_below_px is None
             stalls = 0
             trust_looks = 0
+            resights = 0
             while True:
                 e = d - target
                 err = max_camera_error(e)
@@ -437,6 +499,15 @@ class TrialAndError:
                 if out_of_motions:
                     result.reason = f"no convergence within {cfg.max_motions} motions (error {err:.1f} px)"
                     return result
+                if (stalls >= cfg.stalls_before_remeasure and self.memory.carried and cfg.resight_mm > 0
+                        and resights < cfg.max_resights and result.motions + 2 < cfg.max_motions):
+                    log.info("no progress for %d motions at %.1f px on an object hidden in a camera: looking from above", stalls, err)
+                    resights += 1
+                    result.resights += 1
+                    obs, d = self._see(result, self.look_from_above(result, cfg.resight_mm))
+                    target = goal(obs, jac, self.arm)
+                    stalls = 0
+                    continue
                 if stalls >= cfg.stalls_before_remeasure:
                     log.debug("no progress for %d motions at %.1f px: measuring the Jacobian afresh", stalls, err)
                     jac, obs = self.measure_jacobian(result, obs, cfg.remeasure_step_fraction)

@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 from kb_fakes import FakeArm, PinholeTurretCameras
 
-from kb.trial_error import FixedGoal, ServoConfig, TrialAndError, camera_weights, dls_step, untrusted
+from kb.trial_error import (
+    FixedGoal,
+    ServoConfig,
+    ServoResult,
+    TrialAndError,
+    camera_weights,
+    dls_step,
+    untrusted,
+)
 from movemaster.model import RV_M2
 from vision.observation import Observation, Observer, TargetPoint
 
@@ -204,3 +212,78 @@ def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(mon
     assert out.success, out.reason
     assert len(calls) == 2 and calls[1] is None  # a fresh start: the Jacobian is measured anew
     assert out.approach_motions >= 6  # the failed attempt and the way back count
+
+
+def _finger_hides_the_object_near_it(holder: dict):
+    """Camera 1 loses the object while the gripper is within 80 mm of it sideways and
+    less than 110 mm above it (a finger in front of it), as on the twin's frames."""
+
+    def plan(n, o):
+        cams = holder["servo"].observer.cams
+        g = cams.gripper_world()
+        if np.linalg.norm(g[:2] - cams.object_xyz[:2]) < 80 and g[2] < cams.object_xyz[2] + 110:
+            return dataclasses.replace(o, object=TargetPoint((None, o.object.uv[1]), ("partially occluded", "")))
+        return o
+
+    return plan
+
+
+@pytest.mark.parametrize("factor", [1.5, 2.0])
+def test_a_stall_on_an_object_hidden_in_a_camera_is_resolved_by_looking_from_above(factor) -> None:
+    # The waist column of camera 1 wrong by ``factor``: the hidden object is carried to
+    # the wrong place, and test motions cannot correct it while it stays hidden.
+    def servo_with_wrong_waist_column(resight_mm: float):
+        holder: dict = {}
+        arm, obs, servo, goal = rig(_finger_hides_the_object_near_it(holder), ServoConfig(resight_mm=resight_mm))
+        holder["servo"] = servo
+        jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe())
+        jac[0:2, 0] *= factor
+        return servo.run(goal, None, jac)
+
+    blind = servo_with_wrong_waist_column(0.0)
+    assert not blind.success and "no convergence" in blind.reason and blind.resights == 0
+    res = servo_with_wrong_waist_column(80.0)
+    assert res.success, res.reason
+    assert 1 <= res.resights <= 2 and res.motions < 20
+
+
+def test_a_hidden_object_is_carried_from_its_last_sighting_in_that_camera() -> None:
+    from kb.trial_error import ObjectMemory
+
+    mem = ObjectMemory()
+    jac = np.zeros((4, 3))
+    jac[:, 0] = (2.0, 0.5, -1.0, 0.25)  # d = G - O: the object moves by -J[:, 0] per degree
+    seen = Observation(TargetPoint(((100.0, 100.0), (300.0, 100.0))), TargetPoint(((120.0, 200.0), (320.0, 210.0))), (0.0, 0.0), (512, 512))
+    mem.object_point(seen, 10.0, jac)
+    hidden = dataclasses.replace(seen, object=TargetPoint((None, (321.0, 211.0)), ("partially occluded", "")))
+    mem.object_point(hidden, 12.0, jac)
+    jac2 = jac.copy()
+    jac2[0:2, 0] = (4.0, 1.0)  # a better Jacobian now: the whole turn since the sighting is carried with it
+    o = mem.object_point(hidden, 13.0, jac2)
+    assert o == pytest.approx([120.0 - 4.0 * 3, 200.0 - 1.0 * 3, 321.0, 211.0])
+    assert mem.carried and mem.bridged == 2
+    mem.object_point(seen, 13.0, jac2)
+    assert not mem.carried
+
+
+def test_where_a_lift_does_not_clear_the_view_the_object_is_looked_at_from_the_lookout() -> None:
+    holder: dict = {}
+    lookouts = []
+
+    def plan(n, o):  # near the object, hidden low (a finger) and high (the forearm); seen at the lookout's height
+        servo = holder["servo"]
+        if tuple(servo.arm.joints[1:4]) == READY[1:4]:
+            lookouts.append(n)
+        g, obj = servo.observer.cams.gripper_world(), servo.observer.cams.object_xyz
+        if np.linalg.norm(g[:2] - obj[:2]) < 80 and (g[2] < obj[2] + 110 or obj[2] + 165 < g[2] < obj[2] + 300):
+            return dataclasses.replace(o, object=TargetPoint((None, o.object.uv[1]), ("partially occluded", "")))
+        return o
+
+    arm, obs, servo, goal = rig(plan, ServoConfig(resight_mm=80.0))
+    holder["servo"] = servo
+    servo.lookout = READY
+    jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe())
+    jac[0:2, 0] *= 2.0
+    res = servo.run(goal, None, jac)
+    assert res.success, res.reason
+    assert res.resights >= 1 and len(lookouts) > 1  # beyond the start: the lift showed nothing, the lookout did
