@@ -168,3 +168,31 @@ def test_the_recall_object_is_what_learn_gets_back() -> None:
         m = taught(name, n=10)
         p = CENTRE + 3.0
         assert m.learn(p, (0.0, 14.0, -95.0), recalled=Recall((0.0, 14.0, -95.0)), jacobian=np.eye(4, 3)) >= 0
+
+
+@pytest.mark.parametrize("name", FILED)
+def test_rvm2_kb_prints_any_memorys_statistics_and_refuses_a_corrupt_one(name: str, tmp_path, capsys) -> None:
+    from tools.cli import main as rvm2
+
+    path = tmp_path / f"kb-{name}.json"
+    m = taught(name, path)
+    m.save()
+    stats = m.stats()
+    m.close()
+    assert _file.strategy_of(path) == name
+    assert rvm2(["kb", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"memory of strategy {name!r}" in out
+    for key in stats:
+        assert f"  {key}: " in out
+    raw = bytearray(path.read_bytes())
+    raw[-40] ^= 0xFF  # a byte of the arrays changed: the checksum refuses it
+    path.write_bytes(bytes(raw))
+    assert rvm2(["kb", str(path)]) == 1
+    assert "checksum" in capsys.readouterr().err
+
+
+def test_strategy_of_is_none_for_what_is_not_a_memory_file(tmp_path) -> None:
+    other = tmp_path / "kb.json"
+    other.write_bytes(b"RVM2KB\x00\x01 not a strategy memory")
+    assert _file.strategy_of(other) is None

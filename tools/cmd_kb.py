@@ -1,4 +1,4 @@
-"""``rvm2 kb FILE``: check a knowledge-base file and print its statistics."""
+"""``rvm2 kb FILE``: check a knowledge-base file (the paper's base, or any strategy's memory) and print its statistics."""
 
 from __future__ import annotations
 
@@ -20,7 +20,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from kb.knowledge_base import KnowledgeBase
+    from kb.strategies import make_memory
+    from kb.strategies._file import strategy_of
 
+    name = strategy_of(args.file)
+    if name is not None:  # another strategy's memory: its own statistics
+        memory = make_memory(name, image_size=(512, 512), path=args.file)  # a corrupt file raises a clear error
+        try:
+            print(f"{args.file}: memory of strategy {name!r}")
+            for key, value in memory.stats().items():
+                print(f"  {key}: {value}")
+        finally:
+            memory.close()
+        return 0
     kb = KnowledgeBase.load(args.file)  # a corrupt or foreign file raises a clear error
     s = kb.stats()
     g = kb.grid

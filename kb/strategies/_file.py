@@ -113,6 +113,27 @@ def decode(raw: bytes, strategy: str, origin: str) -> tuple[dict, dict[str, np.n
     return meta, arrays
 
 
+def strategy_of(path: str | Path) -> str | None:
+    """The strategy named in the header of the memory file at ``path``, or None when the
+    file is not in this format (the paper's base, say). Only the header is read; loading
+    the memory checks the rest."""
+    try:
+        with open(path, "rb") as fh:
+            prelude = fh.read(_PRELUDE.size)
+            if len(prelude) < _PRELUDE.size or not prelude.startswith(MAGIC):
+                return None
+            _, _, hlen = _PRELUDE.unpack(prelude)
+            if hlen > _MAX_HEADER_BYTES:
+                return None
+            header = json.loads(fh.read(hlen).decode())
+    except OSError as exc:
+        raise KnowledgeBaseFileError(f"cannot read memory file {path}: {exc}") from exc
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    name = header.get("strategy") if isinstance(header, dict) else None
+    return name if isinstance(name, str) else None
+
+
 def read(path: str | Path, strategy: str) -> tuple[dict, dict[str, np.ndarray]]:
     """(meta, arrays) of the memory file at ``path``; :class:`KnowledgeBaseFileError` if it is not one."""
     path = Path(path)
