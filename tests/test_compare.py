@@ -24,9 +24,9 @@ def test_the_goals_are_checked_per_memory_and_the_best_is_named() -> None:
     table, best = compare.goals_table(rows)
     lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
     assert best == "kalman" and "oracle" not in lines
-    assert "1.10 ✓" in lines["kalman"] and "90% ✓" in lines["kalman"] and "8.0 ✓" in lines["kalman"]
+    assert "1.100 ✓" in lines["kalman"] and "90% ✓" in lines["kalman"] and "8.0 ✓" in lines["kalman"]
     assert lines["kalman"].rstrip(" |").endswith("1 ✗")  # a failed grasp misses "no failed grasp anywhere"
-    assert "2.30 ✗" in lines["paper"] and "0% ✗" in lines["paper"] and "not back in 1 of 1 seeds ✗" in lines["paper"]
+    assert "2.300 ✗" in lines["paper"] and "0% ✗" in lines["paper"] and "not back in 1 of 1 seeds ✗" in lines["paper"]
 
 
 def test_the_report_holds_every_strategy_the_table_and_the_plots(tmp_path: Path) -> None:

@@ -33,12 +33,12 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SWEEP = ROOT / "sweeps" / "memories-default.toml"
 DEFAULT_DOC = ROOT / "docs" / "strategies.md"
 
-#: Issue 9's goals: (figure, title, bound, True when at most / False when at least).
+#: Issue 9's goals: (figure, title, bound, True when at most / False when at least, format).
 GOALS = (
-    ("late_vs_oracle", "late approach motions / the oracle's", 1.2, True),
-    ("recall_only_late", "late grasps done by the recall motion alone", 0.8, False),
-    ("error_after_recall_px", "error after the recall motion, median (px)", 1.5, True),
-    ("curve_at_50", "10-trial mean of approach motions at trial 50", 1.5, True),
+    ("late_vs_oracle", "late approach motions / the oracle's", 1.2, True, "{:.3f}"),
+    ("recall_only_late", "late grasps done by the recall motion alone", 0.8, False, "{:.0%}"),
+    ("error_after_recall_px", "error after the recall motion, median (px)", 1.5, True, "{:.2f}"),
+    ("curve_at_50", "10-trial mean of approach motions at trial 50", 1.5, True, "{:.2f}"),
 )
 #: Trials to be back within 1.25x after a single event (issue 9).
 RECOVERY_GOAL = 10
@@ -75,19 +75,19 @@ def goals_table(rows: Sequence[dict]) -> tuple[str, str | None]:
     quiet = _by_strategy(rows, "none")
     names = [s for s in quiet if s not in NOT_MEMORIES]
     event_labels = sorted({r["events"] for r in rows if r["events"] != "none"})
-    head = ["strategy", *[f"{t} ({'≤' if at_most else '≥'} {b:g})" for _, t, b, at_most in GOALS],
+    head = ["strategy", *[f"{t} ({'≤' if at_most else '≥'} {b:g})" for _, t, b, at_most, _ in GOALS],
             *[f"recovery after {e} (≤ {RECOVERY_GOAL})" for e in event_labels], "failed grasps (0)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     best, best_ratio = None, math.inf
     for s in names:
         cells = [s]
-        for key, _, bound, at_most in GOALS:
+        for key, _, bound, at_most, spec in GOALS:
             m = _mean_of(quiet[s], key)
             if m is None:
                 cells.append("-")
                 continue
             ok = m <= bound if at_most else m >= bound
-            cells.append((f"{m:.0%}" if key == "recall_only_late" else f"{m:.2f}") + (" ✓" if ok else " ✗"))
+            cells.append(spec.format(m) + (" ✓" if ok else " ✗"))
         for e in event_labels:
             got = _by_strategy(rows, e).get(s, [])
             key = f"recovery:{e}"
@@ -106,6 +106,25 @@ def goals_table(rows: Sequence[dict]) -> tuple[str, str | None]:
         if ratio is not None and ratio < best_ratio:
             best, best_ratio = s, ratio
     return "\n".join(lines) + "\n", best
+
+
+def declared_changes(cells: Sequence[Any], out: Path) -> str:
+    """Markdown: the changes each memory that tests for them (its stats name
+    ``change_lessons``) declared in each cell, read from the cells' memory files."""
+    lines = ["| strategy | events | seed | declared changes (kind@lesson) |", "|---|---|---|---|"]
+    for cell in cells:
+        path = out / cell.name / f"kb-{cell.strategy}.json"
+        if cell.strategy not in strategies.memory_names() or not path.exists():
+            continue
+        memory = strategies.make_memory(cell.strategy, image_size=(512, 512), path=path)
+        try:
+            stats = memory.stats()
+        finally:
+            memory.close()
+        if "change_lessons" in stats:
+            got = ", ".join(stats["change_lessons"]) or "none"
+            lines.append(f"| {cell.strategy} | {cell.events_label} | {cell.seed} | {got} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 
 def write_report(sweep: Path, out: Path, doc: Path) -> Path:
@@ -140,8 +159,9 @@ def write_report(sweep: Path, out: Path, doc: Path) -> Path:
         "",
         "## Issue 9's goals, per memory",
         "",
-        "Without an event, mean over seeds; recovery: trials until the 10-trial mean of approach motions is "
-        "back within 1.25x its level before the event. ✓ met, ✗ missed.",
+        "Without an event, mean over seeds; recovery: trials until the 10-trial mean of approach motions "
+        "(of trials from the event on) is back within 1.25x its level over the 20 trials before the event, "
+        "so 10 is the least it can be. ✓ met, ✗ missed.",
         "",
         goals.rstrip(),
         "",
@@ -161,6 +181,13 @@ def write_report(sweep: Path, out: Path, doc: Path) -> Path:
     for name in strategies.memory_names():
         source, text = strategy_text(name)
         parts += [f"### `{name}`", "", f"*Source:* {source}.", "", text.split("\n", 2)[2] if text.count("\n") > 1 else text, ""]
+    shift = ast.get_docstring(ast.parse(Path(strategies.__file__).with_name("_shift.py").read_text(encoding="utf-8"))) or ""
+    changes = declared_changes(cells, out)
+    parts += ["## Telling a slow drift from a sudden change (`kalman`, `adaptive`)", "",
+              shift.split("\n\n", 1)[1] if "\n\n" in shift else shift, ""]
+    if changes:
+        parts += ["What the test declared in this sweep's cells (lesson = trial - 1; an event before trial T "
+                  "is first seen by lesson T - 1):", "", changes.rstrip(), ""]
     doc.write_text("\n".join(parts).rstrip() + "\n", encoding="utf-8")
     log.info("wrote %s", doc)
     return doc

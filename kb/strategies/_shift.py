@@ -11,7 +11,14 @@ raises it a little, grasp after grasp, and stays under the bound: the process no
 of the local models follows it. A sudden change is declared when ``NIS`` exceeds the
 chi-square bound (:data:`CHI2_3_999`, 0.1 % false alarms) on ``run`` consecutive
 lessons, or once by far (``jump``, default 100: a 10-sigma error); a single outlier
-(a bad sighting) is taken in like any lesson.
+(a bad sighting) is taken in like any lesson. A drift is declared, separately, when the
+innovations lean one way: a running mean of the whitened innovations (rate
+``drift_rate``, each clipped at 3 sigma so that one outlier does not make a drift)
+whose chi-square statistic exceeds :data:`CHI2_3_9999`; it opens the global change
+with a weight on recent lessons, and ends when the lean falls back. Measured on the
+twin (``docs/strategies.md``): no change declared in 600 grasps without an event;
+``camera1.yaw+5@100`` declared a jump at lesson 99-101 on every seed; the drift
+``camera1.yaw+0.05/trial@50`` declared 4-5 drifts (lessons 63-186) and no jump.
 
 **What a sudden change is taken to be.** Something that moved the whole mapping: a
 camera turned or moved (every object appears shifted in that camera: an offset
