@@ -196,7 +196,9 @@ class Descent:
         """:meth:`_mean_gripper` where the descent cannot do without the point."""
         g = self._mean_gripper(obs)
         if g is None:
-            raise NotVisibleError(f"gripper not seen {where}: " + "; ".join(r for r in obs.gripper.reasons if r))
+            doubt = untrusted(obs, self.config.servo.trust_sigma_px, ("gripper",))
+            why = "; ".join(r for r in obs.gripper.reasons if r) or (f"not trusted ({doubt})" if doubt else "not seen in enough frames")
+            raise NotVisibleError(f"gripper not seen {where}: {why}")
         return g
 
     def _object_now(self, obs: Observation, jac: np.ndarray) -> np.ndarray:

@@ -69,8 +69,12 @@ class ServoConfig:
     refine_goal_below_px: float | None = 12.0
     #: A point is trusted when its reported uncertainty (1 sigma, px) is at most this in
     #: both cameras; the servo never stops on a point it does not trust. A point without
-    #: a reported uncertainty (the twin's geometric cameras) counts as trusted.
-    trust_sigma_px: float = 0.5
+    #: a reported uncertainty (the twin's geometric cameras) counts as trusted. 1.0 px:
+    #: two thirds of the 1.5 px tolerance. A whole marker reports 0.08 px on the twin's
+    #: clean frames and 0.40 px median (0.58 px at the 90th percentile) under the realistic
+    #: scene's defocus, noise and JPEG; at 0.5 px, 43 % of those views were refused and the
+    #: descent gave up on a gripper it saw in 20-25 % of realistic grasps.
+    trust_sigma_px: float = 1.0
     #: The image noise of a well-seen point (1 sigma, px): a camera whose points are this
     #: certain gets full weight in the steps, a less certain one proportionally less.
     nominal_sigma_px: float = 0.15
