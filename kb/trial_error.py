@@ -338,18 +338,22 @@ class TrialAndError:
         for i in range(3):
             step = np.zeros(3)
             step[i] = self.config.test_step_deg[i] * scale
-            if not self._feasible(step):
-                step = -step
-                if not self._feasible(step):
-                    raise LimitError(f"no room for a test motion of joint {i} within the joint limits")
-            q0 = np.array(self.arm.joints[:3])
-            self._move(step)
-            result.motions += 1
-            result.test_motions += 1
-            obs, d_new = self._see(result)
-            moved = np.array(self.arm.joints[:3]) - q0  # after a return: no motion at all
-            if abs(moved[i]) < RESOLUTION / 2:
-                raise NotVisibleError(f"the test motion of joint {i} could not be observed")
+            ways = [s for s in (step, -step) if self._feasible(s)]
+            if not ways:
+                raise LimitError(f"no room for a test motion of joint {i} within the joint limits")
+            for way in ways:  # one way first; if its end is not seen (a look-alike behind the marker), the other
+                q0 = np.array(self.arm.joints[:3])
+                self._move(way)
+                result.motions += 1
+                result.test_motions += 1
+                obs, d_new = self._see(result)
+                moved = np.array(self.arm.joints[:3]) - q0  # after a return: no motion at all
+                if abs(moved[i]) >= RESOLUTION / 2:
+                    break
+                log.info("the test motion of joint %d could not be observed: trying it the other way", i)
+                d = d_new  # seen again where it started
+            else:
+                raise NotVisibleError(f"the test motion of joint {i} could not be observed either way")
             jac[:, i] = (d_new - d) / moved[i]
             d = d_new
         log.debug("measured Jacobian\n%s", jac)

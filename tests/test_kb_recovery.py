@@ -287,3 +287,31 @@ def test_where_a_lift_does_not_clear_the_view_the_object_is_looked_at_from_the_l
     res = servo.run(goal, None, jac)
     assert res.success, res.reason
     assert res.resights >= 1 and len(lookouts) > 1  # beyond the start: the lift showed nothing, the lookout did
+
+
+def test_a_test_motion_whose_end_is_not_seen_is_made_the_other_way() -> None:
+    holder: dict = {}
+
+    def plan(n, o):  # the marker merges with a look-alike wherever the waist is turned positive
+        return hide_gripper(o) if holder["servo"].arm.joints[0] > READY[0] + 1.0 else o
+
+    arm, obs, servo, goal = rig(plan)
+    holder["servo"] = servo
+    res = ServoResult(success=False)
+    jac, _ = servo.measure_jacobian(res, obs.observe())
+    assert res.returns >= 1 and res.test_motions == 4  # waist +3 (not seen, back), waist -3, shoulder, elbow
+    clear = rig(lambda n, o: o)  # the same start with nothing in the way
+    truth, _ = clear[2].measure_jacobian(ServoResult(success=False), clear[1].observe())
+    assert np.allclose(jac, truth, rtol=0.15, atol=0.5)  # the waist's column measured on the other side of the start
+
+
+def test_a_test_motion_seen_neither_way_is_lost_sight_with_the_reason() -> None:
+    holder: dict = {}
+
+    def plan(n, o):
+        return hide_gripper(o) if abs(holder["servo"].arm.joints[0] - READY[0]) > 1.0 else o
+
+    arm, obs, servo, goal = rig(plan)
+    holder["servo"] = servo
+    res = servo.run(goal)
+    assert not res.success and "could not be observed either way" in res.reason
