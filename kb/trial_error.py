@@ -290,6 +290,20 @@ class TrialAndError:
         sent = self.arm.move_vertical(*(float(x) for x in dq))
         return np.array(sent[:3])
 
+    def _expect(self, obs: Observation, dq: np.ndarray, jacobian: np.ndarray | None) -> None:
+        """Tell the observer where the gripper and the object should appear after the step
+        ``dq`` (a hint for its trackers among look-alikes): the waist turns the cameras
+        with the gripper, so only shoulder and elbow move the gripper in the images, and
+        only the waist moves the object (J is the Jacobian of d = G - O)."""
+        if jacobian is None or not obs.gripper.valid:
+            return
+        j, dq = np.asarray(jacobian, dtype=float), np.asarray(dq, dtype=float)
+        g = obs.gripper.point("gripper") + j[:, 1:] @ dq[1:]
+        self.observer.predict("gripper", [(float(g[0]), float(g[1])), (float(g[2]), float(g[3]))])
+        if self.memory.point is not None:
+            o = self.memory.point - j[:, 0] * dq[0]
+            self.observer.predict("object", [(float(o[0]), float(o[1])), (float(o[2]), float(o[3]))])
+
     def _shrink_to_limits(self, dq: np.ndarray) -> np.ndarray | None:
         for _ in range(8):
             if self._feasible(dq):
@@ -343,6 +357,7 @@ class TrialAndError:
                 raise LimitError(f"no room for a test motion of joint {i} within the joint limits")
             for way in ways:  # one way first; if its end is not seen (a look-alike behind the marker), the other
                 q0 = np.array(self.arm.joints[:3])
+                self._expect(obs, way, self._jac)
                 self._move(way)
                 result.motions += 1
                 result.test_motions += 1
@@ -529,6 +544,7 @@ class TrialAndError:
                     result.reason = "every step toward the goal would leave the joint limits"
                     return result
                 q0 = np.array(self.arm.joints[:3])
+                self._expect(obs, dq, jac)
                 self._move(dq)
                 result.motions += 1
                 obs, d_new = self._see(result)

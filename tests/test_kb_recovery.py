@@ -315,3 +315,30 @@ def test_a_test_motion_seen_neither_way_is_lost_sight_with_the_reason() -> None:
     holder["servo"] = servo
     res = servo.run(goal)
     assert not res.success and "could not be observed either way" in res.reason
+
+
+def test_the_servo_tells_the_observer_where_the_gripper_will_be() -> None:
+    hints: list = []
+
+    class Hinted(Tampering):
+        def predict(self, target, uv):
+            if target == "gripper":
+                hints.append((self.n + 1, np.array([*uv[0], *uv[1]])))
+
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    arm.move_to_joints(READY)
+    cams = PinholeTurretCameras(arm)
+    cams.object_xyz = np.array((60.0, 380.0, 20.0))
+    seen: dict = {}
+
+    def plan(n, o):
+        seen[n] = np.array(o.gripper.as_list())
+        return o
+
+    observer = Hinted(cams, plan)
+    res = TrialAndError(arm, observer, ServoConfig()).run(FixedGoal(np.array([0.0, -60.0, 0.0, -60.0])))
+    assert res.success, res.reason
+    late = [np.max(np.abs(seen[n] - g)) for n, g in hints if n in seen]  # the steps, made with a measured Jacobian
+    assert len(late) >= 2 and np.median(late) < 5.0, late  # the hint is where the marker appears

@@ -14,7 +14,13 @@ import math
 import numpy as np
 
 from vision import synthetic as S
-from vision.config import GRIPPER_RGB, OBJECT_RGB, TrackerConfig, VisionConfig, default_gripper
+from vision.config import (
+    GRIPPER_RGB,
+    OBJECT_RGB,
+    TrackerConfig,
+    VisionConfig,
+    default_gripper,
+)
 from vision.detect import detect
 from vision.lookalike import Appearance, TargetPrior, blob_chroma, colour_core
 from vision.track import Tracker
@@ -149,3 +155,23 @@ def test_the_hsv_model_has_no_configured_colour() -> None:
     hsv = dataclasses.replace(default_gripper(), colour_model="hsv")
     colour, source = Appearance(hsv, CFG.tracker).colour()
     assert colour is None and source == ""
+
+
+def test_a_predicted_position_finds_the_target_again_after_an_ambiguous_view() -> None:
+    """Two markers' look-alikes of the same size, the tracker's window lost to an
+    ambiguous view: told where the marker should be (the controller predicts it from
+    its motion), the next update takes the one there; without the hint it stays refused."""
+    decoy = ("sphere", (330.0, 150.0, 8.0), GRIPPER_RGB)
+    first, _ = _scene(obj=None, gripper=(120.0, 380.0, 8.0), extras=[decoy], seed=7)
+    moved, truth = _scene(obj=None, gripper=(200.3, 260.7, 8.0), extras=[decoy], seed=8)
+    for hint in (None, (196.0, 257.0)):
+        tracker = Tracker(CFG.gripper, CFG.tracker)
+        assert tracker.update(first).kind == "ambiguous"  # the first grasp's first look: never a guess
+        if hint is not None:
+            tracker.predict(hint)  # 4-5 px off, as a Broyden Jacobian's prediction is
+        d = tracker.update(moved)
+        if hint is None:
+            assert d.kind == "ambiguous"
+        else:
+            assert d.valid, d.reason
+            assert math.dist(d.uv, truth["gripper"].centroid) < 0.5

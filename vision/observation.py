@@ -124,6 +124,13 @@ class Observer(ABC):
         """Forget tracking state (the controller calls it at the start of every grasp:
         a new object, so the next observation searches the whole images)."""
 
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        """A hint before the next :meth:`observe`: ``target`` ("gripper" or "object") is
+        expected near ``uv`` in each camera (None: no guess there), as the controller
+        predicts it from the motion it is about to make. A tracker then looks there first
+        and prefers, among look-alikes, the candidate nearest it. Only a hint: what is
+        observed is still what is seen. Does nothing unless overridden."""
+
     def close(self) -> None:
         """Release the cameras. Idempotent."""
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from types import TracebackType
 
 import numpy as np
@@ -118,6 +119,14 @@ class VisionObserver(Observer):
             label = f"{self.grabber.names[c]} #{frame.index} t={frame.timestamp:.3f}"
             out.append(draw_detections(frame.image, [dets[name][c] for name in TARGETS], label=label))
         return out[0], out[1]
+
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        """Hand each camera's tracker of ``target`` the position it is expected at (one
+        inside the image; see :meth:`Observer.predict`)."""
+        w, h = self.image_size
+        for cam, p in enumerate(uv[:N_CAMERAS]):
+            if p is not None and 0.0 <= p[0] < w and 0.0 <= p[1] < h:
+                self.trackers[cam][target].predict(p)
 
     def reset(self) -> None:
         """Forget tracked positions and learned areas (next observation searches full frames)."""

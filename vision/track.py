@@ -82,6 +82,13 @@ class Tracker:
         self._first_look = True
         self.appearance.new_grasp()
 
+    def predict(self, uv: tuple[float, float]) -> None:
+        """Expect the target near ``uv`` at the next update (its controller knows how it
+        is about to move): the window is centred there, and among look-alikes of similar
+        size the candidate within the continuity distance of it is the target. After an
+        ambiguous view, where the window was dropped, this is what finds it again."""
+        self._last = (float(uv[0]), float(uv[1]))
+
     @property
     def position(self) -> tuple[float, float] | None:
         """Where the next window search is centred (None: next search is full-frame)."""
