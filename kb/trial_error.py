@@ -21,6 +21,8 @@ Nothing here knows the cameras' parameters: only the arm's joint interface and i
 from __future__ import annotations
 
 import logging
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -275,6 +277,10 @@ class TrialAndError:
         #: Joints from which the object is seen clear of the arm (the grasp's ready pose):
         #: :meth:`look_from_above` looks from their height when a lift is not enough.
         self.lookout: tuple[float, ...] | None = None
+        #: Per target, where it should appear at the pose the arm is at (None: no guess),
+        #: and where both were at the last pose where both were seen.
+        self._hint: list[list[tuple[float, float] | None] | None] | None = None
+        self._seen_at: list[list[tuple[float, float] | None] | None] | None = None
 
     def difference(self, obs: Observation, jacobian: np.ndarray | None = None) -> np.ndarray:
         """d = G - O for ``obs``, bridging gaps in the object's detection (:class:`ObjectMemory`)."""
@@ -299,10 +305,9 @@ class TrialAndError:
             return
         j, dq = np.asarray(jacobian, dtype=float), np.asarray(dq, dtype=float)
         g = obs.gripper.point("gripper") + j[:, 1:] @ dq[1:]
-        self.observer.predict("gripper", [(float(g[0]), float(g[1])), (float(g[2]), float(g[3]))])
-        if self.memory.point is not None:
-            o = self.memory.point - j[:, 0] * dq[0]
-            self.observer.predict("object", [(float(o[0]), float(o[1])), (float(o[2]), float(o[3]))])
+        o = None if self.memory.point is None else self.memory.point - j[:, 0] * dq[0]
+        self._hint = [self._uv(g), self._uv(o)]
+        self._hint_again()
 
     def _shrink_to_limits(self, dq: np.ndarray) -> np.ndarray | None:
         for _ in range(8):
@@ -325,10 +330,13 @@ class TrialAndError:
         looks = 0
         while True:
             if obs is None:
+                self._hint_again()  # a look again, here or back where both were seen: where they should be
                 obs = self.observer.observe()
             try:
                 d = self.difference(obs)
                 self._last_seen = tuple(self.arm.joints)
+                self._seen_at = [self._uv(obs.gripper.as_list()), self._uv(self.memory.point)]
+                self._hint = None
                 return obs, d
             except NotVisibleError as exc:
                 obs = None
@@ -341,9 +349,27 @@ class TrialAndError:
                     raise
                 log.info("not seen after a motion (%s): back to the last pose where both were seen", exc)
                 self.arm.move_to_joints(self._last_seen)
+                self._hint = self._seen_at
                 result.motions += 1
                 result.returns += 1
                 looks = 0
+
+    @staticmethod
+    def _uv(p: Sequence[float] | np.ndarray | None) -> list[tuple[float, float] | None] | None:
+        """(u1, v1, u2, v2) as one (u, v) per camera, None where unknown (NaN)."""
+        if p is None:
+            return None
+        q = [float(x) for x in p]
+        return [None if math.isnan(q[2 * c]) else (q[2 * c], q[2 * c + 1]) for c in (0, 1)]
+
+    def _hint_again(self) -> None:
+        """The observer's hint (:meth:`_expect`) for the pose the arm is at, given again
+        before each look there: a tracker drops its window on an ambiguous view."""
+        if self._hint is None:
+            return
+        for name, uv in zip(("gripper", "object"), self._hint):
+            if uv is not None:
+                self.observer.predict(name, uv)
 
     def measure_jacobian(self, result: ServoResult, obs: Observation, scale: float = 1.0) -> tuple[np.ndarray, Observation]:
         """One test motion per control word; the Jacobian of d and the last observation."""
@@ -477,6 +503,7 @@ class TrialAndError:
             stalls = 0
             trust_looks = 0
             resights = 0
+            shorter = 1.0  # the next step's length, halved after each that lost sight
             while True:
                 e = d - target
                 err = max_camera_error(e)
@@ -543,12 +570,22 @@ class TrialAndError:
                 if dq is None:
                     result.reason = "every step toward the goal would leave the joint limits"
                     return result
+                dq = dq * shorter
                 q0 = np.array(self.arm.joints[:3])
                 self._expect(obs, dq, jac)
+                returns = result.returns
                 self._move(dq)
                 result.motions += 1
                 obs, d_new = self._see(result)
                 moved = np.array(self.arm.joints[:3]) - q0  # the step, or less after a return
+                if result.returns > returns:
+                    # Where the step went, a target was out of sight (behind a finger, merged
+                    # with a look-alike): back where both were seen, the same step would go
+                    # there again. The next one is half as long, until one is seen.
+                    shorter *= 0.5
+                    d = d_new
+                    continue
+                shorter = 1.0
                 if np.max(np.abs(jac @ moved)) >= cfg.min_update_px:
                     jac = broyden_update(jac, moved, d_new - d)
                 self._jac = jac

@@ -342,3 +342,24 @@ def test_the_servo_tells_the_observer_where_the_gripper_will_be() -> None:
     assert res.success, res.reason
     late = [np.max(np.abs(seen[n] - g)) for n, g in hints if n in seen]  # the steps, made with a measured Jacobian
     assert len(late) >= 2 and np.median(late) < 5.0, late  # the hint is where the marker appears
+
+
+def test_the_hint_is_given_again_before_each_look_at_the_same_pose() -> None:
+    calls: list = []
+
+    class Hinted(Tampering):
+        def predict(self, target, uv):
+            calls.append((self.n + 1, target, tuple(uv)))
+
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    arm.move_to_joints(READY)
+    cams = PinholeTurretCameras(arm)
+    cams.object_xyz = np.array((60.0, 380.0, 20.0))
+    servo = TrialAndError(arm, Hinted(cams, lambda n, o: hide_gripper(o) if n == 6 else o), ServoConfig())
+    res = servo.run(FixedGoal(np.array([0.0, -60.0, 0.0, -60.0])))
+    assert res.success and res.relooks >= 1
+    before_6 = [c for c in calls if c[0] == 6 and c[1] == "gripper"]
+    before_7 = [c for c in calls if c[0] == 7 and c[1] == "gripper"]
+    assert before_6 and before_7 and before_6[-1][2] == before_7[-1][2]  # the look again gets the same hint
