@@ -317,6 +317,17 @@ def test_a_test_motion_seen_neither_way_is_lost_sight_with_the_reason() -> None:
     assert not res.success and "could not be observed either way" in res.reason
 
 
+def _arm_and_cameras(obj=(60.0, 380.0, 20.0)):
+    """The fake arm at the ready pose and its turret cameras, the object at ``obj``."""
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    arm.move_to_joints(READY)
+    cams = PinholeTurretCameras(arm)
+    cams.object_xyz = np.array(obj)
+    return arm, cams
+
+
 def test_the_servo_tells_the_observer_where_the_gripper_will_be() -> None:
     hints: list = []
 
@@ -325,12 +336,7 @@ def test_the_servo_tells_the_observer_where_the_gripper_will_be() -> None:
             if target == "gripper":
                 hints.append((self.n + 1, np.array([*uv[0], *uv[1]])))
 
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    arm.move_to_joints(READY)
-    cams = PinholeTurretCameras(arm)
-    cams.object_xyz = np.array((60.0, 380.0, 20.0))
+    arm, cams = _arm_and_cameras()
     seen: dict = {}
 
     def plan(n, o):
@@ -351,12 +357,7 @@ def test_the_hint_is_given_again_before_each_look_at_the_same_pose() -> None:
         def predict(self, target, uv):
             calls.append((self.n + 1, target, tuple(uv)))
 
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    arm.move_to_joints(READY)
-    cams = PinholeTurretCameras(arm)
-    cams.object_xyz = np.array((60.0, 380.0, 20.0))
+    arm, cams = _arm_and_cameras()
     servo = TrialAndError(arm, Hinted(cams, lambda n, o: hide_gripper(o) if n == 6 else o), ServoConfig())
     res = servo.run(FixedGoal(np.array([0.0, -60.0, 0.0, -60.0])))
     assert res.success and res.relooks >= 1
