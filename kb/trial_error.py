@@ -174,17 +174,14 @@ class ObjectMemory:
     """
 
     def __init__(self) -> None:
-        self.point: np.ndarray | None = None
-        self.waist: float = 0.0
-        self.bridged = 0
-        self.carried = False
-        self._seen: list[tuple[np.ndarray, float] | None] = [None, None]  # per camera: last valid (u, v), waist
+        self.forget()
 
     def forget(self) -> None:
-        self.point = None
-        self.bridged = 0
+        """Nothing seen yet (a new grasp)."""
+        self.point: np.ndarray | None = None  # the object's last point, carried where hidden
+        self.bridged = 0  # points carried since the last forget
         self.carried = False
-        self._seen = [None, None]
+        self._seen: list[tuple[np.ndarray, float] | None] = [None, None]  # per camera: last valid (u, v), waist
 
     def object_point(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
         o = np.array(obs.object.as_list(), dtype=float)
@@ -198,7 +195,7 @@ class ObjectMemory:
             self.bridged += update
             log.debug("object not seen by camera(s) %s (%s): position carried over the waist motion", [c + 1 for c in missing], obs.object.reasons)
         if update:
-            self.point, self.waist, self.carried = o, waist, bool(missing)
+            self.point, self.carried = o, bool(missing)
             for c in (0, 1):
                 if c not in missing:
                     self._seen[c] = (o[2 * c : 2 * c + 2].copy(), waist)

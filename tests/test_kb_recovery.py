@@ -49,13 +49,19 @@ def doubt_gripper(obs: Observation, sigma: float = 1.2) -> Observation:
     return dataclasses.replace(obs, gripper=TargetPoint(g.uv, g.reasons, sigma=(sigma, 0.1)))
 
 
-def rig(plan, config: ServoConfig | None = None, obj=(60.0, 380.0, 20.0)):
+def _arm_and_cameras(obj=(60.0, 380.0, 20.0)):
+    """The fake arm at the ready pose and its turret cameras, the object at ``obj``."""
     arm = FakeArm()
     arm.connect()
     arm.home()
     arm.move_to_joints(READY)
     cams = PinholeTurretCameras(arm)
     cams.object_xyz = np.array(obj)
+    return arm, cams
+
+
+def rig(plan, config: ServoConfig | None = None, obj=(60.0, 380.0, 20.0)):
+    arm, cams = _arm_and_cameras(obj)
     observer = Tampering(cams, plan)
     goal = FixedGoal(np.array([0.0, -60.0, 0.0, -60.0]))
     return arm, observer, TrialAndError(arm, observer, config or ServoConfig()), goal
@@ -315,17 +321,6 @@ def test_a_test_motion_seen_neither_way_is_lost_sight_with_the_reason() -> None:
     holder["servo"] = servo
     res = servo.run(goal)
     assert not res.success and "could not be observed either way" in res.reason
-
-
-def _arm_and_cameras(obj=(60.0, 380.0, 20.0)):
-    """The fake arm at the ready pose and its turret cameras, the object at ``obj``."""
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    arm.move_to_joints(READY)
-    cams = PinholeTurretCameras(arm)
-    cams.object_xyz = np.array(obj)
-    return arm, cams
 
 
 def test_the_servo_tells_the_observer_where_the_gripper_will_be() -> None:

@@ -14,7 +14,7 @@ checked against the table, and the comparison plots copied beside the document.
 from __future__ import annotations
 
 import argparse
-import ast
+import inspect
 import logging
 import math
 import shutil
@@ -23,9 +23,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from kb import strategies
+from kb.strategies import _shift
 from tools.sweep import cells_of, events_label, load_sweep, run_sweep
-from tools.sweep_report import interval, write_summary
+from tools.sweep_report import write_summary
 
 log = logging.getLogger(__name__)
 
@@ -47,12 +50,10 @@ NOT_MEMORIES = (strategies.NO_MEMORY, "oracle")
 
 
 def strategy_text(name: str) -> tuple[str, str]:
-    """(source, docstring) of strategy ``name``'s module, read from the source file (the
-    docstring is the one place that says what a memory stores and where it comes from)."""
-    cls = type(strategies.make_memory(name, image_size=(512, 512)))
-    module = sys.modules[cls.__module__]
-    doc = ast.get_docstring(ast.parse(Path(module.__file__).read_text(encoding="utf-8"))) or ""
-    return str(getattr(cls, "source", "")), doc
+    """(source, docstring) of strategy ``name``'s module (the docstring is the one place
+    that says what a memory stores and where it comes from)."""
+    cls = strategies.REGISTRY[name].__self__  # the factory is the class's create()
+    return str(getattr(cls, "source", "")), inspect.cleandoc(sys.modules[cls.__module__].__doc__ or "")
 
 
 def _by_strategy(rows: Sequence[dict], events: str) -> dict[str, list[dict]]:
@@ -65,7 +66,7 @@ def _by_strategy(rows: Sequence[dict], events: str) -> dict[str, list[dict]]:
 
 def _mean_of(rows: Sequence[dict], key: str) -> float | None:
     v = [float(r[key]) for r in rows if r.get(key) is not None and math.isfinite(float(r[key]))]
-    return interval(v)[0] if v else None
+    return float(np.mean(v)) if v else None
 
 
 def goals_table(rows: Sequence[dict]) -> tuple[str, str | None]:
@@ -97,7 +98,7 @@ def goals_table(rows: Sequence[dict]) -> tuple[str, str | None]:
             elif any(x is None or (isinstance(x, float) and not math.isfinite(x)) for x in v):
                 cells.append(f"not back in {sum(x is None for x in v)} of {len(v)} seeds ✗")
             else:
-                m = interval([float(x) for x in v])[0]
+                m = float(np.mean([float(x) for x in v]))
                 cells.append(f"{m:.1f}" + (" ✓" if m <= RECOVERY_GOAL else " ✗"))
         fails = sum(float(r.get("failed") or 0) for r in rows if r["status"] == "done" and r["strategy"] == s)
         cells.append(f"{fails:.0f}" + (" ✓" if fails == 0 else " ✗"))
@@ -181,7 +182,7 @@ def write_report(sweep: Path, out: Path, doc: Path) -> Path:
     for name in strategies.memory_names():
         source, text = strategy_text(name)
         parts += [f"### `{name}`", "", f"*Source:* {source}.", "", text.split("\n", 2)[2] if text.count("\n") > 1 else text, ""]
-    shift = ast.get_docstring(ast.parse(Path(strategies.__file__).with_name("_shift.py").read_text(encoding="utf-8"))) or ""
+    shift = inspect.cleandoc(_shift.__doc__ or "")
     changes = declared_changes(cells, out)
     parts += ["## Telling a slow drift from a sudden change (`kalman`, `adaptive`)", "",
               shift.split("\n\n", 1)[1] if "\n\n" in shift else shift, ""]
@@ -206,7 +207,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.sweep.exists():
         p.error(f"no sweep file {args.sweep}")
     if not args.no_run:
-        res: dict[str, Any] = run_sweep(args.sweep, args.out, workers=args.workers)
+        # The report writes the summary and its plots from the cells; the sweep's own would be the same, twice.
+        res: dict[str, Any] = run_sweep(args.sweep, args.out, workers=args.workers, plots=False)
         if res["failed"]:
             log.warning("%d cells failed: %s", len(res["failed"]), ", ".join(res["failed"]))
     elif not args.out.exists():

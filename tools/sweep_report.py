@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -56,14 +56,10 @@ FIGURES = (
 CURVE_WINDOW = 10
 
 
-def _mean(values: Sequence[float | None]) -> float | None:
+def _mean(values: Sequence[float | None], of: Callable[[list[float]], Any] = np.mean) -> float | None:
+    """``of`` (the mean, or np.median) of the values that are there; None if none is."""
     v = [float(x) for x in values if x is not None]
-    return float(np.mean(v)) if v else None
-
-
-def _median(values: Sequence[float | None]) -> float | None:
-    v = [float(x) for x in values if x is not None]
-    return float(np.median(v)) if v else None
+    return float(of(v)) if v else None
 
 
 def cell_figures(records: Sequence[TrialRecord], doc: dict) -> dict[str, Any]:
@@ -76,7 +72,7 @@ def cell_figures(records: Sequence[TrialRecord], doc: dict) -> dict[str, Any]:
         "motions_early": _mean([r.approach_motions for r in early]),
         "motions_late": _mean([r.approach_motions for r in late]),
         "recall_only_late": _mean([float(r.recall_close) for r in late]) if any(r.used_kb for r in records) else None,
-        "error_after_recall_px": _median([r.first_error_px for r in recalled]),
+        "error_after_recall_px": _mean([r.first_error_px for r in recalled], np.median),
         "failed": float(sum(not r.success for r in records)),
     }
     curve = moving_average([r.approach_motions for r in sorted(records, key=lambda r: r.index)], CURVE_WINDOW)
