@@ -14,7 +14,7 @@ import numpy as np
 
 from movemaster.arm import Arm, JointVector
 from movemaster.errors import LimitError
-from vision.observation import Observation, Observer
+from vision.observation import Observation
 
 
 def vertical_joint_direction(arm: Arm, joints: JointVector | None = None) -> np.ndarray:
@@ -67,6 +67,7 @@ class HoverGoal:
         self.recalled = vertical is not None
         self.max_probes = max_probes
         self.probes = 0  # measurements made; the goal uses their mean
+        self.attempts = 0  # probe motions made (one whose end was not seen measures nothing)
         self._sum = np.zeros(4)
         self._stalls = 0
         self._last_err = float("inf")
@@ -86,6 +87,8 @@ class HoverGoal:
         """Measure v when close to a provisional goal; measure (again) when the servo makes
         no progress toward a recalled or measured one: a stale v after a camera moved, or
         image noise in one measurement, leaves the goal slightly out of reach."""
+        if self.attempts >= 2 * self.max_probes:
+            return False
         if self.vertical is None:
             return error_px < self.probe_below_px
         if self.probes >= self.max_probes:
@@ -94,22 +97,33 @@ class HoverGoal:
         self._last_err = error_px
         return self._stalls >= 2 and error_px > 1.0
 
-    def probe(self, arm: Arm, observer: Observer, obs: Observation) -> Observation:
-        """One vertical motion: v is the gripper's image displacement per mm.
+    def velocity(self, jacobian: np.ndarray | None, arm: Arm) -> np.ndarray | None:
+        """The best estimate of ``v`` now: measured or recalled, else the Jacobian's."""
+        if self.vertical is not None:
+            return self.vertical
+        return None if jacobian is None else vertical_image_velocity(jacobian, arm)
+
+    def probe_motion(self, arm: Arm) -> float:
+        """Make one vertical probe motion; its length (mm, up positive).
 
         Up by ``probe_mm`` (away from the object); where that leaves the joint limits,
         down by half of it (the fingers still clear the object's top from the hover).
+        The caller looks (:meth:`record_probe`); a probe whose end was not seen is not
+        measured, and at most ``2 * max_probes`` are tried.
         """
-        g0 = obs.gripper.point("gripper")
+        self.attempts += 1
         for dz in (self.probe_mm, -0.5 * self.probe_mm):
             try:
                 arm.move_straight(0.0, 0.0, dz)
             except LimitError:
                 continue
-            new = observer.observe()
-            self._sum += (new.gripper.point("gripper") - g0) / dz
-            self.probes += 1
-            self.vertical = self._sum / self.probes  # a recalled v is replaced, measurements averaged
-            self._stalls, self._last_err = 0, float("inf")
-            return new
+            return dz
         raise LimitError("no room for a vertical probe motion within the joint limits")
+
+    def record_probe(self, moved_px: np.ndarray, dz: float) -> None:
+        """The gripper's image displacement ``moved_px`` (4,) over a probe of ``dz`` mm:
+        v is its mean over the probes measured (a recalled v is replaced)."""
+        self._sum += np.asarray(moved_px, dtype=float) / dz
+        self.probes += 1
+        self.vertical = self._sum / self.probes
+        self._stalls, self._last_err = 0, float("inf")

@@ -126,11 +126,18 @@ class ServoGoal(Protocol):
 @runtime_checkable
 class ProbingGoal(ServoGoal, Protocol):
     """A goal that measures part of itself: when ``wants_probe(error_px)`` says so, the
-    servo lets it make one measuring motion (``probe``, counted as a test motion)."""
+    servo lets it make one measuring motion of the gripper (``probe_motion``, counted as
+    a test motion), looks as after any motion (looks again, returns, the hint of where
+    the gripper should appear from ``velocity``) and hands it the gripper's image
+    displacement (``record_probe``) if its end was seen."""
 
     def wants_probe(self, error_px: float) -> bool: ...
 
-    def probe(self, arm: Arm, observer: Observer, obs: Observation) -> Observation: ...
+    def velocity(self, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray | None: ...
+
+    def probe_motion(self, arm: Arm, /) -> float: ...
+
+    def record_probe(self, moved_px: np.ndarray, dz: float, /) -> None: ...
 
 
 class FixedGoal:
@@ -511,12 +518,20 @@ class TrialAndError:
                     err = max_camera_error(e)
                 if isinstance(goal, ProbingGoal) and goal.wants_probe(err) and result.motions < cfg.max_motions:
                     q0 = np.array(self.arm.joints[:3])
-                    obs = goal.probe(self.arm, self.observer, obs)
+                    g0 = obs.gripper.point("gripper")
+                    v = goal.velocity(jac, self.arm)
+                    dz = goal.probe_motion(self.arm)
                     result.motions += 1
                     result.test_motions += 1
-                    obs, d_new = self._see(result, obs)
-                    jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, d_new - d)
-                    self._jac = jac
+                    if v is not None:
+                        self._hint = [self._uv(g0 + v * dz), self._uv(self.memory.point)]
+                        self._hint_again()
+                    returns = result.returns
+                    obs, d_new = self._see(result)
+                    if result.returns == returns:  # its end seen (not only back where it started)
+                        goal.record_probe(obs.gripper.point("gripper") - g0, dz)
+                        jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, d_new - d)
+                        self._jac = jac
                     d = d_new
                     target = goal(obs, jac, self.arm)
                     stalls = 0

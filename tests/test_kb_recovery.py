@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from kb_fakes import FakeArm, PinholeTurretCameras
 
+from kb.controller import GraspConfig
+from kb.goals import HoverGoal
 from kb.trial_error import (
     FixedGoal,
     ServoConfig,
@@ -359,3 +361,48 @@ def test_the_hint_is_given_again_before_each_look_at_the_same_pose() -> None:
     before_6 = [c for c in calls if c[0] == 6 and c[1] == "gripper"]
     before_7 = [c for c in calls if c[0] == 7 and c[1] == "gripper"]
     assert before_6 and before_7 and before_6[-1][2] == before_7[-1][2]  # the look again gets the same hint
+
+
+class _CountingProbes(HoverGoal):
+    """The hover goal, noting the observation count at each probe motion."""
+
+    def __init__(self, observer: Tampering) -> None:
+        cfg = GraspConfig()
+        super().__init__(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
+        self.observer, self.at = observer, []
+
+    def probe_motion(self, arm):
+        self.at.append(self.observer.n)
+        return super().probe_motion(arm)
+
+
+def _probe_rig(hidden_after_probe: int):
+    """An approach to the hover goal whose first probe's end is hidden for the first
+    ``hidden_after_probe`` looks (a look-alike beside the marker, say)."""
+    holder: dict = {}
+
+    def plan(n, o):
+        at = holder["goal"].at
+        return hide_gripper(o) if at and at[0] < n <= at[0] + hidden_after_probe else o
+
+    arm, cams = _arm_and_cameras((40.0, 390.0, 20.0))
+    observer = Tampering(cams, plan)
+    goal = holder["goal"] = _CountingProbes(observer)
+    return observer, goal, TrialAndError(arm, observer, ServoConfig())
+
+
+def test_the_look_after_a_probe_is_looked_at_again_not_the_end() -> None:
+    observer, goal, servo = _probe_rig(hidden_after_probe=1)
+    res = servo.run(goal)
+    assert res.success, res.reason
+    assert goal.at and res.relooks >= 1 and res.returns == 0 and goal.probes == len(goal.at)
+
+
+def test_a_probe_whose_end_is_not_seen_measures_nothing_and_is_made_again() -> None:
+    observer, goal, servo = _probe_rig(hidden_after_probe=3)  # two looks again, then back where it started
+    res = servo.run(goal)
+    assert res.success, res.reason
+    assert res.returns >= 1 and len(goal.at) >= 2 and goal.probes == len(goal.at) - 1
+    clear = _probe_rig(hidden_after_probe=0)
+    clear[2].run(clear[1])
+    assert np.allclose(goal.vertical, clear[1].vertical, rtol=0.1, atol=0.05)  # v from the probe seen, not the one back
