@@ -175,3 +175,27 @@ def test_a_predicted_position_finds_the_target_again_after_an_ambiguous_view() -
         else:
             assert d.valid, d.reason
             assert math.dist(d.uv, truth["gripper"].centroid) < 0.5
+
+
+def test_a_wrong_prediction_does_not_lose_the_target_where_it_was_seen() -> None:
+    """The controller predicted a step the arm did not make (the marker stayed where it
+    was seen) and a look-alike of the marker's colour stands 29 px from the prediction:
+    the candidate at the last sighting is the marker (the realistic scene's failure at
+    a vertical probe); a stale sighting (``seen_updates`` looks old) no longer counts."""
+    decoy = ("sphere", (176.0, 300.0, 8.0), GRIPPER_RGB)
+    img, truth = _scene(obj=None, gripper=(200.3, 260.7, 8.0), extras=[decoy], seed=3)
+    for stale in (False, True):
+        tracker = Tracker(CFG.gripper, CFG.tracker)
+        tracker.predict((200.0, 261.0))  # found first near its home, as at a grasp's start
+        assert tracker.update(img).valid
+        if stale:
+            for _ in range(CFG.tracker.seen_updates):
+                tracker.update(np.full_like(img, 128))  # looks that do not see it
+        tracker.predict((205.0, 288.0))  # 28 px below it (31 px from the look-alike): a step predicted, not made
+        d = tracker.update(img)
+        if stale:
+            assert d.kind == "ambiguous", d.reason
+        else:
+            assert d.valid, d.reason
+            assert math.dist(d.uv, truth["gripper"].centroid) < 0.5
+            assert "last seen or is expected" in d.note

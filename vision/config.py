@@ -502,6 +502,12 @@ class TrackerConfig:
     #: The window is at least the last blob's larger bbox side plus this margin (px) on
     #: each side: how far the target may move between two frames and stay tracked.
     margin: int = setting(24, ge=0, unit="px")
+    #: After a prediction moved the window (:meth:`vision.track.Tracker.predict`), the
+    #: last sighting still counts for continuity for this many updates (looks): a few
+    #: relooks at one pose, not a stale place after several motions. On the realistic
+    #: scene's renders a step whose prediction was 22 px off, the marker 3 px from where
+    #: it was seen and a look-alike 29 px from the prediction, ended a grasp as ambiguous.
+    seen_updates: int = setting(4, ge=0)
     #: Valid areas remembered to estimate the expected area (median), per camera.
     area_history: int = setting(5, ge=1)
     #: After this many consecutive "area too small/large" flags whose areas agree with

@@ -23,7 +23,10 @@ is, in this order:
    only when it keeps some of them and drops others:
 
    * *continuity*: during tracking, the target is within ``continuity_px`` of its
-     last position (the window's margin: how far it may move between two frames);
+     last position (the window's margin: how far it may move between two frames), or
+     of where the controller said it would be (:meth:`~vision.track.Tracker.predict`):
+     either may be wrong (a step that the arm did not make in full; a look-alike
+     standing where the target was), so passing one of them is enough;
    * *look-alikes stand still*: at the first look of a grasp (the arm at its ready
      pose), a candidate where a candidate of the same size stood at the first looks of
      ``static_grasps`` or more earlier grasps, and never the chosen one there, is a fixed
@@ -154,6 +157,9 @@ class TargetPrior:
     #: Learned (area / length**2, area / width**2), and the relative tolerance.
     shape: tuple[float, float] | None = None
     shape_tolerance: float = 0.1
+    #: Where the target was last seen, when the controller predicted it elsewhere since
+    #: (``last`` is then the prediction); the continuity rule accepts either.
+    seen: tuple[float, float] | None = None
 
     def colour_problem(self, chroma: tuple[float, float] | None, name: str) -> str:
         """Why a blob of chromaticity ``chroma`` is not the target, or ""."""
@@ -173,10 +179,11 @@ class TargetPrior:
     def rules(self) -> list[tuple[str, object]]:
         """The tie-breaking rules that apply, in order: (name, predicate on a blob)."""
         out: list[tuple[str, object]] = []
-        if self.last is not None and math.isfinite(self.continuity_px):
-            last = self.last
-            out.append((f"within {self.continuity_px:.0f} px of its last position",
-                        lambda c: math.dist(c.centroid, last) <= self.continuity_px))
+        anchors = [p for p in (self.last, self.seen) if p is not None]
+        if anchors and math.isfinite(self.continuity_px):
+            where = "its last position" if self.seen is None else "where it was last seen or is expected"
+            out.append((f"within {self.continuity_px:.0f} px of {where}",
+                        lambda c: min(math.dist(c.centroid, p) for p in anchors) <= self.continuity_px))
         if self.statics:
             out.append(("not where a look-alike stood at earlier grasps' first looks", lambda c: not self._static(c)))
         if self.homes:
@@ -272,14 +279,16 @@ class Appearance:
             self._learned = (colour, source, shape)
         return self._learned
 
-    def prior(self, *, first_look: bool, last: tuple[float, float] | None) -> TargetPrior:
+    def prior(self, *, first_look: bool, last: tuple[float, float] | None, seen: tuple[float, float] | None = None) -> TargetPrior:
         """The prior for the next detection (``first_look``: the first full search of a
-        grasp; ``last``: the tracked position, if any). Kept between detections while
-        nothing it holds changes (tracking builds none)."""
+        grasp; ``last``: the tracked or predicted position, if any; ``seen``: the last
+        sighting, when a prediction replaced it). Kept between detections while nothing
+        it holds changes (tracking builds none)."""
         got = self._priors.get(first_look)
         if got is None:
             got = self._priors[first_look] = self._prior(first_look)
         got.last = last
+        got.seen = seen
         return got
 
     def _prior(self, first_look: bool) -> TargetPrior:

@@ -45,6 +45,10 @@ FALLBACK_KINDS = frozenset({"none", "window", "shape", "size", "colour"})
 #: the window's edge: a blob there that fails the shape or size checks is the marker
 #: mostly hidden, and a full search would take a look-alike elsewhere for it.
 SPHERE_FALLBACK_KINDS = frozenset({"none", "window", "colour"})
+#: A window widened to hold both a prediction and the last sighting is at most this
+#: many times its usual side (a prediction far off is the controller's problem: the
+#: full-frame fallback still finds the target).
+MAX_WINDOW_FACTOR = 3
 
 
 class Tracker:
@@ -58,6 +62,10 @@ class Tracker:
         self.name = name or target.name
         self._last: tuple[float, float] | None = None
         self._last_side = 0
+        # The last valid detection's position and the updates since (a prediction moves
+        # ``_last`` away from it; see :meth:`predict`).
+        self._seen: tuple[float, float] | None = None
+        self._seen_age = 0
         # Size samples of recent valid (whole) detections.
         self._history: deque[_Sample] = deque(maxlen=max(self.config.area_history, 1))
         self._pending: list[_Sample] = []
@@ -77,6 +85,7 @@ class Tracker:
         the target looks like (:attr:`appearance`) is kept."""
         self._last = None
         self._last_side = 0
+        self._seen = None
         self._history.clear()
         self._pending.clear()
         self._first_look = True
@@ -85,8 +94,10 @@ class Tracker:
     def predict(self, uv: tuple[float, float]) -> None:
         """Expect the target near ``uv`` at the next update (its controller knows how it
         is about to move): the window is centred there, and among look-alikes of similar
-        size the candidate within the continuity distance of it is the target. After an
-        ambiguous view, where the window was dropped, this is what finds it again."""
+        size a candidate within the continuity distance of it, or of the last sighting,
+        is the target (a prediction can be wrong: a step the arm did not make in full).
+        After an ambiguous view, where the window was dropped, this is what finds it
+        again."""
         self._last = (float(uv[0]), float(uv[1]))
 
     @property
@@ -124,7 +135,7 @@ class Tracker:
         return min(max(float(statistics.median(fills)), lo), hi) if fills else 1.0
 
     def _detect(self, view: ImageView, roi: Rect | None, expected: float | None, shape: tuple[float, float] | None) -> Detection:
-        prior = self.appearance.prior(first_look=self._first_look and roi is None, last=self._last)
+        prior = self.appearance.prior(first_look=self._first_look and roi is None, last=self._last, seen=self._recent_sighting())
         fresh = self._edge_width is None or self._edge_age >= self.config.edge_every
         det = detect(view, self.target, roi, expected, shape, expected_radius=self.expected_radius, sphere=self.sphere,
                      expected_fill=self.expected_fill, prior=prior, edge_width=None if fresh else self._edge_width)
@@ -133,11 +144,23 @@ class Tracker:
             self._edge_width, self._edge_age = width, 0
         return det
 
+    def _recent_sighting(self) -> tuple[float, float] | None:
+        """The last sighting, when a prediction has moved the window away from it and it
+        is recent (at most ``seen_updates`` updates old); else None."""
+        if self._seen is None or self._seen == self._last or self._seen_age > self.config.seen_updates:
+            return None
+        return self._seen
+
     def window(self, image_size: tuple[int, int]) -> Rect | None:
-        """The search window for the next update (None if no position is known)."""
+        """The search window for the next update (None if no position is known): around
+        the last or predicted position, wide enough to hold a recent sighting too."""
         if self._last is None:
             return None
         side = max(self.config.window, self._last_side + 2 * self.config.margin)
+        seen = self._recent_sighting()
+        if seen is not None:
+            side = min(max(side, int(math.ceil(2 * math.dist(seen, self._last))) + self._last_side + 2 * self.config.margin),
+                       MAX_WINDOW_FACTOR * side)
         u, v = self._last
         x0, y0 = int(round(u - side / 2)), int(round(v - side / 2))
         rect = clip_rect((x0, y0, side, side), *image_size)
@@ -148,6 +171,7 @@ class Tracker:
         view = as_view(image)
         self.updates += 1
         self._edge_age += 1
+        self._seen_age += 1
         expected, shape = self.expected_area, self.expected_shape
         roi = self.window(view.size)
         if roi is None:
@@ -229,6 +253,8 @@ class Tracker:
         # Never centre the window on one of two look-alikes: the window would then pick
         # one of them silently. Search the full frame again instead.
         pos = det.position if det.kind != "ambiguous" else None
+        if det.valid and pos is not None:
+            self._seen, self._seen_age = pos, 0
         if pos is not None:
             self._last = pos
             bbox = det.bbox or (0, 0, 0, 0)
