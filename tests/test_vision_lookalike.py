@@ -199,3 +199,24 @@ def test_a_wrong_prediction_does_not_lose_the_target_where_it_was_seen() -> None
             assert d.valid, d.reason
             assert math.dist(d.uv, truth["gripper"].centroid) < 0.5
             assert "last seen or is expected" in d.note
+
+
+def test_a_marker_in_front_of_a_look_alike_is_measured_from_its_own_outline() -> None:
+    """A pale-green cylinder (the realistic scene's look-alike) behind the marker, its
+    edge 6 px behind the marker's, on every side, under blur and noise: the marker is
+    measured (the look-alike's pixels are taken out of the colour signal its outline's
+    rays run on, so they end at the marker's edge) and lies within 1 px of the truth."""
+    prior = Appearance(CFG.gripper, CFG.tracker).prior(first_look=False, last=(200.0, 260.0))
+    errors = []
+    for ang in range(0, 360, 45):
+        for seed in (0, 1):
+            img = S.background()
+            d = 8.5 + 14.0 - 6.0
+            a = math.radians(ang)
+            S.draw_cylinder(img, (200.3 + d * math.cos(a), 260.7 + d * math.sin(a)), 14.0, 22.0, rgb=PALE_GREEN)
+            truth = S.draw_sphere(img, (200.3, 260.7), 8.5)
+            img = S.add_noise(S.blur(img, 1.25), 5.0, np.random.default_rng(seed))
+            det = detect(img, CFG.gripper, expected_radius=8.8, sphere=CFG.sphere, prior=prior)
+            assert det.valid, (ang, seed, det.reason)
+            errors.append(math.dist(det.uv, truth.centroid))
+    assert max(errors) < 1.0 and float(np.median(errors)) < 0.6, errors  # blur 1.25 and noise 5: "lab hard"

@@ -11,7 +11,11 @@ Cases, all from frames the twin renders with the arm placed at poses near the ob
   grey, shaded) painted over a chosen fraction of the marker's pixels (0-60 %, counted
   with the segmentation mask): a straight edge, a corner, or a bar across the marker;
 * **natural**: frames where the arm itself (fingers, hand) hides part of the marker,
-  the hidden fraction measured against the rasterised image-of-sphere outline.
+  the hidden fraction measured against the rasterised image-of-sphere outline;
+* **behind**: frames whose marker is whole get a disc of the realistic scene's green
+  look-alike painted behind it (the marker's pixels kept), touching it or reaching
+  behind it: the marker seen in front of a distractor, as a camera looking down past
+  the gripper at the bench sees it.
 
 Truth: the twin's image-of-sphere centre (``GroundTruth.gripper_blob_uv``) for the
 marker; the object's segmentation centroid with the arm folded away for the object.
@@ -388,6 +392,53 @@ def painted(views: Iterable[View], effect_names: Iterable[str], cfg: VisionConfi
     return out
 
 
+#: Behind cases: the look-alike's edge this far (px) from the marker's outline (negative:
+#: it reaches behind the marker), its radius this many times the marker's.
+BEHIND_GAPS = (-6.0, -3.0, 0.0, 2.0)
+BEHIND_RADII = (0.8, 2.0)
+#: The effects the behind cases run under (the realistic scene's camera, and harder).
+BEHIND_EFFECTS = ("none", "lab", "lab hard")
+
+
+def behind(views: Iterable[View], effect_names: Iterable[str], cfg: VisionConfig, seed: int) -> list[Result]:
+    """A disc of the realistic scene's green look-alike colour painted behind a whole
+    marker (its pixels kept), touching it or reaching behind it by BEHIND_GAPS, at a
+    random side; the tracker primed on the view without it (``nominal``: the gap)."""
+    out: list[Result] = []
+    whole = [v for v in views if v.hidden == 0.0]
+    rng = np.random.default_rng(seed + 17)
+    plans = []
+    for vi, view in enumerate(whole):
+        r = math.sqrt(float(view.outline.sum()) / math.pi)
+        for gap in BEHIND_GAPS:
+            th = rng.uniform(0.0, 2.0 * math.pi)
+            big = r * rng.uniform(*BEHIND_RADII)
+            d = r + big + gap
+            centre = (view.truth[0] + d * math.cos(th), view.truth[1] + d * math.sin(th))
+            plans.append((vi, gap, centre, big, rng.uniform(0.7, 1.0), int(rng.integers(1 << 30))))
+    for name in effect_names:
+        for vi, gap, centre, big, k, case_seed in plans:
+            view = whole[vi]
+            tracker = Tracker(cfg.gripper, cfg.tracker, sphere=cfg.sphere)
+            tracker.update(_apply(name, view.image, view, case_seed))
+            img = effects.paint_disc(view.image, centre, big, _bgr(LOOKALIKE_RGB[1], k))
+            img[view.marker] = view.image[view.marker]
+            det = tracker.update(_apply(name, img, view, case_seed))
+            out.append(Result("behind", name, 0.0, det, view.truth, gap))
+    return out
+
+
+def print_behind(results: list[Result], effect_names: Iterable[str]) -> None:
+    """One line per effect and gap."""
+    print(f"{'effect':17s} {'gap px':>6s} {'n':>5s} {'flag':>6s} {'wrong':>5s} {'median':>6s} {'p99':>6s} {'max':>6s} {'sigma':>6s} {'rms/ax':>6s}  refused as")
+    for name in effect_names:
+        for gap in BEHIND_GAPS:
+            row = summarise([r for r in results if r.effect == name and r.nominal == gap])
+            kinds = ", ".join(f"{k} {v}" for k, v in sorted(row.kinds.items()))
+            print(f"{name:17s} {gap:6.0f} {row.n:5d} {row.flagged:6.1%} {row.wrong:5d} {_fmt(row.median)} {_fmt(row.p99)} {_fmt(row.worst)} "
+                  f"{_fmt(row.sigma)} {_fmt(row.rms_axis)}  {kinds}")
+
+
 def natural(views: Iterable[View], effect_names: Iterable[str], cfg: VisionConfig, seed: int) -> list[Result]:
     """The views as rendered (the arm hiding what it hides), fresh tracker each."""
     out: list[Result] = []
@@ -523,6 +574,10 @@ def main(argv: list[str] | None = None) -> int:
         row = summarise([r for r in sel if r.nominal <= ESTIMATED])
         print(f"\n{label}, up to {ESTIMATED:.0%} hidden: {row.n} cases, flagged {row.flagged:.1%}, wrong blob {row.wrong}, "
               f"median {row.median:.3f} px, 99% {row.p99:.3f} px, max {row.worst:.3f} px")
+    beh = behind(views, BEHIND_EFFECTS, cfg, args.seed)
+    print(f"\nbehind: a disc of the realistic scene's green look-alike behind a whole marker, touching it (gap 0) or "
+          f"reaching behind it (gap < 0), tracker primed without it: {len(beh)} cases")
+    print_behind(beh, BEHIND_EFFECTS)
     nat = natural(hidden, names, cfg, args.seed)
     print_table(f"natural occlusion by the arm (fresh tracker, no radius prior): {len(nat)} cases, binned to the nearest 10 %", nat, names)
     lab_res: list[Result] = []
@@ -537,7 +592,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.fit:
         print_fit(cfg, res + nat + lab_res, names + ([f"lamp, {n}" for n in LAB_LIT_EFFECTS] if lab_res else []))
     obj = objects(views, names, cfg, args.seed)
-    print(f"\nthe object, whole (arm folded away), against its segmentation centroid")
+    print("\nthe object, whole (arm folded away), against its segmentation centroid")
     print(f"{'effect':13s} {'n':>5s} {'flag':>6s} {'wrong':>5s} {'median':>6s} {'p99':>6s} {'max':>6s} {'sigma':>6s} {'rms/ax':>6s}")
     for name in names:
         row = summarise([r for r in obj if r.effect == name])

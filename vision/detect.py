@@ -353,17 +353,23 @@ def _sphere_detection(view: ImageView, target: TargetConfig, cfg: SphereFitConfi
     corner = (x0 + origin[0], y0 + origin[1])
     est = estimate_sphere(view.bgr, blob, corner, target.edge_colour, cfg, centroid=centroid, prior_radius=expected_radius,
                           fill=expected_fill)
-    if est is not None and est.problem is not None and est.problem[0] == "shape" and prior is not None and prior.colour is not None:
-        # Not round, or not alone: a touching look-alike of a paler or other hue may be
-        # merged with the marker; measure the marker's part alone if there is one.
+    if est is not None and est.problem is not None and prior is not None and prior.colour is not None:
+        # Refused (not round, not alone, too big, too much of it hidden): a look-alike of
+        # a paler or other hue may touch the marker, merged with it in the mask or split
+        # off it, and then the rays run on into it. Measure the marker's part alone,
+        # with the look-alike's pixels taken out of the colour signal, if there is one.
         split = best.note == SPLIT_NOTE
         core = blob if split else colour_core(view.bgr[corner[1] : corner[1] + blob.shape[0], corner[0] : corner[0] + blob.shape[1]],
                                               blob, prior.colour, target.split_contrast)
-        again = _alone(view, core, corner, target, cfg, expected_radius, expected_fill) if core is not None else None
-        if again is not None:
-            log.debug("%s: %s; its part of the marker's colour measured alone", target.name, est.problem[1])
-            est, note = again, note if SPLIT_NOTE in note else _join_note(SPLIT_NOTE, note)
-            area = int(cv2.countNonZero(core))
+        core = blob if core is None else core  # a blob of its own, a look-alike's beside it
+        reach = (expected_radius if expected_radius is not None else est.radius if math.isfinite(est.radius) else 0.0) + cfg.ray_span + 3.0
+        bgr = _lookalikes_greyed(view.bgr, labels, origin, core, corner, reach)
+        if bgr is not view.bgr or core is not blob:
+            again = _alone(view, core, corner, target, cfg, expected_radius, expected_fill, bgr)
+            if again is not None:
+                log.debug("%s: %s; its part of the marker's colour measured alone", target.name, est.problem[1])
+                est, note = again, note if SPLIT_NOTE in note else _join_note(SPLIT_NOTE, note)
+                area = int(cv2.countNonZero(core))
     metrics = common["metrics"]
     if est is None:
         return Detection(target.name, "occluded", f"partly hidden: too little of the {target.name} left to fit its outline",
@@ -380,20 +386,58 @@ def _sphere_detection(view: ImageView, target: TargetConfig, cfg: SphereFitConfi
                      hidden=est.hidden, radius=est.radius, **common)
 
 
+def _lookalikes_greyed(bgr: np.ndarray, labels: np.ndarray, origin: tuple[int, int], core: np.ndarray, corner: tuple[int, int],
+                       reach: float) -> np.ndarray:
+    """``bgr`` with the pixels of the target's colour near the marker's part ``core`` (a
+    uint8 mask whose pixel (0, 0) is image pixel ``corner``) that are not in it, within
+    ``reach`` px of its box, set to their own grey: the colour signal then falls at the
+    marker's edge against a touching look-alike as it does against the table, and the
+    outline's rays end there instead of running on into the look-alike. ``labels``: the
+    search region's components (its pixel (0, 0) is image pixel ``origin``). A copy,
+    or ``bgr`` itself when there is nothing to grey."""
+    H, W = labels.shape
+    h, w = core.shape
+    r = int(math.ceil(reach))
+    lx0, ly0 = max(corner[0] - origin[0] - r, 0), max(corner[1] - origin[1] - r, 0)
+    lx1, ly1 = min(corner[0] - origin[0] + w + r, W), min(corner[1] - origin[1] + h + r, H)
+    if lx1 <= lx0 or ly1 <= ly0:
+        return bgr
+    other = labels[ly0:ly1, lx0:lx1] > 0
+    cx, cy = corner[0] - origin[0] - lx0, corner[1] - origin[1] - ly0  # the core's place in that crop
+    other[cy : cy + h, cx : cx + w] &= core == 0
+    if not other.any():
+        return bgr
+    # Grown by a pixel: the look-alike's anti-aliased edge, which the mask leaves out.
+    other = cv2.dilate(other.astype(np.uint8), _KERNEL3) > 0
+    other[cy : cy + h, cx : cx + w] &= core == 0
+    out = bgr.copy()
+    x0, y0 = origin[0] + lx0, origin[1] + ly0
+    patch = out[y0 : y0 + other.shape[0], x0 : x0 + other.shape[1]]
+    grey = patch.mean(axis=2).astype(patch.dtype)
+    patch[other] = grey[other][:, None]
+    return out
+
+
+_KERNEL3 = np.ones((3, 3), np.uint8)
+
+
 def _alone(view: ImageView, core: np.ndarray, corner: tuple[int, int], target: TargetConfig, cfg: SphereFitConfig,
-           expected_radius: float | None, expected_fill: float) -> SphereEstimate | None:
+           expected_radius: float | None, expected_fill: float, bgr: np.ndarray | None = None) -> SphereEstimate | None:
     """The marker measured from its part ``core`` of a blob it shares with a look-alike,
-    or None if that cannot be trusted either. The look-alike's pixels next to the marker
-    take on some of its colour (blur, compression) and stay in the core: if they stick
-    out of the fitted circle, only the core's pixels within it are measured again."""
+    or None if that cannot be trusted either (``bgr``: the image with the look-alike
+    greyed, :func:`_lookalikes_greyed`; else the view's). The look-alike's pixels next to
+    the marker take on some of its colour (blur, compression) and stay in the core: if
+    they stick out of the fitted circle, only the core's pixels within it are measured
+    again."""
     if int(cv2.countNonZero(core)) < target.min_area:
         return None
-    est = estimate_sphere(view.bgr, core, corner, target.edge_colour, cfg, prior_radius=expected_radius, fill=expected_fill)
+    bgr = view.bgr if bgr is None else bgr
+    est = estimate_sphere(bgr, core, corner, target.edge_colour, cfg, prior_radius=expected_radius, fill=expected_fill)
     if est is not None and est.problem is not None and est.problem[0] == "shape" and math.isfinite(est.radius):
         disc = np.zeros_like(core)
         c = (int(round((est.centre[0] - corner[0]) * 16)), int(round((est.centre[1] - corner[1]) * 16)))
         cv2.circle(disc, c, int(round((est.radius + CLIP_MARGIN) * 16)), 1, -1, cv2.LINE_8, 4)
-        est = estimate_sphere(view.bgr, core & disc, corner, target.edge_colour, cfg, prior_radius=expected_radius, fill=expected_fill)
+        est = estimate_sphere(bgr, core & disc, corner, target.edge_colour, cfg, prior_radius=expected_radius, fill=expected_fill)
     return est if est is not None and est.ok else None
 
 
