@@ -94,6 +94,14 @@ class ServoConfig:
     #: object in camera 1 for a whole approach, which stalled at 16-28 px.
     resight_mm: float = 80.0
     max_resights: int = 2
+    #: When the gripper stays out of sight after a motion (not as one of two look-alikes),
+    #: turn the wrist roll by these angles (deg, from the roll it had) and look, before
+    #: going back to where it was seen: the marker sits on the roll axis at the tool
+    #: point, so the roll moves the fingers out of the line of sight and not the marker;
+    #: the servo's control words do not include the roll. On the realistic scene a finger
+    #: hiding the marker in one camera was most of what still ended approaches. The roll
+    #: kept is the one the marker was seen at. Empty: never.
+    roll_turns_deg: tuple[float, ...] = (45.0, -45.0)
 
 
 @dataclass
@@ -114,6 +122,7 @@ class ServoResult:
     relooks: int = 0  # looks again without motion (a target not seen, or not trusted)
     resights: int = 0  # looks from above at an object a finger hid
     returns: int = 0  # motions back to the last pose where both targets were seen
+    roll_turns: int = 0  # wrist-roll turns to look past a finger
     locked_steps: int = 0  # steps made with a joint held, the full step leaving the limits
 
 
@@ -328,10 +337,13 @@ class TrialAndError:
         """An observation in which both targets are seen, and its d = G - O.
 
         ``obs`` (if given) is tried first. A target out of sight is looked for again
-        without moving (a dropped frame, a passing glitch), then from the last pose at
-        which both were seen; only then is sight lost (:class:`NotVisibleError`)."""
+        without moving (a dropped frame, a passing glitch), then (a gripper hidden, not
+        ambiguous) with the wrist roll turned (``roll_turns_deg``), then from the last
+        pose at which both were seen; only then is sight lost (:class:`NotVisibleError`)."""
         cfg = self.config
         looks = 0
+        turns = 0
+        roll0 = float(self.arm.joints[4])
         while True:
             if obs is None:
                 self._hint_again()  # a look again, here or back where both were seen: where they should be
@@ -343,11 +355,17 @@ class TrialAndError:
                 self._hint = None
                 return obs, d
             except NotVisibleError as exc:
+                hidden_gripper = not obs.gripper.valid and not all("ambiguous" in r for r in obs.gripper.reasons if r)
                 obs = None
                 if looks < cfg.relooks:
                     looks += 1
                     result.relooks += 1
                     log.debug("not seen (%s): looking again", exc)
+                    continue
+                tried = self._turn_roll(result, roll0, turns) if hidden_gripper else None
+                if tried is not None:
+                    turns = tried
+                    looks = cfg.relooks  # one look at each roll
                     continue
                 if self._last_seen is None or result.returns >= cfg.max_returns or tuple(self.arm.joints) == self._last_seen:
                     raise
@@ -357,6 +375,28 @@ class TrialAndError:
                 result.motions += 1
                 result.returns += 1
                 looks = 0
+
+    def _turn_roll(self, result: ServoResult, roll0: float, done: int) -> int | None:
+        """Turn the wrist roll to the next of ``roll_turns_deg`` (from ``roll0``) after the
+        ``done`` already tried, skipping those outside the joint limits; the number tried
+        then, or None when none is left."""
+        cfg = self.config
+        model = self.arm.model
+        while done < len(cfg.roll_turns_deg):
+            q = list(self.arm.joints)
+            q[4] = roll0 + cfg.roll_turns_deg[done]
+            done += 1
+            if not model.within_limits(q, margin=model.limit_margin_deg + cfg.limit_margin_deg):
+                continue
+            try:
+                self.arm.move_to_joints(q)
+            except LimitError:
+                continue
+            log.info("gripper not seen: wrist roll turned to %.0f deg to look past the fingers", q[4])
+            result.motions += 1
+            result.roll_turns += 1
+            return done
+        return None
 
     @staticmethod
     def _uv(p: Sequence[float] | np.ndarray | None) -> list[tuple[float, float] | None] | None:

@@ -82,8 +82,9 @@ def test_a_target_lost_after_a_motion_is_looked_for_from_the_last_pose_where_bot
     def plan(n, o):
         if "pose" not in lost_from and n == 6:
             lost_from["pose"] = tuple(arm.joints)
-        # hidden for as long as the arm is where it went after observation 5
-        if "pose" in lost_from and tuple(arm.joints) == lost_from["pose"] and n < 40:
+        # hidden for as long as the arm is where it went after observation 5, at any wrist
+        # roll (a look-alike behind the marker, not a finger in front of it)
+        if "pose" in lost_from and tuple(arm.joints)[:3] == lost_from["pose"][:3] and n < 40:
             return hide_gripper(o)
         return o
 
@@ -91,6 +92,35 @@ def test_a_target_lost_after_a_motion_is_looked_for_from_the_last_pose_where_bot
     res = servo.run(goal)
     assert res.returns >= 1
     assert res.success, res.reason
+
+
+def test_a_finger_hiding_the_marker_is_looked_past_by_turning_the_wrist_roll() -> None:
+    """Hidden wherever the arm went after observation 5 at the roll it had there (a finger
+    in the line of sight): the servo turns the roll (the marker, on the roll axis, stays
+    put) and goes on from there without going back."""
+    lost_from: dict = {}
+
+    def plan(n, o):
+        if "pose" not in lost_from and n == 6:
+            lost_from["pose"] = tuple(arm.joints)
+        if "pose" in lost_from and tuple(arm.joints)[4] == lost_from["pose"][4]:
+            return hide_gripper(o)
+        return o
+
+    arm, obs, servo, goal = rig(plan)
+    res = servo.run(goal)
+    assert res.success, res.reason
+    assert res.roll_turns == 1 and res.returns == 0
+    assert arm.joints[4] == pytest.approx(lost_from["pose"][4] + ServoConfig().roll_turns_deg[0])
+
+
+def test_an_ambiguous_gripper_is_not_rolled_for() -> None:
+    def ambiguous(o):
+        return dataclasses.replace(o, gripper=TargetPoint.invalid("ambiguous: 2 candidates", "ambiguous: 2 candidates"))
+
+    arm, obs, servo, goal = rig(lambda n, o: ambiguous(o) if n > 4 else o)
+    res = servo.run(goal)
+    assert not res.success and res.roll_turns == 0 and res.returns >= 1
 
 
 def test_sight_lost_everywhere_ends_with_the_reason() -> None:
@@ -399,7 +429,7 @@ def test_the_look_after_a_probe_is_looked_at_again_not_the_end() -> None:
 
 
 def test_a_probe_whose_end_is_not_seen_measures_nothing_and_is_made_again() -> None:
-    observer, goal, servo = _probe_rig(hidden_after_probe=3)  # two looks again, then back where it started
+    observer, goal, servo = _probe_rig(hidden_after_probe=3 + len(ServoConfig().roll_turns_deg))  # looks again, rolls, back
     res = servo.run(goal)
     assert res.success, res.reason
     assert res.returns >= 1 and len(goal.at) >= 2 and goal.probes == len(goal.at) - 1
