@@ -29,7 +29,7 @@ from vision.observation import Observation, Observer
 
 from .descent import GraspPoint, grasp_point
 from .goals import height_above
-from .trial_error import FixedGoal, TrialAndError, untrusted
+from .trial_error import FixedGoal, ServoResult, TrialAndError, hidden_not_ambiguous, untrusted
 
 if TYPE_CHECKING:
     from .controller import GraspCheck, GraspConfig, GraspOutcome
@@ -59,7 +59,7 @@ class Descent:
         images, servo onto the grasp point, close, lift and check. Returns the measured
         vertical image velocity (None if the descent did not get that far)."""
         cfg = self.config
-        g0 = self._seen_gripper(obs, "at the hover")
+        g0 = self._seen_gripper(obs, "at the hover", out)
         o0 = self._object_now(obs, jac)
         pre: list[tuple[float, np.ndarray, np.ndarray]] = []
         for up in (cfg.descent_lift_mm, cfg.descent_lift_mm / 2):  # half, or none, near a joint limit
@@ -87,7 +87,7 @@ class Descent:
         self.arm.move_straight(0.0, 0.0, -drop)
         out.grasp_motions += 1
         obs1 = self.observer.observe()
-        g1 = self._seen_gripper(obs1, f"{drop:g} mm below the hover")
+        g1 = self._seen_gripper(obs1, f"{drop:g} mm below the hover", out)
         secant = (g0 - g1) / drop  # measured px per mm up, both cameras
         d1 = g1 - self._object_now(obs1, jac)
         heights, laterals = zip(*(height_above(d1[2 * c : 2 * c + 2], secant[2 * c : 2 * c + 2]) for c in (0, 1)))
@@ -192,9 +192,20 @@ class Descent:
                 pts.append(obs.gripper.point("gripper"))
         return np.mean(pts, axis=0) if pts else None
 
-    def _seen_gripper(self, obs: Observation, where: str) -> np.ndarray:
-        """:meth:`_mean_gripper` where the descent cannot do without the point."""
+    def _seen_gripper(self, obs: Observation, where: str, out: GraspOutcome) -> np.ndarray:
+        """:meth:`_mean_gripper` where the descent cannot do without the point; a marker
+        hidden there is looked for with the wrist roll turned (the servo's
+        ``roll_turns_deg``: the marker, on the roll axis, stays where it is)."""
         g = self._mean_gripper(obs)
+        roll0, done = float(self.arm.joints[4]), 0
+        while g is None and hidden_not_ambiguous(obs):
+            tried = self.servo.turn_roll(ServoResult(success=False), roll0, done)
+            if tried is None:
+                break
+            done = tried
+            out.grasp_motions += 1
+            obs = self.observer.observe()
+            g = self._mean_gripper(obs)
         if g is None:
             doubt = untrusted(obs, self.config.servo.trust_sigma_px, ("gripper",))
             why = "; ".join(r for r in obs.gripper.reasons if r) or (f"not trusted ({doubt})" if doubt else "not seen in enough frames")

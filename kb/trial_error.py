@@ -262,6 +262,12 @@ def untrusted(obs: Observation, limit_px: float, targets: tuple[str, ...] = ("gr
     return ", ".join(why)
 
 
+def hidden_not_ambiguous(obs: Observation) -> bool:
+    """The gripper not seen in a camera for another reason than two look-alikes (a
+    finger in front of it, say): what turning the wrist roll can help."""
+    return not obs.gripper.valid and not all("ambiguous" in r for r in obs.gripper.reasons if r)
+
+
 def broyden_update(jacobian: np.ndarray, dq: np.ndarray, dd: np.ndarray) -> np.ndarray:
     """Broyden's rank-one correction so that the new Jacobian maps ``dq`` to ``dd``."""
     dq = np.asarray(dq, dtype=float)
@@ -355,14 +361,14 @@ class TrialAndError:
                 self._hint = None
                 return obs, d
             except NotVisibleError as exc:
-                hidden_gripper = not obs.gripper.valid and not all("ambiguous" in r for r in obs.gripper.reasons if r)
+                hidden_gripper = hidden_not_ambiguous(obs)
                 obs = None
                 if looks < cfg.relooks:
                     looks += 1
                     result.relooks += 1
                     log.debug("not seen (%s): looking again", exc)
                     continue
-                tried = self._turn_roll(result, roll0, turns) if hidden_gripper else None
+                tried = self.turn_roll(result, roll0, turns) if hidden_gripper else None
                 if tried is not None:
                     turns = tried
                     looks = cfg.relooks  # one look at each roll
@@ -376,7 +382,7 @@ class TrialAndError:
                 result.returns += 1
                 looks = 0
 
-    def _turn_roll(self, result: ServoResult, roll0: float, done: int) -> int | None:
+    def turn_roll(self, result: ServoResult, roll0: float, done: int) -> int | None:
         """Turn the wrist roll to the next of ``roll_turns_deg`` (from ``roll0``) after the
         ``done`` already tried, skipping those outside the joint limits; the number tried
         then, or None when none is left."""

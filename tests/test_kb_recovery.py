@@ -252,6 +252,23 @@ def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(mon
     assert out.approach_motions >= 6  # the failed attempt and the way back count
 
 
+def test_a_marker_hidden_below_the_hover_is_looked_for_with_the_wrist_roll_turned() -> None:
+    """The descent: once the gripper is on its way down, a finger hides the marker at
+    the roll it had; the first descent step's look turns the roll and the grasp goes on."""
+    phase = {"descending": False, "roll": None}
+
+    def plan(n, o):
+        if phase["descending"] and phase["roll"] is None:
+            phase["roll"] = arm.joints[4]
+        return hide_gripper(o) if phase["descending"] and arm.joints[4] == phase["roll"] else o
+
+    arm, obs, ctl, over = grasp_rig(plan)
+    ctl.on_phase = lambda name, out: phase.update(descending=True) if name == "approached" else None
+    out = ctl.grasp(check=over)
+    assert out.success, out.reason
+    assert arm.joints[4] != phase["roll"]
+
+
 def _finger_hides_the_object_near_it(holder: dict):
     """Camera 1 loses the object while the gripper is within 80 mm of it sideways and
     less than 110 mm above it (a finger in front of it), as on the twin's frames."""
