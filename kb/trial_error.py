@@ -99,9 +99,12 @@ class ServoConfig:
     #: going back to where it was seen: the marker sits on the roll axis at the tool
     #: point, so the roll moves the fingers out of the line of sight and not the marker;
     #: the servo's control words do not include the roll. On the realistic scene a finger
-    #: hiding the marker in one camera was most of what still ended approaches. The roll
-    #: kept is the one the marker was seen at. Empty: never.
-    roll_turns_deg: tuple[float, ...] = (45.0, -45.0)
+    #: hiding the marker in one camera was most of what still ended approaches, mostly a
+    #: hand seen edge-on (the fingers' plane holding the line of sight: the marker behind
+    #: the near finger), which a quarter turn makes face-on; 45 degrees either way still
+    #: left the finger over it in the recorded failures. The roll kept is the one the
+    #: marker was seen at. Empty: never.
+    roll_turns_deg: tuple[float, ...] = (90.0, 45.0, -45.0)
 
 
 @dataclass
@@ -300,6 +303,8 @@ class TrialAndError:
         #: and where both were at the last pose where both were seen.
         self._hint: list[list[tuple[float, float] | None] | None] | None = None
         self._seen_at: list[list[tuple[float, float] | None] | None] | None = None
+        #: True once every roll turn failed to show the hidden gripper in this approach.
+        self._roll_useless = False
 
     def difference(self, obs: Observation, jacobian: np.ndarray | None = None) -> np.ndarray:
         """d = G - O for ``obs``, bridging gaps in the object's detection (:class:`ObjectMemory`)."""
@@ -368,11 +373,15 @@ class TrialAndError:
                     result.relooks += 1
                     log.debug("not seen (%s): looking again", exc)
                     continue
-                tried = self.turn_roll(result, roll0, turns) if hidden_gripper else None
+                tried = self.turn_roll(result, roll0, turns) if hidden_gripper and not self._roll_useless else None
                 if tried is not None:
                     turns = tried
                     looks = cfg.relooks  # one look at each roll
                     continue
+                if turns:
+                    # No roll showed it: not the fingers (the hand, or a look-alike in
+                    # front); the rest of this approach does not spend motions on rolls.
+                    self._roll_useless = True
                 if self._last_seen is None or result.returns >= cfg.max_returns or tuple(self.arm.joints) == self._last_seen:
                     raise
                 log.info("not seen after a motion (%s): back to the last pose where both were seen", exc)
@@ -539,6 +548,7 @@ class TrialAndError:
         cfg = self.config
         result = result or ServoResult(success=False)
         self._last_seen = None
+        self._roll_useless = False
         if jacobian is not None:
             self._jac = np.array(jacobian, dtype=float)  # bridging the object's gaps needs it from the first look
         try:

@@ -453,3 +453,25 @@ def test_a_probe_whose_end_is_not_seen_measures_nothing_and_is_made_again() -> N
     clear = _probe_rig(hidden_after_probe=0)
     clear[2].run(clear[1])
     assert np.allclose(goal.vertical, clear[1].vertical, rtol=0.1, atol=0.05)  # v from the probe seen, not the one back
+
+
+def test_rolls_that_do_not_show_the_marker_are_not_tried_again_in_that_approach() -> None:
+    """The marker hidden at any roll at the first two places the arm goes to after
+    observation 5 (the hand in front of it, not a finger): one round of roll turns at
+    the first, only a return at the second."""
+    hidden: list = []
+    start: dict = {}
+
+    def plan(n, o):
+        here = tuple(arm.joints)[:3]
+        if n == 5:
+            start["pose"] = here
+        if n > 5 and here != start.get("pose") and here not in hidden and len(hidden) < 2:
+            hidden.append(here)
+        return hide_gripper(o) if here in hidden else o
+
+    arm, obs, servo, goal = rig(plan)
+    res = servo.run(goal)
+    assert res.success, res.reason
+    assert len(hidden) == 2 and res.returns >= 2
+    assert res.roll_turns == len(ServoConfig().roll_turns_deg)  # one round only
