@@ -94,17 +94,19 @@ class ServoConfig:
     #: object in camera 1 for a whole approach, which stalled at 16-28 px.
     resight_mm: float = 80.0
     max_resights: int = 2
-    #: When the gripper stays out of sight after a motion (not as one of two look-alikes),
-    #: turn the wrist roll by these angles (deg, from the roll it had) and look, before
-    #: going back to where it was seen: the marker sits on the roll axis at the tool
-    #: point, so the roll moves the fingers out of the line of sight and not the marker;
-    #: the servo's control words do not include the roll. On the realistic scene a finger
-    #: hiding the marker in one camera was most of what still ended approaches, mostly a
-    #: hand seen edge-on (the fingers' plane holding the line of sight: the marker behind
-    #: the near finger), which a quarter turn makes face-on; 45 degrees either way still
-    #: left the finger over it in the recorded failures. The roll kept is the one the
-    #: marker was seen at. Empty: never.
-    roll_turns_deg: tuple[float, ...] = (90.0, 45.0, -45.0)
+    #: When the gripper stays out of sight after a motion (not as one of two look-alikes)
+    #: and every return is spent, turn the wrist roll by these angles (deg, from the roll
+    #: it has) and look, before sight is lost: the marker sits on the roll axis at the
+    #: tool point, so a roll moves the fingers out of the line of sight and not the
+    #: marker; the servo's control words do not include the roll. A last resort, not a
+    #: first one: the hand hides the marker behind a finger when the fingers' line runs
+    #: along a camera's line of sight, and on the default and realistic rigs the ready
+    #: pose's roll (0) is the best there is (at 40 hover poses, none with more than 25 %
+    #: of the marker hidden; at roll +-60 all of them, a finger in line with a camera),
+    #: so a roll turned early and kept made later views worse. 30 degrees either way keep
+    #: clear of that on those rigs; a quarter turn shows a hand seen edge-on face-on.
+    #: Empty: never.
+    roll_turns_deg: tuple[float, ...] = (30.0, -30.0, 90.0)
 
 
 @dataclass
@@ -303,8 +305,6 @@ class TrialAndError:
         #: and where both were at the last pose where both were seen.
         self._hint: list[list[tuple[float, float] | None] | None] | None = None
         self._seen_at: list[list[tuple[float, float] | None] | None] | None = None
-        #: True once every roll turn failed to show the hidden gripper in this approach.
-        self._roll_useless = False
 
     def difference(self, obs: Observation, jacobian: np.ndarray | None = None) -> np.ndarray:
         """d = G - O for ``obs``, bridging gaps in the object's detection (:class:`ObjectMemory`)."""
@@ -348,9 +348,9 @@ class TrialAndError:
         """An observation in which both targets are seen, and its d = G - O.
 
         ``obs`` (if given) is tried first. A target out of sight is looked for again
-        without moving (a dropped frame, a passing glitch), then (a gripper hidden, not
-        ambiguous) with the wrist roll turned (``roll_turns_deg``), then from the last
-        pose at which both were seen; only then is sight lost (:class:`NotVisibleError`)."""
+        without moving (a dropped frame, a passing glitch), then from the last pose at
+        which both were seen, and last (a gripper hidden, not ambiguous) with the wrist
+        roll turned (``roll_turns_deg``); only then is sight lost (:class:`NotVisibleError`)."""
         cfg = self.config
         looks = 0
         turns = 0
@@ -373,17 +373,15 @@ class TrialAndError:
                     result.relooks += 1
                     log.debug("not seen (%s): looking again", exc)
                     continue
-                tried = self.turn_roll(result, roll0, turns) if hidden_gripper and not self._roll_useless else None
-                if tried is not None:
+                if self._last_seen is None or result.returns >= cfg.max_returns or tuple(self.arm.joints) == self._last_seen:
+                    # The last resort before sight is lost: a hidden marker with the wrist
+                    # roll turned (a finger, not a look-alike, in front of it).
+                    tried = self.turn_roll(result, roll0, turns) if hidden_gripper else None
+                    if tried is None:
+                        raise
                     turns = tried
                     looks = cfg.relooks  # one look at each roll
                     continue
-                if turns:
-                    # No roll showed it: not the fingers (the hand, or a look-alike in
-                    # front); the rest of this approach does not spend motions on rolls.
-                    self._roll_useless = True
-                if self._last_seen is None or result.returns >= cfg.max_returns or tuple(self.arm.joints) == self._last_seen:
-                    raise
                 log.info("not seen after a motion (%s): back to the last pose where both were seen", exc)
                 self.arm.move_to_joints(self._last_seen)
                 self._hint = self._seen_at
@@ -548,7 +546,6 @@ class TrialAndError:
         cfg = self.config
         result = result or ServoResult(success=False)
         self._last_seen = None
-        self._roll_useless = False
         if jacobian is not None:
             self._jac = np.array(jacobian, dtype=float)  # bridging the object's gaps needs it from the first look
         try:

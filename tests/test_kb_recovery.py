@@ -95,9 +95,10 @@ def test_a_target_lost_after_a_motion_is_looked_for_from_the_last_pose_where_bot
 
 
 def test_a_finger_hiding_the_marker_is_looked_past_by_turning_the_wrist_roll() -> None:
-    """Hidden wherever the arm went after observation 5 at the roll it had there (a finger
-    in the line of sight): the servo turns the roll (the marker, on the roll axis, stays
-    put) and goes on from there without going back."""
+    """Hidden from observation 6 on at the roll the arm had (a finger in the line of
+    sight wherever it goes, the last pose where both were seen included): back there
+    first, hidden there too, so the servo turns the roll (the marker, on the roll axis,
+    stays put) and goes on from there."""
     lost_from: dict = {}
 
     def plan(n, o):
@@ -110,8 +111,21 @@ def test_a_finger_hiding_the_marker_is_looked_past_by_turning_the_wrist_roll() -
     arm, obs, servo, goal = rig(plan)
     res = servo.run(goal)
     assert res.success, res.reason
-    assert res.roll_turns == 1 and res.returns == 0
+    assert res.returns == 1 and res.roll_turns == 1  # back where it was seen, hidden there too: the roll
     assert arm.joints[4] == pytest.approx(lost_from["pose"][4] + ServoConfig().roll_turns_deg[0])
+
+
+def test_a_marker_seen_again_after_a_return_is_not_rolled_for() -> None:
+    lost_from: dict = {}
+
+    def plan(n, o):  # hidden at the one place the arm went after observation 5
+        if "pose" not in lost_from and n == 6:
+            lost_from["pose"] = tuple(arm.joints)
+        return hide_gripper(o) if tuple(arm.joints) == lost_from.get("pose") else o
+
+    arm, obs, servo, goal = rig(plan)
+    res = servo.run(goal)
+    assert res.success and res.returns >= 1 and res.roll_turns == 0
 
 
 def test_an_ambiguous_gripper_is_not_rolled_for() -> None:
@@ -446,32 +460,10 @@ def test_the_look_after_a_probe_is_looked_at_again_not_the_end() -> None:
 
 
 def test_a_probe_whose_end_is_not_seen_measures_nothing_and_is_made_again() -> None:
-    observer, goal, servo = _probe_rig(hidden_after_probe=3 + len(ServoConfig().roll_turns_deg))  # looks again, rolls, back
+    observer, goal, servo = _probe_rig(hidden_after_probe=3)  # two looks again, then back where it started
     res = servo.run(goal)
     assert res.success, res.reason
     assert res.returns >= 1 and len(goal.at) >= 2 and goal.probes == len(goal.at) - 1
     clear = _probe_rig(hidden_after_probe=0)
     clear[2].run(clear[1])
     assert np.allclose(goal.vertical, clear[1].vertical, rtol=0.1, atol=0.05)  # v from the probe seen, not the one back
-
-
-def test_rolls_that_do_not_show_the_marker_are_not_tried_again_in_that_approach() -> None:
-    """The marker hidden at any roll at the first two places the arm goes to after
-    observation 5 (the hand in front of it, not a finger): one round of roll turns at
-    the first, only a return at the second."""
-    hidden: list = []
-    start: dict = {}
-
-    def plan(n, o):
-        here = tuple(arm.joints)[:3]
-        if n == 5:
-            start["pose"] = here
-        if n > 5 and here != start.get("pose") and here not in hidden and len(hidden) < 2:
-            hidden.append(here)
-        return hide_gripper(o) if here in hidden else o
-
-    arm, obs, servo, goal = rig(plan)
-    res = servo.run(goal)
-    assert res.success, res.reason
-    assert len(hidden) == 2 and res.returns >= 2
-    assert res.roll_turns == len(ServoConfig().roll_turns_deg)  # one round only
