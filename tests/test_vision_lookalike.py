@@ -220,3 +220,28 @@ def test_a_marker_in_front_of_a_look_alike_is_measured_from_its_own_outline() ->
             assert det.valid, (ang, seed, det.reason)
             errors.append(math.dist(det.uv, truth.centroid))
     assert max(errors) < 1.0 and float(np.median(errors)) < 0.6, errors  # blur 1.25 and noise 5: "lab hard"
+
+
+
+def test_a_flat_look_alike_is_split_off_even_where_otsu_lands_on_its_value() -> None:
+    """Two flat populations (a sharp image): Otsu's threshold lands on the paler one's
+    quantised value, whose true value can lie just above it; it must still count as the
+    look-alike's side (the realistic green at gain 0.83 behind a marker, clean render)."""
+    marker = np.array(CFG.gripper.chroma.chroma)
+    colour = (float(marker[0]), float(marker[1]))
+    found = None
+    for g in range(140, 200):  # a pale green whose fraction toward the marker's colour sits above its bin
+        bgr = np.array([60.0, float(g), 64.0])
+        e = np.array([1.0 - colour[0] - colour[1], colour[1], colour[0]]) - 1.0 / 3.0
+        frac = float(bgr @ (e / (e @ e)) / bgr.sum())
+        if 0.1 < (frac / 1.5 * 255.0) % 1.0 < 0.4:
+            found = bgr
+            break
+    assert found is not None
+    crop = np.zeros((20, 20, 3), np.uint8)
+    crop[:, :14] = found.astype(np.uint8)
+    crop[:, 14:] = (51, 204, 25)  # the marker's green (BGR)
+    comp = np.ones((20, 20), np.uint8)
+    core = colour_core(crop, comp, colour, CFG.gripper.split_contrast)
+    assert core is not None
+    assert core[:, 16:19].all() and not core[:, :12].any()

@@ -112,8 +112,12 @@ def colour_core(bgr: np.ndarray, comp: np.ndarray, colour: tuple[float, float], 
         return None
     scaled = np.round(vals / 1.5 * 255.0).astype(np.uint8).reshape(-1, 1)
     thr, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    cut = thr / 255.0 * 1.5
-    hi, lo = vals[vals > cut], vals[vals <= cut]
+    # Split on the quantised values Otsu saw: a flat look-alike puts most pixels in one
+    # bin, which Otsu returns as the threshold, and its unquantised values can lie just
+    # above the bin's value.
+    cut = (thr + 0.5) / 255.0 * 1.5
+    above = scaled[:, 0] > thr
+    hi, lo = vals[above], vals[~above]
     if hi.size == 0 or lo.size == 0 or float(np.median(hi) - np.median(lo)) < min_contrast:
         return None
     # An opening drops the look-alike's pixels that noise lifted over the cut (alone, or
