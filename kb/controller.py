@@ -243,6 +243,10 @@ class GraspController:
         self.observer.reset()  # a new grasp, a new object: trackers start with a full search
         self.servo.memory.forget()
         obs = self.observer.observe()
+        for _ in range(self.servo.config.relooks):  # a dropped or glitched frame is not the end
+            if obs.gripper.valid and obs.object.valid:
+                break
+            obs = self.observer.observe()
         extra_motions = 0
         if not obs.object.valid and cfg.look_again_mm > 0:
             log.info("object not seen at the start (%s): lifting the gripper out of the way", "; ".join(r for r in obs.object.reasons if r))

@@ -266,6 +266,12 @@ def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(mon
     assert out.approach_motions >= 6  # the failed attempt and the way back count
 
 
+def test_the_first_look_of_a_grasp_is_looked_at_again() -> None:
+    arm, obs, ctl, over = grasp_rig(lambda n, o: hide_gripper(o) if n == 1 else o)  # a glitched first frame
+    out = ctl.grasp(check=over)
+    assert out.success, out.reason
+
+
 def test_a_marker_hidden_below_the_hover_is_looked_for_with_the_wrist_roll_turned() -> None:
     """The descent: once the gripper is on its way down, a finger hides the marker at
     the roll it had; the first descent step's look turns the roll and the grasp goes on."""
