@@ -145,9 +145,12 @@ class GraspConfig:
     servo: ServoConfig = field(default_factory=lambda: ServoConfig(accept_px=2.5))
     #: The servo onto the grasp point: small test motions, few motions; it aims at 1 px
     #: (about 1 mm on the twin) and accepts 2 px when its motions run out (the two
-    #: cameras' views of the grasp point can disagree by a pixel).
+    #: cameras' views of the grasp point can disagree by a pixel). No wrist-roll turns:
+    #: the fingers straddle the object there, and a turn would push it (three motions of
+    #: its 14 besides).
     grasp_servo: ServoConfig = field(default_factory=lambda: ServoConfig(
-        tolerance_px=1.0, accept_px=2.0, test_step_deg=(1.0, 1.0, 1.0), max_step_deg=(4.0, 4.0, 4.0), max_motions=14))
+        tolerance_px=1.0, accept_px=2.0, test_step_deg=(1.0, 1.0, 1.0), max_step_deg=(4.0, 4.0, 4.0), max_motions=14,
+        roll_turns_deg=()))
 
 
 @dataclass
