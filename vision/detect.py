@@ -359,11 +359,18 @@ def _sphere_detection(view: ImageView, target: TargetConfig, cfg: SphereFitConfi
         # off it, and then the rays run on into it. Measure the marker's part alone,
         # with the look-alike's pixels taken out of the colour signal, if there is one.
         split = best.note == SPLIT_NOTE
-        core = blob if split else colour_core(view.bgr[corner[1] : corner[1] + blob.shape[0], corner[0] : corner[0] + blob.shape[1]],
-                                              blob, prior.colour, target.split_contrast)
-        core = blob if core is None else core  # a blob of its own, a look-alike's beside it
+        core = None
+        if not split and est.problem[0] == "shape":  # not round, not alone: merged with one in the mask?
+            core = colour_core(view.bgr[corner[1] : corner[1] + blob.shape[0], corner[0] : corner[0] + blob.shape[1]],
+                               blob, prior.colour, target.split_contrast)
+        # Else a blob of its own (a look-alike's beside it, or split off it already): a
+        # marker partly hidden by a grey occluder is not split by colour (JPEG's bleeding
+        # along the occluder's edge would split it).
+        core = blob if core is None else core
         reach = (expected_radius if expected_radius is not None else est.radius if math.isfinite(est.radius) else 0.0) + cfg.ray_span + 3.0
-        bgr = _lookalikes_greyed(view.bgr, labels, origin, core, corner, reach)
+        radius = expected_radius if expected_radius is not None else est.radius
+        circle = (est.centre[0], est.centre[1], radius + 1.0) if math.isfinite(radius) and all(map(math.isfinite, est.centre)) else None
+        bgr = _lookalikes_greyed(view.bgr, labels, origin, core, corner, reach, target.min_area, circle)
         if bgr is not view.bgr or core is not blob:
             again = _alone(view, core, corner, target, cfg, expected_radius, expected_fill, bgr)
             if again is not None:
@@ -387,12 +394,14 @@ def _sphere_detection(view: ImageView, target: TargetConfig, cfg: SphereFitConfi
 
 
 def _lookalikes_greyed(bgr: np.ndarray, labels: np.ndarray, origin: tuple[int, int], core: np.ndarray, corner: tuple[int, int],
-                       reach: float) -> np.ndarray:
+                       reach: float, min_px: int, circle: tuple[float, float, float] | None = None) -> np.ndarray:
     """``bgr`` with the pixels of the target's colour near the marker's part ``core`` (a
     uint8 mask whose pixel (0, 0) is image pixel ``corner``) that are not in it, within
-    ``reach`` px of its box, set to their own grey: the colour signal then falls at the
-    marker's edge against a touching look-alike as it does against the table, and the
-    outline's rays end there instead of running on into the look-alike. ``labels``: the
+    ``reach`` px of its box, of components with at least ``min_px`` pixels there (a
+    look-alike, not specks of sensor noise) and, given the refused estimate's ``circle``
+    (u, v, radius), not mostly within it, set to their own grey: the colour signal
+    then falls at the marker's edge against a touching look-alike as it does against the
+    table, and the outline's rays end there instead of running on into it. ``labels``: the
     search region's components (its pixel (0, 0) is image pixel ``origin``). A copy,
     or ``bgr`` itself when there is nothing to grey."""
     H, W = labels.shape
@@ -402,7 +411,17 @@ def _lookalikes_greyed(bgr: np.ndarray, labels: np.ndarray, origin: tuple[int, i
     lx1, ly1 = min(corner[0] - origin[0] + w + r, W), min(corner[1] - origin[1] + h + r, H)
     if lx1 <= lx0 or ly1 <= ly0:
         return bgr
-    other = labels[ly0:ly1, lx0:lx1] > 0
+    sub = labels[ly0:ly1, lx0:lx1]
+    n = int(sub.max()) + 1
+    big = np.bincount(sub.ravel(), minlength=n) >= min_px
+    if circle is not None:
+        # A fragment of the marker itself (an occluder's bar across it) lies mostly
+        # within the refused estimate's circle; a look-alike mostly outside it.
+        yy, xx = np.mgrid[ly0:ly1, lx0:lx1]
+        inside = np.hypot(xx + origin[0] - circle[0], yy + origin[1] - circle[1]) <= circle[2]
+        big &= np.bincount(sub[inside].ravel(), minlength=n) * 2 < np.bincount(sub.ravel(), minlength=n)
+    big[0] = False
+    other = big[sub]
     cx, cy = corner[0] - origin[0] - lx0, corner[1] - origin[1] - ly0  # the core's place in that crop
     other[cy : cy + h, cx : cx + w] &= core == 0
     if not other.any():
