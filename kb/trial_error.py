@@ -197,16 +197,34 @@ class ObjectMemory:
     def __init__(self) -> None:
         self.forget()
 
+    #: A camera that sees the object again after carrying it, the waist turned less than
+    #: REJOIN_WAIST_DEG since its last sighting there (the carry is then all but exact),
+    #: and the sighting more than REJOIN_PX from the carried point, is still carried: the
+    #: object half under the fingers passes the detector's occlusion checks now and then
+    #: (solidity just at its 0.9), its centroid 2-3 px toward the visible part, and the
+    #: grasp servo chased the flicker until its motions ran out (the held-out lab scene).
+    REJOIN_PX = 1.0
+    REJOIN_WAIST_DEG = 2.0
+
     def forget(self) -> None:
         """Nothing seen yet (a new grasp)."""
         self.point: np.ndarray | None = None  # the object's last point, carried where hidden
         self.bridged = 0  # points carried since the last forget
         self.carried = False
         self._seen: list[tuple[np.ndarray, float] | None] = [None, None]  # per camera: last valid (u, v), waist
+        self._hidden = [False, False]  # per camera: carried at the last update
 
     def object_point(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
         o = np.array(obs.object.as_list(), dtype=float)
         missing = [c for c in (0, 1) if not obs.object.valid_in(c)]
+        if jacobian is not None:
+            for c in (0, 1):
+                if c in missing or not self._hidden[c] or self._seen[c] is None:
+                    continue
+                seen, at = self._seen[c]  # type: ignore[misc]
+                carried = seen - np.asarray(jacobian)[2 * c : 2 * c + 2, 0] * (waist - at)
+                if abs(waist - at) < self.REJOIN_WAIST_DEG and float(np.linalg.norm(o[2 * c : 2 * c + 2] - carried)) > self.REJOIN_PX:
+                    missing.append(c)  # still partly hidden, as far as can be told
         if missing:
             if any(self._seen[c] is None for c in missing) or jacobian is None:
                 obs.object.point("object")  # raises NotVisibleError with the reasons
@@ -218,6 +236,7 @@ class ObjectMemory:
         if update:
             self.point, self.carried = o, bool(missing)
             for c in (0, 1):
+                self._hidden[c] = c in missing
                 if c not in missing:
                     self._seen[c] = (o[2 * c : 2 * c + 2].copy(), waist)
         return o

@@ -341,6 +341,32 @@ def test_a_hidden_object_is_carried_from_its_last_sighting_in_that_camera() -> N
     assert not mem.carried
 
 
+def test_an_object_seen_again_off_its_carried_point_at_the_same_waist_stays_carried() -> None:
+    """Half under the fingers the object passes the occlusion checks now and then, its
+    centroid pulled toward its visible part: at (nearly) the same waist, where the carry
+    is exact, such a sighting off the carried point is not taken; one on it is, and so is
+    any after a waist turn of REJOIN_WAIST_DEG or more (the carry is less sure there)."""
+    from kb.trial_error import ObjectMemory
+
+    mem = ObjectMemory()
+    jac = np.zeros((4, 3))
+    jac[:, 0] = (2.0, 0.5, -1.0, 0.25)
+
+    def sight(u1, v1, u2=320.0, v2=210.0):
+        return Observation(TargetPoint(((100.0, 100.0), (300.0, 100.0))), TargetPoint(((u1, v1), (u2, v2))), (0.0, 0.0), (512, 512))
+
+    mem.object_point(sight(120.0, 200.0), 10.0, jac)
+    hidden = dataclasses.replace(sight(0.0, 0.0), object=TargetPoint((None, (320.0, 210.0)), ("partially occluded", "")))
+    mem.object_point(hidden, 10.5, jac)
+    o = mem.object_point(sight(119.0, 202.3), 10.5, jac)  # 2.5 px off the carried (119.0, 199.75)
+    assert mem.carried and o[:2] == pytest.approx([119.0, 199.75])
+    o = mem.object_point(sight(119.3, 200.2), 10.5, jac)  # within REJOIN_PX: seen again
+    assert not mem.carried and o[:2] == pytest.approx([119.3, 200.2])
+    mem.object_point(hidden, 10.5, jac)
+    o = mem.object_point(sight(112.0, 200.0), 10.5 + ObjectMemory.REJOIN_WAIST_DEG, jac)  # far, after a turn: taken
+    assert not mem.carried and o[:2] == pytest.approx([112.0, 200.0])
+
+
 def test_where_a_lift_does_not_clear_the_view_the_object_is_looked_at_from_the_lookout() -> None:
     holder: dict = {}
     lookouts = []
