@@ -219,18 +219,16 @@ class ObjectMemory:
         missing = [c for c in (0, 1) if not obs.object.valid_in(c)]
         if jacobian is not None:
             for c in (0, 1):
-                if c in missing or not self._hidden[c] or self._seen[c] is None:
+                seen = self._seen[c]
+                if c in missing or not self._hidden[c] or seen is None or abs(waist - seen[1]) >= self.REJOIN_WAIST_DEG:
                     continue
-                seen, at = self._seen[c]  # type: ignore[misc]
-                carried = seen - np.asarray(jacobian)[2 * c : 2 * c + 2, 0] * (waist - at)
-                if abs(waist - at) < self.REJOIN_WAIST_DEG and float(np.linalg.norm(o[2 * c : 2 * c + 2] - carried)) > self.REJOIN_PX:
+                if float(np.linalg.norm(o[2 * c : 2 * c + 2] - self._carried(c, waist, jacobian))) > self.REJOIN_PX:
                     missing.append(c)  # still partly hidden, as far as can be told
         if missing:
             if any(self._seen[c] is None for c in missing) or jacobian is None:
                 obs.object.point("object")  # raises NotVisibleError with the reasons
             for c in missing:
-                seen, at = self._seen[c]  # type: ignore[misc]  # checked just above
-                o[2 * c : 2 * c + 2] = seen - np.asarray(jacobian)[2 * c : 2 * c + 2, 0] * (waist - at)
+                o[2 * c : 2 * c + 2] = self._carried(c, waist, jacobian)  # type: ignore[arg-type]  # checked just above
             self.bridged += update
             log.debug("object not seen by camera(s) %s (%s): position carried over the waist motion", [c + 1 for c in missing], obs.object.reasons)
         if update:
@@ -240,6 +238,12 @@ class ObjectMemory:
                 if c not in missing:
                     self._seen[c] = (o[2 * c : 2 * c + 2].copy(), waist)
         return o
+
+    def _carried(self, c: int, waist: float, jacobian: np.ndarray) -> np.ndarray:
+        """Camera ``c``'s last valid sighting carried over the waist motion since, with
+        ``jacobian`` (the object moves by -J[:, 0] per degree)."""
+        seen, at = self._seen[c]  # type: ignore[misc]
+        return seen - np.asarray(jacobian)[2 * c : 2 * c + 2, 0] * (waist - at)
 
     def difference(self, obs: Observation, waist: float, jacobian: np.ndarray | None, *, update: bool = True) -> np.ndarray:
         """d = G - O with gaps in the object's detection bridged (``update``: remember O)."""

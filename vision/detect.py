@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .candidates import Candidate, chroma_centroid, coloured, judge, measure_edge_width
+from .candidates import _KERNEL3, Candidate, chroma_centroid, coloured, judge, measure_edge_width
 from .config import SphereFitConfig, TargetConfig
 from .draw import HIDDEN_NOTE, draw_detections
 from .lookalike import TargetPrior, choose, colour_core
@@ -367,10 +367,11 @@ def _sphere_detection(view: ImageView, target: TargetConfig, cfg: SphereFitConfi
         # marker partly hidden by a grey occluder is not split by colour (JPEG's bleeding
         # along the occluder's edge would split it).
         core = blob if core is None else core
-        reach = (expected_radius if expected_radius is not None else est.radius if math.isfinite(est.radius) else 0.0) + cfg.ray_span + 3.0
         radius = expected_radius if expected_radius is not None else est.radius
-        circle = (est.centre[0], est.centre[1], radius + 1.0) if math.isfinite(radius) and all(map(math.isfinite, est.centre)) else None
-        bgr = _lookalikes_greyed(view.bgr, labels, origin, core, corner, reach, target.min_area, circle)
+        known = math.isfinite(radius)
+        circle = (est.centre[0], est.centre[1], radius + 1.0) if known and all(map(math.isfinite, est.centre)) else None
+        bgr = _lookalikes_greyed(view.bgr, labels, origin, core, corner, (radius if known else 0.0) + cfg.ray_span + 3.0,
+                                 target.min_area, circle)
         if bgr is not view.bgr or core is not blob:
             again = _alone(view, core, corner, target, cfg, expected_radius, expected_fill, bgr)
             if again is not None:
@@ -413,13 +414,14 @@ def _lookalikes_greyed(bgr: np.ndarray, labels: np.ndarray, origin: tuple[int, i
         return bgr
     sub = labels[ly0:ly1, lx0:lx1]
     n = int(sub.max()) + 1
-    big = np.bincount(sub.ravel(), minlength=n) >= min_px
+    counts = np.bincount(sub.ravel(), minlength=n)
+    big = counts >= min_px
     if circle is not None:
         # A fragment of the marker itself (an occluder's bar across it) lies mostly
         # within the refused estimate's circle; a look-alike mostly outside it.
         yy, xx = np.mgrid[ly0:ly1, lx0:lx1]
         inside = np.hypot(xx + origin[0] - circle[0], yy + origin[1] - circle[1]) <= circle[2]
-        big &= np.bincount(sub[inside].ravel(), minlength=n) * 2 < np.bincount(sub.ravel(), minlength=n)
+        big &= np.bincount(sub[inside].ravel(), minlength=n) * 2 < counts
     big[0] = False
     other = big[sub]
     cx, cy = corner[0] - origin[0] - lx0, corner[1] - origin[1] - ly0  # the core's place in that crop
@@ -435,9 +437,6 @@ def _lookalikes_greyed(bgr: np.ndarray, labels: np.ndarray, origin: tuple[int, i
     grey = patch.mean(axis=2).astype(patch.dtype)
     patch[other] = grey[other][:, None]
     return out
-
-
-_KERNEL3 = np.ones((3, 3), np.uint8)
 
 
 def _alone(view: ImageView, core: np.ndarray, corner: tuple[int, int], target: TargetConfig, cfg: SphereFitConfig,
