@@ -54,6 +54,7 @@ from .trial_error import (
     ServoConfig,
     ServoResult,
     TrialAndError,
+    TurretObserver,
     max_camera_error,
 )
 
@@ -197,7 +198,7 @@ class GraspController:
         on_phase: Callable[[str, GraspOutcome], None] | None = None,
     ) -> None:
         self.arm = arm
-        self.observer = observer
+        self.observer: Observer = TurretObserver(observer, arm)
         self.config = config or GraspConfig()
         if isinstance(memory, KnowledgeBase):  # a bare base is the paper's strategy
             memory = PaperMemory(memory)
@@ -207,7 +208,7 @@ class GraspController:
         #: Called with "approached", "at_grasp" and "lifted": where evaluation code (the
         #: campaign on the twin) may look at ground truth. The controller learns nothing back.
         self.on_phase = on_phase
-        self.servo = TrialAndError(arm, observer, self.config.servo)
+        self.servo = TrialAndError(arm, self.observer, self.config.servo)
         self.servo.lookout = self.config.ready_joints
         self._first_waist = 0.0  # waist angle of the observation after the recall motion
         self._t0 = 0.0  # clock time at the start of the grasp in progress

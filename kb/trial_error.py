@@ -250,6 +250,55 @@ class ObjectMemory:
         return obs.gripper.point("gripper") - self.object_point(obs, waist, jacobian, update=update)
 
 
+class TurretObserver(Observer):
+    """The observer, told when the waist has turned the cameras round the object.
+
+    The cameras ride on the waist, so a waist turn changes the object's distance from
+    them and with it its size in the images (on the realistic rig its area fell to 0.70
+    over the recall motion's 25-29 degrees). The vision learns a target's size from its
+    recent views to flag a partly hidden one; after such a turn it flagged the whole
+    object as hidden, and the approach looked for it from above in a third of the
+    grasps. So before each observation, if the waist is ``waist_deg`` or more from where
+    the object was last seen in both cameras, the observer is told its depth changed
+    (:meth:`Observer.depth_changed`). Everything else passes through.
+    """
+
+    #: A waist turn of this much or more since the object's last sighting is told to
+    #: the vision (deg): about 4 % of the object's image area at 1.2 % per degree, well
+    #: inside the 30 % at which a smaller view counts as partly hidden.
+    WAIST_DEG = 3.0
+
+    def __init__(self, inner: Observer, arm: Arm, waist_deg: float = WAIST_DEG) -> None:
+        self.inner, self.arm, self.waist_deg = inner, arm, waist_deg
+        self._waist: float | None = None  # the waist at the object's last sighting in both cameras
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.inner.image_size
+
+    def observe(self) -> Observation:
+        waist = float(self.arm.joints[0])
+        if self._waist is not None and abs(waist - self._waist) >= self.waist_deg:
+            self.inner.depth_changed("object")
+        obs = self.inner.observe()
+        if obs.object.valid:
+            self._waist = waist
+        return obs
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self._waist = None
+
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        self.inner.predict(target, uv)
+
+    def depth_changed(self, target: str) -> None:
+        self.inner.depth_changed(target)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
 def dls_step(jacobian: np.ndarray, error: np.ndarray, damping: float, weights: np.ndarray | None = None) -> np.ndarray:
     """Damped least-squares step that reduces ``error``: argmin |W (J dq + e)|^2 + l^2 |dq|^2,
     ``weights`` (one per image coordinate, default 1) the diagonal of W."""

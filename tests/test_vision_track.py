@@ -174,6 +174,34 @@ def test_an_object_at_rest_relearns_a_real_change_of_scale(caplog) -> None:
     assert any("new size" in r.getMessage() for r in caplog.records)
 
 
+def test_told_the_depth_changed_an_object_relearns_its_scale_at_once() -> None:
+    """The waist turned the cameras round the object: its first smaller whole view is
+    its new size, not a partly hidden object (without the hint: two flags first)."""
+    tr = Tracker(CFG.object, TrackerConfig(relearn_after=3))
+    for k in range(4):
+        assert tr.update(_frame(obj=(250.0, 250.0, 12.0, 30.0), seed=k)[0]).valid
+    tr.expect_rescale()
+    d = tr.update(_frame(obj=(250.0, 250.0, 9.6, 24.0), seed=30)[0])  # 36 % less area
+    assert d.valid, d.reason
+    assert tr.expected_area is not None and abs(tr.expected_area - d.area) < 0.05 * d.area
+
+
+def test_told_the_depth_changed_an_object_shrunk_one_way_is_still_partly_hidden() -> None:
+    tr = Tracker(CFG.object, TrackerConfig(relearn_after=3))
+    obj = (250.0, 250.0, 12.0, 30.0)
+    for k in range(4):
+        assert tr.update(_frame(obj=obj, seed=k)[0]).valid
+    learned = tr.expected_area
+    tr.expect_rescale()
+    hide = lambda im: cv2.rectangle(im, (230, 225), (270, 244), (100, 100, 100), -1)  # noqa: E731
+    d = tr.update(_frame(obj=obj, extra=hide, seed=20)[0])
+    assert d.occluded and d.uv is None
+    assert tr.expected_area == learned
+    # The hint holds until a valid view: the whole object seen again ends it.
+    assert tr.update(_frame(obj=obj, seed=21)[0]).valid
+    assert tr.update(_frame(obj=(250.0, 250.0, 9.6, 24.0), seed=22)[0]).occluded
+
+
 def test_valid_detections_carry_a_sigma() -> None:
     for target, scene in ((CFG.gripper, {"gripper": (200.0, 200.0, 8.0)}), (CFG.object, {"obj": (250.0, 250.0, 12.0, 30.0)})):
         d = Tracker(target, CFG.tracker).update(_frame(**scene)[0])

@@ -14,6 +14,7 @@ A grasp that is not kept costs only memory while it runs.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -83,6 +84,12 @@ class RecordingObserver(Observer):
         if self.inner.last_pair is not None:
             self.recorder.add(self.inner.last_pair, obs)
         return obs
+
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        self.inner.predict(target, uv)
+
+    def depth_changed(self, target: str) -> None:
+        self.inner.depth_changed(target)
 
     def reset(self) -> None:
         self.inner.reset()

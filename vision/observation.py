@@ -131,6 +131,13 @@ class Observer(ABC):
         and prefers, among look-alikes, the candidate nearest it. Only a hint: what is
         observed is still what is seen. Does nothing unless overridden."""
 
+    def depth_changed(self, target: str) -> None:
+        """A hint before the next :meth:`observe`: ``target``'s distance from the cameras
+        may have changed since it was last seen (the cameras ride on the waist, which
+        turned round the object at rest), so a whole view of a new size is to be taken
+        as the same target nearer or further, not as a partly hidden one. Only a hint: a
+        blob shrunk one way only is still partly hidden. Does nothing unless overridden."""
+
     def close(self) -> None:
         """Release the cameras. Idempotent."""
 

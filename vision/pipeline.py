@@ -128,6 +128,12 @@ class VisionObserver(Observer):
             if p is not None and 0.0 <= p[0] < w and 0.0 <= p[1] < h:
                 self.trackers[cam][target].predict(p)
 
+    def depth_changed(self, target: str) -> None:
+        """Tell each camera's tracker of ``target`` that its size may have changed (see
+        :meth:`Observer.depth_changed`)."""
+        for cam in self.trackers:
+            cam[target].expect_rescale()
+
     def reset(self) -> None:
         """Forget tracked positions and learned areas (next observation searches full frames)."""
         for cam in self.trackers:

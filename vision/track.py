@@ -79,6 +79,9 @@ class Tracker:
         # A non-sphere's edge width (px) and the updates since it was measured.
         self._edge_width: float | None = None
         self._edge_age = 0
+        # The target's distance may have changed since its size was learned (see
+        # :meth:`expect_rescale`); until its next valid view.
+        self._rescale_pending = False
 
     def reset(self) -> None:
         """Forget position and learned area: the next update searches the full frame. What
@@ -89,7 +92,17 @@ class Tracker:
         self._history.clear()
         self._pending.clear()
         self._first_look = True
+        self._rescale_pending = False
         self.appearance.new_grasp()
+
+    def expect_rescale(self) -> None:
+        """The target's distance from the camera may have changed since its size was
+        learned (the cameras ride on the arm's waist, which turned round the object): a
+        view flagged only for its size is re-learned at once, without waiting for
+        ``relearn_after`` such flags, when its length, width and area changed by one
+        factor (:meth:`_rescaled`). A view shrunk one way only (a finger over it) is still
+        partly hidden. Holds until the next valid view."""
+        self._rescale_pending = True
 
     def predict(self, uv: tuple[float, float]) -> None:
         """Expect the target near ``uv`` at the next update (its controller knows how it
@@ -200,16 +213,21 @@ class Tracker:
             self._pending.clear()
             return det
         self._pending.append(_sample(det))
-        if len(self._pending) < n:
-            return det
-        recent = self._pending[-n:]
-        sizes = [r.size for r in recent]
-        if max(sizes) > self.config.relearn_spread * min(sizes):
-            return det
-        if self.target.at_rest and not self._rescaled(recent):
-            return det
-        log.warning("%s: size %s flagged %d times running (expected %s); accepting it as the new size",
-                    self.name, [round(x, 1) for x in sizes], n, self._expected_text(expected))
+        if self._rescale_pending and self._rescaled(self._pending[-1:]):
+            recent = self._pending[-1:]
+            log.info("%s: size %s after the cameras turned (expected %s), scaled alike in length and width: "
+                     "accepting it as the new size", self.name, round(recent[0].size, 1), self._expected_text(expected))
+        else:
+            if len(self._pending) < n:
+                return det
+            recent = self._pending[-n:]
+            sizes = [r.size for r in recent]
+            if max(sizes) > self.config.relearn_spread * min(sizes):
+                return det
+            if self.target.at_rest and not self._rescaled(recent):
+                return det
+            log.warning("%s: size %s flagged %d times running (expected %s); accepting it as the new size",
+                        self.name, [round(x, 1) for x in sizes], n, self._expected_text(expected))
         self._history.clear()
         self._history.extend(recent)
         self._pending.clear()
@@ -248,6 +266,7 @@ class Tracker:
                                   det.metrics.get("lookalikes", ()), first)
         if det.valid:
             self._first_look = False
+            self._rescale_pending = False
         if det.valid and det.metrics.get("arc", 1.0) >= self.sphere.learn_arc and SPLIT_NOTE not in det.note:
             self._history.append(_sample(det))
         # Never centre the window on one of two look-alikes: the window would then pick
