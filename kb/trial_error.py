@@ -129,6 +129,9 @@ class ServoResult:
     returns: int = 0  # motions back to the last pose where both targets were seen
     roll_turns: int = 0  # wrist-roll turns to look past a finger
     locked_steps: int = 0  # steps made with a joint held, the full step leaving the limits
+    #: The part of the last error no motion could change (px, :func:`reachable_part`):
+    #: ``error_px`` is the rest.
+    unreachable_px: float = 0.0
 
 
 class ServoGoal(Protocol):
@@ -172,6 +175,26 @@ def camera_errors(e: np.ndarray) -> tuple[float, float]:
 def max_camera_error(e: np.ndarray) -> float:
     """The larger of the two cameras' errors (what the tolerance applies to)."""
     return max(camera_errors(e))
+
+
+def reachable_part(error: np.ndarray, jacobian: np.ndarray) -> tuple[np.ndarray, float]:
+    """The part of the 4-D ``error`` that motions can change, and the size of the rest
+    (px, the larger camera's).
+
+    Four image coordinates name a 3-D point only where the two views agree (the
+    epipolar constraint): near the arm's pose, d = G - O changes only within the 3-D
+    range of the 4x3 Jacobian, and no motion moves it along the fourth direction,
+    normal to that range. The gripper's marker is a sphere, its centroid in each image
+    the image of its centre; the object's two blob centroids are each the centre of what
+    that camera sees of it, not the images of one point, so the error keeps a part
+    along the normal that no step removes (0.2-1.9 px on the realistic scene's renders,
+    against the 1.5 px tolerance): the servo stalled there and probed again and again.
+    Judged on the rest, the object's point is taken as the nearest consistent one.
+    """
+    e = np.asarray(error, dtype=float)
+    normal = np.linalg.svd(np.asarray(jacobian, dtype=float), full_matrices=True)[0][:, -1]
+    rest = float(normal @ e) * normal
+    return e - rest, max_camera_error(rest)
 
 
 def difference(obs: Observation) -> np.ndarray:
@@ -634,12 +657,12 @@ class TrialAndError:
             resights = 0
             shorter = 1.0  # the next step's length, halved after each that lost sight
             while True:
-                e = d - target
+                e, off = reachable_part(d - target, jac)
                 err = max_camera_error(e)
                 if not refined and err < cfg.refine_goal_below_px:
                     target = goal(obs, jac, self.arm)
                     refined = True
-                    e = d - target
+                    e, off = reachable_part(d - target, jac)
                     err = max_camera_error(e)
                 if isinstance(goal, ProbingGoal) and goal.wants_probe(err) and result.motions < cfg.max_motions:
                     q0 = np.array(self.arm.joints[:3])
@@ -662,6 +685,7 @@ class TrialAndError:
                     stalls = 0
                     continue
                 result.error_px, result.observation, result.jacobian, result.goal = err, obs, jac, target
+                result.unreachable_px = off
                 result.errors.append(err)
                 out_of_motions = result.motions >= cfg.max_motions
                 # Within the accepted error, running out of motions or of progress is done:
@@ -726,7 +750,7 @@ class TrialAndError:
                 if np.max(np.abs(jac @ moved)) >= cfg.min_update_px:
                     jac = broyden_update(jac, moved, d_new - d)
                 self._jac = jac
-                new_err = max_camera_error(d_new - target)
+                new_err = max_camera_error(reachable_part(d_new - target, jac)[0])
                 stalls = stalls + 1 if new_err > cfg.progress_ratio * err else 0
                 d = d_new
                 trust_looks = 0

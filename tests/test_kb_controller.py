@@ -10,7 +10,16 @@ from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 from kb.controller import GraspConfig, GraspController
 from kb.goals import vertical_joint_direction
 from kb.knowledge_base import KnowledgeBase
-from kb.trial_error import ServoConfig, TrialAndError, broyden_update, cap_step, difference, dls_step, max_camera_error
+from kb.trial_error import (
+    ServoConfig,
+    TrialAndError,
+    broyden_update,
+    cap_step,
+    difference,
+    dls_step,
+    max_camera_error,
+    reachable_part,
+)
 from movemaster.model import RV_M2
 
 READY = tuple(round(x, 1) for x in RV_M2.inverse_vertical(0, 400, 150))
@@ -78,6 +87,45 @@ def test_trial_and_error_reaches_a_fixed_goal_within_tolerance_and_limits():
     assert res.test_motions == 3 and res.motions <= 15
     assert max_camera_error(difference(res.observation) - goal) <= 1.5
     assert arm.model.within_limits(arm.joints)
+
+
+def test_the_reachable_part_of_an_error_is_what_the_jacobian_can_make():
+    rng = np.random.default_rng(5)
+    jac = rng.normal(size=(4, 3)) * 5.0
+    normal = np.linalg.svd(jac)[0][:, -1]
+    made = jac @ np.array([0.3, -0.2, 0.5])
+    part, rest = reachable_part(made + 1.7 * normal, jac)
+    assert np.allclose(part, made)
+    assert math.isclose(rest, max_camera_error(1.7 * normal))
+    assert np.allclose(reachable_part(made, jac)[0], made) and reachable_part(made, jac)[1] < 1e-9
+
+
+class OffObject(PinholeTurretCameras):
+    """The object's point 4 px off in camera 1's v: not the image of one point with camera
+    2's (a blob's centroid, not the object's centre); 1.55 px of it off the reachable set.
+    Judged on the whole error, the servo ran out of its 40 motions."""
+
+    def observe(self):
+        obs = super().observe()
+        p = obs.object.point()
+        p[1] += 4.0
+        return type(obs)(obs.gripper, type(obs.object).from_point(p), obs.timestamps, obs.image_size)
+
+
+def test_an_object_point_off_the_reachable_set_does_not_stall_the_servo():
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = OffObject(arm)
+    arm.move_to_joints(READY)
+    cams.object_xyz = np.array([120.0, 400.0, 20.0])
+    goal = np.array([0.0, -60.0, 0.0, -60.0])
+    res = TrialAndError(arm, cams, ServoConfig()).run(lambda *_: goal)
+    assert res.success, res.reason
+    assert res.motions <= 15 and res.remeasurements == 0
+    part, rest = reachable_part(difference(res.observation) - goal, res.jacobian)
+    assert max_camera_error(part) <= 1.5 and rest > 1.0
+    assert math.isclose(res.unreachable_px, rest, rel_tol=1e-6)
 
 
 def test_vertical_joint_direction_moves_the_tool_straight_up():
