@@ -177,6 +177,7 @@ class GraspOutcome:
     hover_lateral_px: float | None = None
     grasp_error_px: float | None = None
     errors_px: list[float] = field(default_factory=list)
+    unreachable_px: float | None = None  # the approach's last error's part set aside (ServoResult.unreachable_px)
 
 
 GraspCheck = Callable[[], bool]
@@ -281,7 +282,9 @@ class GraspController:
                 # The hand, now over the object, hides it in a camera: its last sighting
                 # was before the recall motion's waist turn, too far to bridge. Look from
                 # above: at this waist it does not move in the images, so the bridge is exact.
-                obs = self.servo.look_from_above(result, cfg.look_again_mm)
+                # With a recalled vertical the goal needs no arm pose, so the arm stays up
+                # there and the first step goes from it (one motion fewer).
+                obs = self.servo.look_from_above(result, cfg.look_again_mm, before=obs if vertical0 is not None else None)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical0)
         result = self.servo.run(goal, obs, jac0, result)
         reapproaches = cfg.reapproaches
@@ -346,6 +349,7 @@ class GraspController:
                 except NotVisibleError:
                     out.first_error_px = None  # the recall motion's view lacked the object
         out.final_error_px = result.error_px if result.errors else None
+        out.unreachable_px = result.unreachable_px if result.errors else None
 
     def _look_again_from_ready(self, result: ServoResult) -> Observation:
         """Back to the ready pose, forget what was tracked, and look afresh."""
@@ -370,6 +374,7 @@ class GraspController:
         out.approach_motions = again.motions
         out.test_motions += again.test_motions
         out.final_error_px = again.error_px if again.errors else out.final_error_px
+        out.unreachable_px = again.unreachable_px if again.errors else out.unreachable_px
         return again
 
     def _phase(self, name: str, out: GraspOutcome) -> None:

@@ -234,6 +234,9 @@ class ObjectMemory:
         self.point: np.ndarray | None = None  # the object's last point, carried where hidden
         self.bridged = 0  # points carried since the last forget
         self.carried = False
+        #: The largest waist turn (deg) the last point was carried over in a camera (0:
+        #: seen in both, or carried at the waist it was seen at, which is exact).
+        self.carry_deg = 0.0
         self._seen: list[tuple[np.ndarray, float] | None] = [None, None]  # per camera: last valid (u, v), waist
         self._hidden = [False, False]  # per camera: carried at the last update
 
@@ -256,6 +259,7 @@ class ObjectMemory:
             log.debug("object not seen by camera(s) %s (%s): position carried over the waist motion", [c + 1 for c in missing], obs.object.reasons)
         if update:
             self.point, self.carried = o, bool(missing)
+            self.carry_deg = max((abs(waist - self._seen[c][1]) for c in missing), default=0.0)  # type: ignore[index]
             for c in (0, 1):
                 self._hidden[c] = c in missing
                 if c not in missing:
@@ -400,6 +404,35 @@ class TrialAndError:
         #: and where both were at the last pose where both were seen.
         self._hint: list[list[tuple[float, float] | None] | None] | None = None
         self._seen_at: list[list[tuple[float, float] | None] | None] | None = None
+        #: The pose the next step starts from when the arm is elsewhere: it looked at the
+        #: object from above and stayed there (:meth:`look_from_above` ``before=``).
+        self._base: tuple[float, ...] | None = None
+
+    @property
+    def pose(self) -> tuple[float, ...]:
+        """The joints the servo's next step starts from: where the arm is, or the pose it
+        looked from above from and has not come back to."""
+        return self._base if self._base is not None else tuple(self.arm.joints)
+
+    def settle(self, result: ServoResult) -> None:
+        """Back to the pose the next step starts from, if the arm stayed above it: before
+        any motion or look that is not that step."""
+        if self._base is not None:
+            base, self._base = self._base, None
+            self.arm.move_to_joints(base)
+            result.motions += 1
+
+    def judged(self, error: np.ndarray, jacobian: np.ndarray) -> tuple[np.ndarray, float]:
+        """The error the servo steps and stops on, and the part of it set aside (px).
+
+        Where the object's point was seen, or carried at the waist it was seen at, only
+        its part motions can change (:func:`reachable_part`). A point carried over a waist
+        turn is the sighting moved by the Jacobian's waist column, and that column's
+        error is off the reachable set too: there the whole error counts, so the servo
+        stalls on it and looks again from above, as it must."""
+        if self.memory.carry_deg >= ObjectMemory.REJOIN_WAIST_DEG:
+            return np.asarray(error, dtype=float), 0.0
+        return reachable_part(error, jacobian)
 
     def difference(self, obs: Observation, jacobian: np.ndarray | None = None) -> np.ndarray:
         """d = G - O for ``obs``, bridging gaps in the object's detection (:class:`ObjectMemory`)."""
@@ -407,11 +440,16 @@ class TrialAndError:
 
     # -- motions --------------------------------------------------------------------
     def _feasible(self, dq: np.ndarray) -> bool:
-        target = np.array(self.arm.joints, dtype=float) + np.array(self.arm.vertical_delta(*dq))
+        target = np.array(self.pose, dtype=float) + np.array(self.arm.vertical_delta(*dq))
         return self.arm.model.within_limits(target, margin=self.arm.model.limit_margin_deg + self.config.limit_margin_deg)
 
     def _move(self, dq: np.ndarray) -> np.ndarray:
-        """Execute a control-word step; the step actually sent (0.1 deg resolution)."""
+        """Execute a control-word step from :attr:`pose` (in one motion from above, if the
+        arm stayed there); the step actually sent (0.1 deg resolution)."""
+        if self._base is not None:
+            base, self._base = self._base, None
+            reached = self.arm.move_to_joints([b + x for b, x in zip(base, self.arm.vertical_delta(*(float(x) for x in dq)))])
+            return np.array(reached[:3]) - np.array(base[:3])
         sent = self.arm.move_vertical(*(float(x) for x in dq))
         return np.array(sent[:3])
 
@@ -452,17 +490,19 @@ class TrialAndError:
         roll0 = float(self.arm.joints[4])
         while True:
             if obs is None:
+                self.settle(result)
                 self._hint_again()  # a look again, here or back where both were seen: where they should be
                 obs = self.observer.observe()
             try:
                 d = self.difference(obs)
-                self._last_seen = tuple(self.arm.joints)
+                self._last_seen = self.pose
                 self._seen_at = [self._uv(obs.gripper.as_list()), self._uv(self.memory.point)]
                 self._hint = None
                 return obs, d
             except NotVisibleError as exc:
                 hidden_gripper = hidden_not_ambiguous(obs)
                 obs = None
+                self.settle(result)
                 if looks < cfg.relooks:
                     looks += 1
                     result.relooks += 1
@@ -526,6 +566,7 @@ class TrialAndError:
     def measure_jacobian(self, result: ServoResult, obs: Observation, scale: float = 1.0) -> tuple[np.ndarray, Observation]:
         """One test motion per control word; the Jacobian of d and the last observation."""
         jac = np.zeros((4, 3))
+        self.settle(result)
         obs, d = self._see(result, obs)
         for i in range(3):
             step = np.zeros(3)
@@ -585,7 +626,7 @@ class TrialAndError:
             log.debug("full step leaves the joint limits: step %s with joints held", best[1])
         return best[1]
 
-    def look_from_above(self, result: ServoResult, up_mm: float) -> Observation:
+    def look_from_above(self, result: ServoResult, up_mm: float, before: Observation | None = None) -> Observation:
         """Look at the object from out of the cameras' line of sight to it, and come back.
 
         First ``up_mm`` (or half that where there is no room) straight up; if a camera
@@ -593,8 +634,16 @@ class TrialAndError:
         front of it) and the servo has a :attr:`lookout`, from the lookout's height at
         this waist, which is where every grasp first saw the object. The object's
         sighting is kept: at rest, at this waist, it stays put in the images. Two
-        motions (four when the lookout is needed); the observation after them."""
+        motions (three when the lookout is needed); the observation after them.
+
+        ``before``, the observation at this pose before the look (its gripper seen): once
+        the object is seen, the arm stays where it saw it and ``before`` is returned; the
+        servo's next step then goes from there to this pose plus the step in one motion
+        (:attr:`pose`), one motion fewer. Only when the goal needs no arm pose (a
+        recalled or measured vertical): the arm is not at the pose it names."""
+        self.settle(result)
         here = tuple(self.arm.joints)
+        stay = before is not None and before.gripper.valid
         for up in (up_mm, up_mm / 2) if up_mm > 0 else ():
             try:
                 self.arm.move_straight(0.0, 0.0, up)
@@ -604,6 +653,9 @@ class TrialAndError:
             seen = self.observer.observe()
             if seen.object.valid:
                 self.memory.object_point(seen, self.arm.joints[0], None)
+                if stay:
+                    self._base = here
+                    return before  # type: ignore[return-value]  # stay is only set with it
                 self.arm.move_straight(0.0, 0.0, -up)
                 result.motions += 1
                 return self.observer.observe()
@@ -616,6 +668,9 @@ class TrialAndError:
             seen = self.observer.observe()
             if seen.object.valid:
                 self.memory.object_point(seen, self.arm.joints[0], None)
+                if stay:
+                    self._base = here
+                    return before  # type: ignore[return-value]
             else:
                 log.info("object not seen from the lookout either (%s)", "; ".join(r for r in seen.object.reasons if r))
         if tuple(self.arm.joints) != here:
@@ -636,10 +691,18 @@ class TrialAndError:
 
         The goal is evaluated when a Jacobian is first known and again after each fresh
         measurement, and held fixed in between: a goal that followed every Broyden
-        correction would move under the servo's feet.
+        correction would move under the servo's feet. A successful run ends at the pose
+        it reports; one that fails ends wherever the arm is (:attr:`pose` forgotten).
         """
-        cfg = self.config
         result = result or ServoResult(success=False)
+        try:
+            return self._run(goal, obs, jacobian, result)
+        finally:
+            if not result.success:
+                self._base = None
+
+    def _run(self, goal: ServoGoal, obs: Observation | None, jacobian: np.ndarray | None, result: ServoResult) -> ServoResult:
+        cfg = self.config
         self._last_seen = None
         if jacobian is not None:
             self._jac = np.array(jacobian, dtype=float)  # bridging the object's gaps needs it from the first look
@@ -657,14 +720,15 @@ class TrialAndError:
             resights = 0
             shorter = 1.0  # the next step's length, halved after each that lost sight
             while True:
-                e, off = reachable_part(d - target, jac)
+                e, off = self.judged(d - target, jac)
                 err = max_camera_error(e)
                 if not refined and err < cfg.refine_goal_below_px:
                     target = goal(obs, jac, self.arm)
                     refined = True
-                    e, off = reachable_part(d - target, jac)
+                    e, off = self.judged(d - target, jac)
                     err = max_camera_error(e)
                 if isinstance(goal, ProbingGoal) and goal.wants_probe(err) and result.motions < cfg.max_motions:
+                    self.settle(result)
                     q0 = np.array(self.arm.joints[:3])
                     g0 = obs.gripper.point("gripper")
                     v = goal.velocity(jac, self.arm)
@@ -697,6 +761,7 @@ class TrialAndError:
                     if not doubt:
                         if err > cfg.tolerance_px:
                             log.debug("servo: settled at %.2f px, within the accepted %.2f px", err, cfg.accept_px)
+                        self.settle(result)
                         result.success = True
                         return result
                     if trust_looks < cfg.relooks:  # a better view may come without moving
@@ -732,7 +797,7 @@ class TrialAndError:
                     result.reason = "every step toward the goal would leave the joint limits"
                     return result
                 dq = dq * shorter
-                q0 = np.array(self.arm.joints[:3])
+                q0 = np.array(self.pose[:3])
                 self._expect(obs, dq, jac)
                 returns = result.returns
                 self._move(dq)
@@ -750,7 +815,7 @@ class TrialAndError:
                 if np.max(np.abs(jac @ moved)) >= cfg.min_update_px:
                     jac = broyden_update(jac, moved, d_new - d)
                 self._jac = jac
-                new_err = max_camera_error(reachable_part(d_new - target, jac)[0])
+                new_err = max_camera_error(self.judged(d_new - target, jac)[0])
                 stalls = stalls + 1 if new_err > cfg.progress_ratio * err else 0
                 d = d_new
                 trust_looks = 0

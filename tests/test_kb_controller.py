@@ -12,6 +12,7 @@ from kb.goals import vertical_joint_direction
 from kb.knowledge_base import KnowledgeBase
 from kb.trial_error import (
     ServoConfig,
+    ServoResult,
     TrialAndError,
     broyden_update,
     cap_step,
@@ -126,6 +127,51 @@ def test_an_object_point_off_the_reachable_set_does_not_stall_the_servo():
     part, rest = reachable_part(difference(res.observation) - goal, res.jacobian)
     assert max_camera_error(part) <= 1.5 and rest > 1.0
     assert math.isclose(res.unreachable_px, rest, rel_tol=1e-6)
+
+
+class HandOverObject(PinholeTurretCameras):
+    """Camera 1 does not see the object while the tool is low over it (the hand in front)."""
+
+    def observe(self):
+        obs = super().observe()
+        tool = self.gripper_world()
+        if tool[2] < 150.0 and np.linalg.norm(tool[:2] - self.object_xyz[:2]) < 60.0:
+            o = obs.object
+            hidden = type(o)((None, o.uv[1]), ("partially occluded: the hand", o.reasons[1]))
+            return type(obs)(obs.gripper, hidden, obs.timestamps, obs.image_size)
+        return obs
+
+
+def _hidden_under_the_hand(before: bool):
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = HandOverObject(arm)
+    cams.object_xyz = np.array([60.0, 420.0, 20.0])
+    servo = TrialAndError(arm, cams, ServoConfig())
+    arm.move_to_joints(arm.model.inverse_vertical(60.0, 420.0, 95.0))
+    goal = difference(PinholeTurretCameras.observe(cams))  # hover here, as if nothing hid it: a consistent goal
+    arm.move_to_joints(arm.model.inverse_vertical(140.0, 420.0, 95.0))
+    assert servo.run(lambda *_: goal).success  # the Jacobian, from a start where both are seen
+    arm.move_to_joints(arm.model.inverse_vertical(72.0, 405.0, 95.0))  # 19 mm off, over the object
+    result = ServoResult(success=False)
+    obs = cams.observe()
+    assert not obs.object.valid_in(0)
+    servo.memory.forget()
+    obs = servo.look_from_above(result, 80.0, before=obs if before else None)
+    return arm, cams, servo, servo.run(lambda *_: goal, obs, servo._jac, result), goal
+
+
+def test_after_a_look_from_above_the_first_step_goes_from_up_there():
+    arm, cams, servo, res, goal = _hidden_under_the_hand(before=True)
+    assert res.success, res.reason
+    assert res.error_px <= 1.5 and servo.pose == tuple(arm.joints)  # nothing left pending
+    _, cams_back, _, back, _ = _hidden_under_the_hand(before=False)
+    assert back.success, back.reason
+    looks = [r.motions - (len(r.errors) - 1) for r in (res, back)]  # motions that were not steps
+    assert looks == [1, 2]
+    # Both end over the object (the carried point's error, not the path, sets how well).
+    assert np.linalg.norm(cams.gripper_world() - cams_back.gripper_world()) < 4.0
 
 
 def test_vertical_joint_direction_moves_the_tool_straight_up():

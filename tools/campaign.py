@@ -318,7 +318,8 @@ def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, kb: Knowled
         grasp_motions=out.grasp_motions, approach_seconds=out.approach_seconds, recall_close=out.recall_close,
         kb_filled=kb.n_filled if kb is not None else 0, approach_error_mm=ev.approach_error_mm,
         hover_lateral_mm=ev.hover_lateral_mm, grasp_error_mm=ev.grasp_error_mm,
-        grasp_error_px=getattr(out, "grasp_error_px", None), reason=out.reason, events=[str(e) for e in due],
+        grasp_error_px=getattr(out, "grasp_error_px", None), approach_unreachable_px=out.unreachable_px,
+        reason=out.reason, events=[str(e) for e in due],
         seed=seed, wall_seconds=wall,
     )
 

@@ -70,13 +70,18 @@ def placement_problem(twin: Twin, x_mm: float, y_mm: float) -> str:
         _, obj = twin.rig.targets(margin_px=margin_px)
         if not obj.valid:
             return "not seen by both cameras now: " + _reasons(obj)
-        saved = client.getJointStates(twin.arm_id, twin.arm_joints)
-        for j, v in zip(twin.arm_joints, twin.physical_radians(hover)):
+        # The hover pose as a grasp has it: the fingers open, whatever the last grasp left
+        # them at (a line fault once ended one with a finger jammed shut, and every
+        # placement after it failed on that finger in front of the marker).
+        joints = twin.arm_joints + twin.finger_joints
+        saved = client.getJointStates(twin.arm_id, joints)
+        open_m = twin.geometry.open_half_gap_mm * 1e-3
+        for j, v in zip(joints, [*twin.physical_radians(hover), *[open_m] * len(twin.finger_joints)]):
             client.resetJointState(twin.arm_id, j, float(v), 0.0)
         try:
             grip, obj = twin.rig.targets(margin_px=margin_px)
         finally:
-            for j, st in zip(twin.arm_joints, saved):
+            for j, st in zip(joints, saved):
                 client.resetJointState(twin.arm_id, j, st[0], st[1])
         if not obj.valid:
             return "object not seen at the hover pose: " + _reasons(obj)
