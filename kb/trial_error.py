@@ -278,26 +278,43 @@ class ObjectMemory:
 
 
 class TurretObserver(Observer):
-    """The observer, told when the waist has turned the cameras round the object.
+    """The observer, told when a motion changed a target's distance from the cameras.
 
     The cameras ride on the waist, so a waist turn changes the object's distance from
     them and with it its size in the images (on the realistic rig its area fell to 0.70
-    over the recall motion's 25-29 degrees). The vision learns a target's size from its
-    recent views to flag a partly hidden one; after such a turn it flagged the whole
-    object as hidden, and the approach looked for it from above in a third of the
-    grasps. So before each observation, if the waist is ``waist_deg`` or more from where
-    the object was last seen in both cameras, the observer is told its depth changed
-    (:meth:`Observer.depth_changed`). Everything else passes through.
+    over the recall motion's 25-29 degrees), and a long motion of the tool in the
+    turret's frame (a lift to look past the hand) changes the marker's (its radius grew
+    by a quarter over an 80 mm lift in camera 1 of the realistic rig). The vision learns
+    a target's size from its recent views to flag a partly hidden one or a look-alike;
+    after such a motion it flagged the whole target: the approach looked for the
+    object from above in a third of the grasps, and a grasp ended on a marker of the
+    "wrong" radius. So before each observation the observer is told of a depth change
+    (:meth:`Observer.depth_changed`) of the object when the waist is ``waist_deg`` or
+    more from where it was last seen in both cameras, and of the gripper when the tool
+    point, in the turret's frame, is ``tool_mm`` or more from where it was last seen
+    (the arm's own kinematics, not a camera model). Everything else passes through.
     """
 
     #: A waist turn of this much or more since the object's last sighting is told to
     #: the vision (deg): about 4 % of the object's image area at 1.2 % per degree, well
     #: inside the 30 % at which a smaller view counts as partly hidden.
     WAIST_DEG = 3.0
+    #: A tool motion of this much or more in the turret's frame since the marker's last
+    #: sighting is told to the vision (mm): half the lifts that look past the hand, and
+    #: about 8 % of the marker's radius at the realistic rig's nearer camera, inside its
+    #: 25 % radius check; servo steps near the goal stay below it.
+    TOOL_MM = 40.0
 
-    def __init__(self, inner: Observer, arm: Arm, waist_deg: float = WAIST_DEG) -> None:
-        self.inner, self.arm, self.waist_deg = inner, arm, waist_deg
+    def __init__(self, inner: Observer, arm: Arm, waist_deg: float = WAIST_DEG, tool_mm: float = TOOL_MM) -> None:
+        self.inner, self.arm, self.waist_deg, self.tool_mm = inner, arm, waist_deg, tool_mm
         self._waist: float | None = None  # the waist at the object's last sighting in both cameras
+        self._tool: np.ndarray | None = None  # the tool point (turret frame) at the marker's last sighting
+
+    def _tool_point(self) -> np.ndarray:
+        """The tool point in the turret's frame (the waist at 0: the cameras turn with it)."""
+        q = list(self.arm.joints)
+        q[0] = 0.0
+        return np.array(self.arm.model.forward(q)[:3])
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -305,16 +322,22 @@ class TurretObserver(Observer):
 
     def observe(self) -> Observation:
         waist = float(self.arm.joints[0])
+        tool = self._tool_point()
         if self._waist is not None and abs(waist - self._waist) >= self.waist_deg:
             self.inner.depth_changed("object")
+        if self._tool is not None and float(np.linalg.norm(tool - self._tool)) >= self.tool_mm:
+            self.inner.depth_changed("gripper")
         obs = self.inner.observe()
         if obs.object.valid:
             self._waist = waist
+        if obs.gripper.valid:
+            self._tool = tool
         return obs
 
     def reset(self) -> None:
         self.inner.reset()
         self._waist = None
+        self._tool = None
 
     def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
         self.inner.predict(target, uv)
@@ -369,7 +392,8 @@ def untrusted(obs: Observation, limit_px: float, targets: tuple[str, ...] = ("gr
 def hidden_not_ambiguous(obs: Observation) -> bool:
     """The gripper not seen in a camera for another reason than two look-alikes (a
     finger in front of it, say): what turning the wrist roll can help."""
-    return not obs.gripper.valid and not all("ambiguous" in r for r in obs.gripper.reasons if r)
+    g = obs.gripper
+    return not g.valid and not all(g.refused_as(c, "ambiguous") for c in (0, 1) if not g.valid_in(c))
 
 
 def broyden_update(jacobian: np.ndarray, dq: np.ndarray, dd: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ from vision.contract import check_observer
 from vision.observation import Observation, Observer, TargetPoint
 
 from kb.trial_error import TurretObserver
+from movemaster.model import RV_M2
 
 SEEN = TargetPoint(((100.0, 200.0), (300.0, 210.0)))
 HIDDEN = TargetPoint(((100.0, 200.0), None), ("", "partially occluded"))
@@ -39,11 +40,17 @@ class Inner(Observer):
 
 
 class Waist:
+    model = RV_M2
+
     def __init__(self) -> None:
-        self.joints = (0.0, 10.0, 80.0, -90.0, 0.0)
+        self.joints = RV_M2.inverse_vertical(0.0, 400.0, 150.0)
 
     def turn(self, deg: float) -> None:
         self.joints = (self.joints[0] + deg, *self.joints[1:])
+
+    def lift(self, mm: float) -> None:
+        x, y, z, _, _ = RV_M2.forward(self.joints)
+        self.joints = RV_M2.inverse_vertical(x, y, z + mm)
 
 
 def test_a_waist_turn_since_the_object_was_seen_is_told_before_the_next_look() -> None:
@@ -58,6 +65,21 @@ def test_a_waist_turn_since_the_object_was_seen_is_told_before_the_next_look() -
     obs.observe()  # seen here: nothing
     kinds = [c[0] if c[0] != "depth" else f"depth:{c[1]}" for c in inner.calls]
     assert kinds == ["observe", "observe", "depth:object", "observe", "depth:object", "observe", "observe"]
+
+
+def test_a_long_tool_motion_since_the_marker_was_seen_is_told_before_the_next_look() -> None:
+    inner, arm = Inner([SEEN]), Waist()
+    obs = TurretObserver(inner, arm)
+    obs.observe()
+    arm.turn(20.0)  # the marker turns with the cameras: no change of its distance
+    obs.observe()
+    assert ("depth", "gripper") not in inner.calls
+    arm.lift(30.0)
+    obs.observe()  # a servo step's length: nothing said
+    assert ("depth", "gripper") not in inner.calls
+    arm.lift(80.0)  # a lift to look past the hand
+    obs.observe()
+    assert inner.calls[-2:] == [("depth", "gripper"), ("observe",)]
 
 
 def test_a_reset_forgets_the_sighting_and_hints_pass_through() -> None:

@@ -186,3 +186,11 @@ def test_contract_of_the_vision_pipeline_on_a_replayed_recording(twin, tmp_path)
     obs = VisionObserver.from_sources(*session_sources(tmp_path / "session"))
     check_observer(obs)
     assert obs.last is not None and obs.last.gripper.valid and obs.last.object.valid
+
+
+def test_a_refusal_is_told_by_its_kind_where_given_else_by_its_reason() -> None:
+    both = TargetPoint((None, (3.0, 4.0)), ("two candidates of similar size", ""), kinds=("ambiguous", ""))
+    assert both.refused_as(0, "ambiguous") and not both.refused_as(1, "ambiguous")
+    worded = TargetPoint((None, None), ("ambiguous: 2 candidates", "partly hidden"))
+    assert worded.refused_as(0, "ambiguous") and not worded.refused_as(1, "ambiguous")
+    assert not TargetPoint((None, None), ("ambiguous?", ""), kinds=("occluded", "")).refused_as(0, "ambiguous")

@@ -202,6 +202,19 @@ def test_told_the_depth_changed_an_object_shrunk_one_way_is_still_partly_hidden(
     assert tr.update(_frame(obj=(250.0, 250.0, 9.6, 24.0), seed=22)[0]).occluded
 
 
+def test_told_the_depth_changed_a_marker_relearns_its_radius_at_once() -> None:
+    """A lift brought the marker nearer: a quarter larger, refused against the radius
+    learned; told its depth changed, the tracker takes it."""
+    for told in (False, True):
+        tr = Tracker(CFG.gripper, TrackerConfig(relearn_after=3))
+        for k in range(4):
+            assert tr.update(_frame((250.0, 250.0, 8.0), seed=k)[0]).valid
+        if told:
+            tr.expect_rescale()
+        d = tr.update(_frame((250.0, 200.0, 10.0), seed=40)[0])
+        assert d.valid is told, d.reason
+
+
 def test_valid_detections_carry_a_sigma() -> None:
     for target, scene in ((CFG.gripper, {"gripper": (200.0, 200.0, 8.0)}), (CFG.object, {"obj": (250.0, 250.0, 12.0, 30.0)})):
         d = Tracker(target, CFG.tracker).update(_frame(**scene)[0])

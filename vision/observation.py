@@ -48,6 +48,10 @@ class TargetPoint:
     #: whole marker, larger for a partly hidden one. None where the camera's position is
     #: not valid, and where the observer gives no uncertainty (the twin's geometric mode).
     sigma: tuple[float | None, float | None] = (None, None)
+    #: What kind of refusal each invalid camera's detection was, where the observer
+    #: says (the vision's :attr:`~vision.detect.Detection.kind`: "ambiguous",
+    #: "occluded", "size", ...); "" where valid or not said.
+    kinds: tuple[str, str] = ("", "")
 
     @classmethod
     def from_point(cls, point: Sequence[float], sigma: Sequence[float | None] | None = None) -> TargetPoint:
@@ -66,6 +70,13 @@ class TargetPoint:
     def sigma_in(self, camera: int) -> float | None:
         """The 1-sigma uncertainty (px) of the camera's valid position, if given."""
         return self.sigma[camera] if self.uv[camera] is not None else None
+
+    def refused_as(self, camera: int, kind: str) -> bool:
+        """Whether the camera's detection was refused as ``kind``: by its kind where the
+        observer gives one, else by the word in its reason."""
+        if self.uv[camera] is not None:
+            return False
+        return self.kinds[camera] == kind if self.kinds[camera] else kind in self.reasons[camera]
 
     def seen_at(self, camera: int) -> tuple[float, float] | None:
         """The valid position, else the invalid candidate's (for evidence only)."""

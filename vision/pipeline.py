@@ -161,4 +161,5 @@ def _target_point(dets: list[Detection]) -> TargetPoint:
     reasons = tuple("" if d.valid else (d.reason or d.kind) for d in dets)
     cands = tuple(d.best.centroid if (not d.valid and d.best is not None) else None for d in dets)
     sigma = tuple(d.sigma if d.valid else None for d in dets)
-    return TargetPoint(uv, reasons, cands, sigma)  # type: ignore[arg-type]
+    kinds = tuple("" if d.valid else d.kind for d in dets)
+    return TargetPoint(uv, reasons, cands, sigma, kinds)  # type: ignore[arg-type]
