@@ -667,7 +667,7 @@ class TrialAndError:
         recalled or measured vertical): the arm is not at the pose it names."""
         self.settle(result)
         here = tuple(self.arm.joints)
-        stay = before is not None and before.gripper.valid
+        keep = before if before is not None and before.gripper.valid else None  # the view to stay with
         for up in (up_mm, up_mm / 2) if up_mm > 0 else ():
             try:
                 self.arm.move_straight(0.0, 0.0, up)
@@ -677,9 +677,9 @@ class TrialAndError:
             seen = self.observer.observe()
             if seen.object.valid:
                 self.memory.object_point(seen, self.arm.joints[0], None)
-                if stay:
+                if keep is not None:
                     self._base = here
-                    return before  # type: ignore[return-value]  # stay is only set with it
+                    return keep
                 self.arm.move_straight(0.0, 0.0, -up)
                 result.motions += 1
                 return self.observer.observe()
@@ -692,9 +692,9 @@ class TrialAndError:
             seen = self.observer.observe()
             if seen.object.valid:
                 self.memory.object_point(seen, self.arm.joints[0], None)
-                if stay:
+                if keep is not None:
                     self._base = here
-                    return before  # type: ignore[return-value]
+                    return keep
             else:
                 log.info("object not seen from the lookout either (%s)", "; ".join(r for r in seen.object.reasons if r))
         if tuple(self.arm.joints) != here:
