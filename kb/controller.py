@@ -151,7 +151,7 @@ class GraspConfig:
     #: its 14 besides).
     grasp_servo: ServoConfig = field(default_factory=lambda: ServoConfig(
         tolerance_px=1.0, accept_px=2.0, test_step_deg=(1.0, 1.0, 1.0), max_step_deg=(4.0, 4.0, 4.0), max_motions=14,
-        roll_turns_deg=()))
+        roll_turns_deg=(), set_aside_unreachable=False))
 
 
 @dataclass

@@ -107,6 +107,13 @@ class ServoConfig:
     #: clear of that on those rigs; a quarter turn shows a hand seen edge-on face-on.
     #: Empty: never.
     roll_turns_deg: tuple[float, ...] = (30.0, -30.0, 90.0)
+    #: Step and stop on the part of the error motions can change, setting the rest
+    #: aside (:func:`reachable_part`): the approach's, where the descent measures what is
+    #: left. Not the grasp servo's (False there): the last motions before the gripper
+    #: closes, where the normal of a Jacobian the test motions estimated would set aside
+    #: some of the true error too (geometric cameras, held-out rig: grasp points beyond 3
+    #: mm from the truth 5 -> 15 of 600); it accepts ``accept_px`` once settled instead.
+    set_aside_unreachable: bool = True
 
 
 @dataclass
@@ -454,7 +461,7 @@ class TrialAndError:
         turn is the sighting moved by the Jacobian's waist column, and that column's
         error is off the reachable set too: there the whole error counts, so the servo
         stalls on it and looks again from above, as it must."""
-        if self.memory.carry_deg >= ObjectMemory.REJOIN_WAIST_DEG:
+        if not self.config.set_aside_unreachable or self.memory.carry_deg >= ObjectMemory.REJOIN_WAIST_DEG:
             return np.asarray(error, dtype=float), 0.0
         return reachable_part(error, jacobian)
 
