@@ -32,7 +32,7 @@ from movemaster.arm import Arm
 from movemaster.errors import LimitError
 from movemaster.model import RESOLUTION
 from vision.errors import NotVisibleError
-from vision.observation import Observation, Observer
+from vision.observation import Observation, Observer, ObserverWrapper
 
 log = logging.getLogger(__name__)
 
@@ -284,7 +284,7 @@ class ObjectMemory:
         return obs.gripper.point("gripper") - self.object_point(obs, waist, jacobian, update=update)
 
 
-class TurretObserver(Observer):
+class TurretObserver(ObserverWrapper):
     """The observer, told when a motion changed a target's distance from the cameras.
 
     The cameras ride on the waist, so a waist turn changes the object's distance from
@@ -313,7 +313,8 @@ class TurretObserver(Observer):
     TOOL_MM = 40.0
 
     def __init__(self, inner: Observer, arm: Arm, waist_deg: float = WAIST_DEG, tool_mm: float = TOOL_MM) -> None:
-        self.inner, self.arm, self.waist_deg, self.tool_mm = inner, arm, waist_deg, tool_mm
+        super().__init__(inner)
+        self.arm, self.waist_deg, self.tool_mm = arm, waist_deg, tool_mm
         self._waist: float | None = None  # the waist at the object's last sighting in both cameras
         self._tool: np.ndarray | None = None  # the tool point (turret frame) at the marker's last sighting
 
@@ -322,10 +323,6 @@ class TurretObserver(Observer):
         q = list(self.arm.joints)
         q[0] = 0.0
         return np.array(self.arm.model.forward(q)[:3])
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return self.inner.image_size
 
     def observe(self) -> Observation:
         waist = float(self.arm.joints[0])
@@ -345,15 +342,6 @@ class TurretObserver(Observer):
         self.inner.reset()
         self._waist = None
         self._tool = None
-
-    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
-        self.inner.predict(target, uv)
-
-    def depth_changed(self, target: str) -> None:
-        self.inner.depth_changed(target)
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 def dls_step(jacobian: np.ndarray, error: np.ndarray, damping: float, weights: np.ndarray | None = None) -> np.ndarray:

@@ -194,3 +194,26 @@ def test_a_refusal_is_told_by_its_kind_where_given_else_by_its_reason() -> None:
     worded = TargetPoint((None, None), ("ambiguous: 2 candidates", "partly hidden"))
     assert worded.refused_as(0, "ambiguous") and not worded.refused_as(1, "ambiguous")
     assert not TargetPoint((None, None), ("ambiguous?", ""), kinds=("occluded", "")).refused_as(0, "ambiguous")
+
+
+def test_a_wrapper_passes_every_call_and_hint_through() -> None:
+    from vision.observation import ObserverWrapper
+
+    class Hinted(Scripted):
+        def __init__(self) -> None:
+            super().__init__()
+            self.hints: list[tuple] = []
+
+        def predict(self, target, uv) -> None:
+            self.hints.append(("predict", target))
+
+        def depth_changed(self, target) -> None:
+            self.hints.append(("depth", target))
+
+    inner = Hinted()
+    wrapped = ObserverWrapper(inner)
+    check_observer(wrapped)
+    wrapped.predict("gripper", [(1.0, 2.0), None])
+    wrapped.depth_changed("object")
+    assert inner.hints == [("predict", "gripper"), ("depth", "object")]
+    assert wrapped.image_size == SIZE and inner.resets >= 1 and inner.closes >= 1

@@ -14,7 +14,6 @@ A grasp that is not kept costs only memory while it runs.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +21,7 @@ import cv2
 import numpy as np
 
 from vision.detect import Detection, draw_detections
-from vision.observation import TARGETS, Observation, Observer
+from vision.observation import TARGETS, Observation, ObserverWrapper
 from vision.pipeline import VisionObserver
 from vision.record import SessionRecorder
 from vision.stereo import StereoPair
@@ -69,33 +68,18 @@ class _Grasp:
     phase: str = "approach"
 
 
-class RecordingObserver(Observer):
+class RecordingObserver(ObserverWrapper):
     """The vision observer, with every pair it observes handed to the recorder."""
 
     def __init__(self, inner: VisionObserver, recorder: GraspRecorder) -> None:
-        self.inner, self.recorder = inner, recorder
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return self.inner.image_size
+        super().__init__(inner)
+        self.vision, self.recorder = inner, recorder
 
     def observe(self) -> Observation:
-        obs = self.inner.observe()
-        if self.inner.last_pair is not None:
-            self.recorder.add(self.inner.last_pair, obs)
+        obs = self.vision.observe()
+        if self.vision.last_pair is not None:
+            self.recorder.add(self.vision.last_pair, obs)
         return obs
-
-    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
-        self.inner.predict(target, uv)
-
-    def depth_changed(self, target: str) -> None:
-        self.inner.depth_changed(target)
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 class GraspRecorder:

@@ -145,7 +145,7 @@ class Observer(ABC):
     def depth_changed(self, target: str) -> None:
         """A hint before the next :meth:`observe`: ``target``'s distance from the cameras
         may have changed since it was last seen (the cameras ride on the waist, which
-        turned round the object at rest), so a whole view of a new size is to be taken
+        turned round the object at rest, or the tool moved far), so a whole view of a new size is to be taken
         as the same target nearer or further, not as a partly hidden one. Only a hint: a
         blob shrunk one way only is still partly hidden. Does nothing unless overridden."""
 
@@ -157,3 +157,32 @@ class Observer(ABC):
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
+
+
+class ObserverWrapper(Observer):
+    """An observer around another (``inner``) that passes every call through; a subclass
+    overrides what it adds to. A wrapper that forgot a hint would silently change how the
+    controller behaves behind it (the recording observer once dropped the servo's
+    predictions), so new hints are forwarded here once, for all."""
+
+    def __init__(self, inner: Observer) -> None:
+        self.inner = inner
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.inner.image_size
+
+    def observe(self) -> Observation:
+        return self.inner.observe()
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        self.inner.predict(target, uv)
+
+    def depth_changed(self, target: str) -> None:
+        self.inner.depth_changed(target)
+
+    def close(self) -> None:
+        self.inner.close()
