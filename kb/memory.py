@@ -30,6 +30,11 @@ import numpy as np
 N_CONTROL = 3
 #: The 4-D image space: (u1, v1, u2, v2).
 N_IMAGE = 4
+#: The suffix of a memory's file: a checksummed binary file (``kb.storage`` for the
+#: paper's base, ``kb.strategies._file`` for the others), not text.
+MEMORY_SUFFIX = ".rvm2kb"
+#: The suffix memory files had before (they were never JSON); such files are still read.
+LEGACY_MEMORY_SUFFIX = ".json"
 
 
 @runtime_checkable
@@ -156,4 +161,4 @@ def check_memory(memory: Memory, *, image_size: tuple[int, int] = (512, 512), se
         raise AssertionError("forget() left something recallable")
 
 
-__all__ = ["Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]
+__all__ = ["LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]

@@ -66,21 +66,19 @@ from __future__ import annotations
 
 import base64
 import binascii
-import contextlib
 import hashlib
 import json
 import logging
 import math
 import os
 import struct
-import tempfile
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .atomicfile import atomic_path, remove_stale_temporaries
 from .errors import KnowledgeBaseFileError, KnowledgeBaseLockedError
 from .filelock import WriterLock
 
@@ -627,23 +625,16 @@ class BaseFile:
 
     def _write_new(self, data: bytes) -> int:
         """Write ``data`` as the new file atomically; the open descriptor of the new file."""
-        parent = self.path.parent  # exists: the lock file is in it
-        _remove_stale_temporaries(self.path)
-        fd, tmp = tempfile.mkstemp(prefix=self.path.name + ".", suffix=".tmp", dir=parent)
+        remove_stale_temporaries(self.path)
+        fd = -1
         try:
-            _pwrite_all(fd, data, 0)
-            os.fsync(fd)
-            os.replace(tmp, self.path)
+            with atomic_path(self.path) as tmp:  # the folder exists: the lock file is in it
+                fd = os.open(tmp, os.O_RDWR)
+                _pwrite_all(fd, data, 0)
         except BaseException:
-            os.close(fd)
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+            if fd >= 0:
+                os.close(fd)
             raise
-        dfd = os.open(parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)  # the rename itself is durable
-        finally:
-            os.close(dfd)
         return fd
 
 
@@ -651,10 +642,3 @@ def _ident(st: os.stat_result) -> tuple[int, int, int, int]:
     return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 
 
-def _remove_stale_temporaries(path: Path, age_s: float = 60.0) -> None:
-    """Temporary files of compactions that a crash interrupted (only the lock holder writes them)."""
-    now = time.time()
-    for p in path.parent.glob(path.name + ".*.tmp"):
-        with contextlib.suppress(OSError):
-            if now - p.stat().st_mtime > age_s:
-                p.unlink()

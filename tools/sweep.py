@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from kb.atomicfile import atomic_path, write_atomic
 from kb.records import json_default, read_json, write_csv, write_json
 from movemaster.tomlconf import ConfigError, build, load_toml, setting
 from tools.campaign import DEFAULT_SPEED, STRATEGIES, CampaignConfig, run_campaign
@@ -205,14 +206,6 @@ class JournalCounter:
         return max(0, lines - 1)  # the header
 
 
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def write_cell(out: Path, cell_name_: str, doc: dict) -> Path:
     """The cell's ``campaign.json`` and ``campaign.csv`` from its result document (atomic)."""
     from kb.records import record_from_dict
@@ -221,8 +214,10 @@ def write_cell(out: Path, cell_name_: str, doc: dict) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     records = [record_from_dict(t) for t in doc["trials"]]
     meta = {k: v for k, v in doc.items() if k != "trials"}
-    _write_atomic(folder / "campaign.csv", lambda p: write_csv(p, records))
-    _write_atomic(folder / "campaign.json", lambda p: write_json(p, records, meta))
+    with atomic_path(folder / "campaign.csv") as tmp:
+        write_csv(tmp, records)
+    with atomic_path(folder / "campaign.json") as tmp:
+        write_json(tmp, records, meta)
     (folder / "error.json").unlink(missing_ok=True)
     return folder / "campaign.json"
 
@@ -252,8 +247,7 @@ def run_cell(cell: Cell, out: str, fresh: bool = False) -> dict:
 def record_failure(out: Path, result: dict) -> None:
     folder = out / result["cell"]
     folder.mkdir(parents=True, exist_ok=True)
-    _write_atomic(folder / "error.json", lambda p: p.write_text(json.dumps(
-        {k: result.get(k) for k in ("cell", "error", "traceback", "wall_s")}, indent=1), encoding="utf-8"))
+    write_atomic(folder / "error.json", json.dumps({k: result.get(k) for k in ("cell", "error", "traceback", "wall_s")}, indent=1))
 
 
 # -- engines -------------------------------------------------------------------------------------

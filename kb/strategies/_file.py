@@ -25,19 +25,18 @@ a save without it takes it for the save.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import os
 import struct
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..atomicfile import write_atomic
 from ..storage import KnowledgeBaseFileError, WriterLock
 
 FORMAT = "rvm2-memory"
@@ -146,26 +145,6 @@ def read(path: str | Path, strategy: str) -> tuple[dict, dict[str, np.ndarray]]:
     except OSError as exc:
         raise KnowledgeBaseFileError(f"cannot read memory file {path}: {exc}") from exc
     return decode(raw, strategy, str(path))
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """``data`` as the file ``path``: temporary file, fsync, rename, fsync of the folder."""
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
 
 
 class MemoryFile:
