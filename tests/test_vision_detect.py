@@ -20,7 +20,8 @@ from vision.config import (
     rgb_to_opencv_hsv,
     to_toml,
 )
-from vision.detect import ImageView, detect, draw_detections
+from vision.detect import ImageView, detect
+from vision.draw import draw_detections
 
 CFG = VisionConfig()
 GRIPPER = CFG.gripper

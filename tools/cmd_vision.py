@@ -24,7 +24,8 @@ import numpy as np
 
 from vision.camera import find_cameras
 from vision.config import HUE_MAX, SV_MAX, ChromaRange, HSVRange, TargetConfig, VisionConfig, load_config, to_toml
-from vision.detect import detect, draw_detections
+from vision.detect import detect
+from vision.draw import draw_detections
 from vision.errors import EndOfStream
 from vision.lookalike import Appearance
 from vision.opening import open_source

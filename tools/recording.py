@@ -20,7 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vision.detect import Detection, draw_detections
+from vision.detect import Detection
+from vision.draw import draw_detections
 from vision.observation import TARGETS, Observation, ObserverWrapper
 from vision.pipeline import VisionObserver
 from vision.record import SessionRecorder

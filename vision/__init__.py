@@ -29,7 +29,8 @@ Of the rest of the project only ``movemaster.tomlconf`` (the settings loader, in
 from .camera import CameraInfo, OpenCVCamera, find_cameras
 from .config import ChromaRange, HSVRange, SphereFitConfig, StereoConfig, TargetConfig, TrackerConfig, VisionConfig, load_config
 from .contract import check_observer
-from .detect import Detection, ImageView, detect, draw_detections
+from .detect import Detection, ImageView, detect
+from .draw import draw_detections
 from .errors import CameraError, CameraTimeout, EndOfStream, NotVisibleError, VisionError
 from .frame import Frame, FrameSource
 from .observation import Observation, Observer, TargetPoint

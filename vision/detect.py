@@ -39,7 +39,8 @@ detection carries a ``kind`` and a human-readable ``reason``; only a detection o
 ``ok`` has a position, and it has a ``sigma`` (px, 1 sigma per coordinate). Positions
 are sub-pixel, pixel centres at integer coordinates, u to the right and v down.
 
-Imports ``candidates``, ``config``, ``draw``, ``lookalike``, ``sphere`` and ``view`` of this package.
+Imports ``candidates``, ``config``, ``lookalike``, ``sphere`` and ``view`` of this package
+(``draw`` draws its detections and imports it).
 """
 
 from __future__ import annotations
@@ -55,17 +56,18 @@ import numpy as np
 
 from .candidates import _KERNEL3, Candidate, chroma_centroid, coloured, judge, measure_edge_width
 from .config import SphereFitConfig, TargetConfig
-from .draw import HIDDEN_NOTE, draw_detections
 from .lookalike import TargetPrior, choose, colour_core
 from .sphere import SphereEstimate, estimate_sphere
 from .view import ImageView, Rect, as_view, clip_rect
 
-__all__ = ["KINDS", "Candidate", "Detection", "ImageView", "Rect", "as_view", "clip_rect", "detect", "draw_detections"]
+__all__ = ["HIDDEN_NOTE", "KINDS", "Candidate", "Detection", "ImageView", "Rect", "as_view", "clip_rect", "detect"]
 
 log = logging.getLogger(__name__)
 
 #: Detection kinds. Only ``ok`` carries a position.
 KINDS = ("ok", "none", "ambiguous", "occluded", "border", "window", "shape", "size", "colour")
+#: A valid sphere's summary (and its drawing) mentions its hidden fraction from this much on.
+HIDDEN_NOTE = 0.05
 
 #: A sphere blob counts as too big for the learned radius above this multiple of the
 #: largest disc the radius tolerance allows (pixel counts exceed pi r^2 by ~10 %).

@@ -1,23 +1,18 @@
 """Detections drawn into an image: :func:`draw_detections` (for ``rvm2 vision view``,
 recorded videos and the annotated frames of :class:`~vision.pipeline.VisionObserver`).
 
-Imports nothing of this package at run time (``detect`` for annotations only).
+Draws what ``detect`` found: it imports ``detect``, never the other way round.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import TYPE_CHECKING
-
 import cv2
 import numpy as np
 
-if TYPE_CHECKING:
-    from .detect import Detection
+from .detect import HIDDEN_NOTE, Detection
 
-#: A valid sphere's summary mentions its hidden fraction from this much on.
-HIDDEN_NOTE = 0.05
 #: Drawing colours (BGR) per target name; others are white.
 DRAW_COLOURS = {"gripper": (60, 220, 60), "object": (0, 140, 255)}
 _INVALID_BGR = (0, 0, 255)

@@ -27,7 +27,8 @@ from types import TracebackType
 import numpy as np
 
 from .config import VisionConfig
-from .detect import Detection, ImageView, draw_detections
+from .detect import Detection, ImageView
+from .draw import draw_detections
 from .frame import Frame, FrameSource
 from .observation import N_CAMERAS, TARGETS, Observation, Observer, TargetPoint
 from .stereo import StereoGrabber, StereoPair
