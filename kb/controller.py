@@ -47,9 +47,7 @@ from vision.observation import Observation, Observer
 
 from .goals import HoverGoal
 from .grasp_descent import Descent, Misaligned
-from .knowledge_base import KnowledgeBase
-from .memory import Memory, Recalled
-from .strategies.paper import PaperMemory
+from .memory import Lesson, Memory, Recalled
 from .trial_error import (
     ServoConfig,
     ServoResult,
@@ -184,14 +182,14 @@ GraspCheck = Callable[[], bool]
 
 
 class GraspController:
-    """Grasps with a memory (a strategy of ``kb.strategies``; a bare ``KnowledgeBase`` is
-    the ``paper`` strategy) or, without one, by trial and error only."""
+    """Grasps with a memory (a strategy of ``kb.strategies``: whoever holds a bare
+    ``KnowledgeBase`` wraps it in ``PaperMemory``) or, without one, by trial and error only."""
 
     def __init__(
         self,
         arm: Arm,
         observer: Observer,
-        memory: Memory | KnowledgeBase | None = None,
+        memory: Memory | None = None,
         config: GraspConfig | None = None,
         *,
         clock: Clock | None = None,
@@ -201,8 +199,6 @@ class GraspController:
         self.arm = arm
         self.observer: Observer = TurretObserver(observer, arm)
         self.config = config or GraspConfig()
-        if isinstance(memory, KnowledgeBase):  # a bare base is the paper's strategy
-            memory = PaperMemory(memory)
         self.memory: Memory | None = memory
         self.clock = clock or RealClock()
         self.on_learned = on_learned
@@ -325,9 +321,10 @@ class GraspController:
             # Learned once the descent has measured the vertical at the target (or, if it
             # did not get that far, with the approach's own measurement).
             vertical = secant if secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
-            out.learned_points = self.memory.learn(p0, control, recalled=recall if out.used_kb else None,
-                                                   recalled_was_close=out.recall_close, jacobian=result.jacobian,
-                                                   vertical=vertical)
+            out.learned_points = self.memory.learn(Lesson(p0, control, hover_mm=cfg.hover_mm,
+                                                          recalled=recall if out.used_kb else None,
+                                                          recalled_was_close=out.recall_close, jacobian=result.jacobian,
+                                                          vertical=vertical))
             if self.on_learned is not None:
                 self.on_learned(self.memory)
 

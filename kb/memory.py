@@ -8,10 +8,11 @@ the campaign changing:
   image point derived from the object, see ``kb.controller``), the control words
   ``(C0', C1, C2)`` to move to in one motion, with the image Jacobian and the vertical's
   image velocity there if the memory holds them; ``None`` when it knows nothing near.
-* :meth:`Memory.learn` ``(target, control, ...)``: the control words that did reach the
-  approach target for ``target``, with what was recalled for it (so a memory can tell
-  how wrong it was: the Kalman strategy's innovation) and the Jacobian and vertical
-  measured on the way.
+* :meth:`Memory.learn` ``(lesson)``: one :class:`Lesson`, built by the grasp controller:
+  the control words that did reach the approach target for ``target``, with what was
+  recalled for it (so a memory can tell how wrong it was: the Kalman strategy's
+  innovation), the Jacobian and vertical measured on the way and the hover height the
+  approach goal was built with.
 
 :func:`check_memory` is the contract every strategy passes (``tests/test_kb_memory.py``),
 as ``check_arm`` is for arms. The strategies themselves: ``kb.strategies``.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -66,6 +68,46 @@ class Recall:
         return f"Recall(control={np.round(self.control, 2).tolist()}, jacobian={self.jacobian is not None}, vertical={self.vertical is not None})"
 
 
+@dataclass(frozen=True, eq=False)
+class Lesson:
+    """What one grasp teaches a memory: ``control`` (C0', C1, C2) reached the approach
+    target for the index point ``target`` (P0, 4-D). The grasp controller builds it; every
+    memory takes what it needs and ignores the rest (the paper's base: the target, the
+    control words, ``recalled_was_close``, the Jacobian and the vertical).
+
+    * ``hover_mm``: the height above the object the approach goal was built for
+      (``G - O = hover_mm * v``, the grasp cycle's ``GraspConfig.hover_mm``): a memory
+      that compares verticals does so in pixels at the goal.
+    * ``recalled``: what :meth:`Memory.recall` gave for this grasp (None if nothing, or
+      if it was not used); ``recalled_was_close``: the recalled motion alone reached the
+      target.
+    * ``jacobian`` (4x3) and ``vertical`` (4, px per mm): measured on the way, None if not.
+    * ``error`` (4, px, None if not known): ``d - goal`` where the approach ended, the
+      servo stopping anywhere within its tolerance of the goal. A memory told it can
+      learn where the goal is rather than where the servo stopped (the strategies of
+      ``kb.strategies`` but ``paper`` do).
+
+    Values are kept as given: each memory checks what it reads (control words that are
+    not 3 finite values: ``ValueError``; a target that is not a finite 4-D point: nothing
+    learned).
+    """
+
+    target: Sequence[float]
+    control: Sequence[float]
+    _: KW_ONLY
+    hover_mm: float
+    recalled: Recalled | None = None
+    recalled_was_close: bool = False
+    jacobian: np.ndarray | None = None
+    vertical: np.ndarray | None = None
+    error: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.hover_mm, int | float) and not isinstance(self.hover_mm, bool)
+                and np.isfinite(self.hover_mm) and self.hover_mm > 0):
+            raise ValueError(f"a lesson's hover height must be a positive number of mm, got {self.hover_mm!r}")
+
+
 class Memory(ABC):
     """A strategy's long-term memory. Subclasses name themselves and their source."""
 
@@ -79,18 +121,8 @@ class Memory(ABC):
         """Control words for ``target`` (4-D image point), or None if nothing is known near it."""
 
     @abstractmethod
-    def learn(self, target: Sequence[float], control: Sequence[float], *, recalled: Recalled | None = None,
-              recalled_was_close: bool = False, jacobian: np.ndarray | None = None,
-              vertical: np.ndarray | None = None, error: np.ndarray | None = None) -> int:
-        """Record that ``control`` reached the approach target for ``target``; returns how
-        many stored items changed. ``recalled``: what :meth:`recall` gave for this grasp
-        (None if nothing, or if it was not used); ``recalled_was_close``: the recalled
-        motion alone reached the target.
-
-        ``error`` (optional, None if not known): ``d - goal`` (4, px) where the approach
-        ended, the servo stopping anywhere within its tolerance of the goal. A memory told
-        it can learn where the goal is rather than where the servo stopped (the
-        strategies of ``kb.strategies`` but ``paper`` do); every memory must accept it."""
+    def learn(self, lesson: Lesson) -> int:
+        """Take in one grasp's :class:`Lesson`; returns how many stored items changed."""
 
     def stats(self) -> dict[str, Any]:
         """Figures for reports: at least ``items`` (stored points or nodes) and
@@ -113,10 +145,11 @@ class Memory(ABC):
         self.close()
 
 
-def check_memory(memory: Memory, *, image_size: tuple[int, int] = (512, 512), seed: int = 0) -> None:
+def check_memory(memory: Memory, *, hover_mm: float, image_size: tuple[int, int] = (512, 512), seed: int = 0) -> None:
     """Check that ``memory`` honours the :class:`Memory` contract; ``AssertionError`` naming
-    the breach. The memory must be empty; it is taught a smooth synthetic mapping and must
-    recall it near where it was taught (its own accuracy is the strategies' business)."""
+    the breach. The memory must be empty; it is taught a smooth synthetic mapping (lessons
+    of the grasp cycle's ``hover_mm``) and must recall it near where it was taught (its own
+    accuracy is the strategies' business)."""
     if not memory.name or not memory.source:
         raise AssertionError(f"{type(memory).__name__} must name itself and its source")
     rng = np.random.default_rng(seed)
@@ -137,8 +170,8 @@ def check_memory(memory: Memory, *, image_size: tuple[int, int] = (512, 512), se
             raise AssertionError(f"recall gave {type(got).__name__}, not a Recalled")
         if got is not None and (np.shape(got.control) != (N_CONTROL,) or not np.all(np.isfinite(got.control))):
             raise AssertionError(f"recall gave control words {got.control!r}")
-        changed = memory.learn(p, truth(p), recalled=got, recalled_was_close=False, jacobian=jac_true,
-                               vertical=np.array([0.0, -1.0, 0.0, -1.0]), error=np.zeros(4) if i % 2 else None)
+        changed = memory.learn(Lesson(p, truth(p), hover_mm=hover_mm, recalled=got, recalled_was_close=False, jacobian=jac_true,
+                                      vertical=np.array([0.0, -1.0, 0.0, -1.0]), error=np.zeros(4) if i % 2 else None))
         if not isinstance(changed, int | np.integer) or changed < 0:
             raise AssertionError(f"learn returned {changed!r}, not a count")
     p = centre + rng.uniform(-40, 40, 4)
@@ -161,4 +194,4 @@ def check_memory(memory: Memory, *, image_size: tuple[int, int] = (512, 512), se
         raise AssertionError("forget() left something recallable")
 
 
-__all__ = ["LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]
+__all__ = ["LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Lesson", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]

@@ -10,6 +10,7 @@ from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 from kb.controller import GraspConfig, GraspController
 from kb.goals import vertical_joint_direction
 from kb.knowledge_base import KnowledgeBase
+from kb.strategies.paper import PaperMemory
 from kb.trial_error import (
     ServoConfig,
     ServoResult,
@@ -34,11 +35,13 @@ def placements(n, seed=0):
 
 
 def rig(kb=None, **cfg):
+    """A fake arm, its cameras and a controller with the memory ``kb`` (a bare base: the paper's strategy)."""
     arm = FakeArm()
     arm.connect()
     arm.home()
     cams = PinholeTurretCameras(arm)
-    ctl = GraspController(arm, cams, kb, GraspConfig(ready_joints=READY, **cfg), clock=arm.clock)
+    memory = PaperMemory(kb) if isinstance(kb, KnowledgeBase) else kb
+    ctl = GraspController(arm, cams, memory, GraspConfig(ready_joints=READY, **cfg), clock=arm.clock)
     return arm, cams, ctl
 
 
@@ -243,7 +246,7 @@ def test_object_out_of_sight_fails_cleanly_and_learns_nothing():
 
 
 def test_directed_recall_is_closer_than_eq5_on_the_same_base():
-    from kb.strategies.paper import PaperJacobianMemory, PaperMemory
+    from kb.strategies.paper import PaperJacobianMemory
 
     kb = KnowledgeBase()
     arm, cams, ctl = rig(kb=kb)

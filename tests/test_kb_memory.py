@@ -5,15 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kb.memory import Memory, Recall, check_memory
+from kb.controller import GraspConfig
+from kb.memory import Lesson, Memory, Recall, check_memory
 from kb.strategies import NO_MEMORY, make_memory, memory_names
+
+HOVER_MM = GraspConfig().hover_mm
 
 
 @pytest.mark.parametrize("name", memory_names())
 def test_every_strategy_passes_the_memory_contract(name: str) -> None:
     memory = make_memory(name, image_size=(512, 512))
     assert memory.name == name
-    check_memory(memory)
+    check_memory(memory, hover_mm=HOVER_MM)
 
 
 @pytest.mark.parametrize("name", memory_names())
@@ -22,7 +25,8 @@ def test_a_memory_with_a_file_is_resumed_from_it(name: str, tmp_path) -> None:
     with make_memory(name, image_size=(512, 512), path=path, lock=True) as memory:
         p = np.array([250.0, 260.0, 240.0, 250.0])
         for k in range(5):
-            memory.learn(p + k, (1.0, 40.0 + k, -90.0), jacobian=np.eye(4, 3), vertical=np.array([0.0, -1.0, 0.0, -1.0]))
+            memory.learn(Lesson(p + k, (1.0, 40.0 + k, -90.0), hover_mm=HOVER_MM, jacobian=np.eye(4, 3),
+                                vertical=np.array([0.0, -1.0, 0.0, -1.0])))
         memory.save()
         before = memory.recall(p).control
     again = make_memory(name, image_size=(512, 512), path=path)
@@ -40,10 +44,48 @@ class Forgetful(Memory):
     def recall(self, target):
         return Recall((0.0, 0.0, 0.0))  # recalls something even when empty
 
-    def learn(self, target, control, **kw):
+    def learn(self, lesson):
         return 1
 
 
 def test_the_contract_catches_a_broken_memory() -> None:
     with pytest.raises(AssertionError, match="empty memory recalled"):
-        check_memory(Forgetful())
+        check_memory(Forgetful(), hover_mm=HOVER_MM)
+
+
+def test_a_lesson_needs_a_positive_hover_height() -> None:
+    for bad in (0.0, -75.0, float("nan"), None, True):
+        with pytest.raises(ValueError, match="hover height"):
+            Lesson((256.0, 256.0, 256.0, 256.0), (0.0, 14.0, -95.0), hover_mm=bad)
+
+
+class Spy(Memory):
+    """Wraps a memory and keeps every lesson it is taught."""
+
+    name, source = "spy", "a test double"
+
+    def __init__(self, inner: Memory) -> None:
+        self.inner, self.lessons = inner, []
+
+    def recall(self, target):
+        return self.inner.recall(target)
+
+    def learn(self, lesson):
+        self.lessons.append(lesson)
+        return self.inner.learn(lesson)
+
+
+def test_the_controller_teaches_one_lesson_per_grasp_with_its_own_hover_height() -> None:
+    from test_kb_controller import over_object, placements, rig
+
+    spy = Spy(make_memory("kalman", image_size=(512, 512)))
+    _, cams, ctl = rig(kb=spy, hover_mm=70.0)
+    outs = []
+    for obj in placements(3, seed=1):
+        cams.object_xyz = obj
+        outs.append(ctl.grasp(check=over_object(cams)))
+    assert all(o.success for o in outs) and len(spy.lessons) == 3
+    assert all(lesson.hover_mm == 70.0 for lesson in spy.lessons)
+    first, last = spy.lessons[0], spy.lessons[-1]
+    assert first.recalled is None and last.recalled is not None  # the third grasp used what the first two taught
+    assert np.allclose(first.target, outs[0].target_px) and first.jacobian.shape == (4, 3) and first.vertical.shape == (4,)

@@ -9,14 +9,16 @@ import numpy as np
 import pytest
 from test_kb_controller import over_object, placements, rig
 
-from kb.memory import Recall
+from kb.controller import GraspConfig
+from kb.memory import Lesson, Recall
 from kb.strategies import make_memory, memory_names
-from kb.strategies._common import HOVER_MM, RateLimit, camera_norm, make_lesson, unreachable_direction
+from kb.strategies._common import RateLimit, camera_norm, read_lesson, unreachable_direction
 
 #: Strategies whose recall is meant to reach the target by itself.
 DIRECT = ("paper-jacobian", "kalman", "adaptive", "factored")
 JAC = np.array([[3.0, -2.0, -3.0], [-4.0, -4.5, -1.0], [3.0, 2.0, 3.0], [3.5, -4.5, -1.0]])
 VERTICAL = np.array([0.0, -0.84, 0.0, -0.84])
+HOVER_MM = GraspConfig().hover_mm
 
 
 def campaign(name: str, n: int, seed: int = 3, event=None, **options):
@@ -80,7 +82,8 @@ def _synthetic(name: str, n: int = 200, drift: float = 0.0, jump_at: int | None 
         r = memory.recall(p)
         close = r is not None and camera_norm(JAC @ (r.control - c)) < 1.5
         errors.append(np.inf if r is None else camera_norm(JAC @ (r.control - c)))
-        memory.learn(p, r.control if close else c, recalled=r, recalled_was_close=close, jacobian=JAC, vertical=VERTICAL)
+        memory.learn(Lesson(p, r.control if close else c, hover_mm=HOVER_MM, recalled=r, recalled_was_close=close,
+                            jacobian=JAC, vertical=VERTICAL))
     return memory, np.array(errors)
 
 
@@ -107,24 +110,24 @@ def test_a_lesson_takes_the_goals_unreachable_part_from_the_measurement() -> Non
     assert np.allclose(JAC.T @ n, 0.0, atol=1e-9)
     recalled = Recall((0.0, 14.0, -95.0), JAC, VERTICAL)
     measured = VERTICAL + 0.02 * n + np.array([0.004, 0.0, 0.0, 0.0])
-    lesson = make_lesson(np.full(4, 256.0), (0.0, 14.0, -95.0), recalled=recalled, recalled_was_close=False,
-                         jacobian=JAC, vertical=measured)
+    lesson = read_lesson(Lesson(np.full(4, 256.0), (0.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=recalled,
+                                jacobian=JAC, vertical=measured))
     assert lesson.goal_known
     assert math.isclose(float(n @ lesson.vertical), float(n @ measured), abs_tol=1e-12)
     d = measured - VERTICAL
     tangent = d - n * float(n @ d)
     assert np.allclose(lesson.vertical, VERTICAL + n * float(n @ d) + 0.2 * tangent)  # the rest a fifth of the way
     assert HOVER_MM * camera_norm(lesson.vertical - VERTICAL - n * float(n @ d)) < 0.1
-    far = make_lesson(np.full(4, 256.0), (0.0, 14.0, -95.0), recalled=recalled, recalled_was_close=False,
-                      jacobian=JAC, vertical=VERTICAL + 0.2)
+    far = read_lesson(Lesson(np.full(4, 256.0), (0.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=recalled,
+                             jacobian=JAC, vertical=VERTICAL + 0.2))
     assert not far.goal_known and np.allclose(far.vertical, VERTICAL + 0.2)  # the servo measured anew: the measurement
 
 
 def test_a_lesson_told_its_error_carries_the_control_words_onto_the_goal() -> None:
     recalled = Recall((0.0, 14.0, -95.0), JAC, VERTICAL)
     error = JAC @ np.array([0.1, -0.2, 0.05])
-    lesson = make_lesson(np.full(4, 256.0), (1.0, 14.0, -95.0), recalled=recalled, recalled_was_close=False,
-                         jacobian=JAC, vertical=VERTICAL, error=error)
+    lesson = read_lesson(Lesson(np.full(4, 256.0), (1.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=recalled,
+                                jacobian=JAC, vertical=VERTICAL, error=error))
     assert np.allclose(lesson.control, [0.9, 14.2, -95.05])
 
 

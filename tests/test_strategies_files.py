@@ -10,13 +10,15 @@ import struct
 import numpy as np
 import pytest
 
-from kb.memory import Recall
+from kb.controller import GraspConfig
+from kb.memory import Lesson, Recall
 from kb.storage import KnowledgeBaseFileError, KnowledgeBaseLockedError
 from kb.strategies import _file, make_memory, memory_names
 from kb.strategies._common import FileMemory
 
 FILED = [n for n in memory_names() if isinstance(make_memory(n, image_size=(512, 512)), FileMemory)]
 CENTRE = np.array([256.0, 256.0, 256.0, 256.0])
+HOVER_MM = GraspConfig().hover_mm
 
 
 def taught(name: str, path=None, lock: bool = False, n: int = 30, seed: int = 0):
@@ -28,7 +30,7 @@ def taught(name: str, path=None, lock: bool = False, n: int = 30, seed: int = 0)
         p = CENTRE + rng.uniform(-60, 60, 4)
         c = np.array([0.1 * (p[0] - 256), 14 + 0.01 * (p[1] - 256), -95 + 0.05 * (p[3] - 256)])
         got = m.recall(p)
-        m.learn(p, c, recalled=got, jacobian=jac, vertical=np.array([0.0, -0.84, 0.0, -0.84]))
+        m.learn(Lesson(p, c, hover_mm=HOVER_MM, recalled=got, jacobian=jac, vertical=np.array([0.0, -0.84, 0.0, -0.84])))
     return m
 
 
@@ -60,7 +62,7 @@ def test_learning_goes_on_after_loading(name: str, tmp_path) -> None:
         m.save()
     with make_memory(name, image_size=(512, 512), path=path, lock=True) as m:
         p = CENTRE + 5.0
-        assert m.learn(p, (1.0, 14.0, -95.0), recalled=m.recall(p), jacobian=np.eye(4, 3)) >= 0
+        assert m.learn(Lesson(p, (1.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=m.recall(p), jacobian=np.eye(4, 3))) >= 0
         m.save()
     assert make_memory(name, image_size=(512, 512), path=path).recall(p) is not None
 
@@ -167,7 +169,8 @@ def test_the_recall_object_is_what_learn_gets_back() -> None:
     for name in FILED:
         m = taught(name, n=10)
         p = CENTRE + 3.0
-        assert m.learn(p, (0.0, 14.0, -95.0), recalled=Recall((0.0, 14.0, -95.0)), jacobian=np.eye(4, 3)) >= 0
+        assert m.learn(Lesson(p, (0.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=Recall((0.0, 14.0, -95.0)),
+                              jacobian=np.eye(4, 3))) >= 0
 
 
 @pytest.mark.parametrize("name", FILED)

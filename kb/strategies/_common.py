@@ -1,9 +1,12 @@
-"""What the strategies beside the paper's share: the lesson a grasp teaches, the local
-linear fit most of them recall with, and the file a memory lives in (:mod:`._file`).
+"""What the strategies beside the paper's share: how they read the lesson a grasp
+teaches, the local linear fit most of them recall with, and the file a memory lives in
+(:mod:`._file`).
 
-**The lesson.** A grasp teaches the control words ``c = (C0', C1, C2)`` that reached the
-approach target for the index point ``P0`` and, as the recall's second half, the
-vertical ``v`` the approach goal ``G - O = hover_mm * v`` was built from (kb.goals).
+**Reading a lesson.** A grasp teaches (:class:`kb.memory.Lesson`) the control words
+``c = (C0', C1, C2)`` that reached the approach target for the index point ``P0`` and,
+as the recall's second half, the vertical ``v`` the approach goal
+``G - O = hover_mm * v`` was built from (kb.goals). :func:`read_lesson` turns it into a
+:class:`Reading`: what the memories here learn from.
 The recalled motion alone can only land within 1.5 px of a goal whose ``v`` is
 *consistent* with the control words recalled beside it: ``c`` and ``v`` must be
 predicted from the same lessons with the same weights, and each lesson's ``v`` must be
@@ -41,15 +44,12 @@ from typing import Any
 
 import numpy as np
 
-from ..memory import N_CONTROL, N_IMAGE, Memory, Recalled
+from ..memory import N_CONTROL, N_IMAGE, Lesson, Memory, Recalled
 from ..storage import KnowledgeBaseFileError
 from ._file import MemoryFile
 
 #: y = (C0', C1, C2, v_u1, v_v1, v_u2, v_v2): control words and the goal's vertical.
 N_OUT = N_CONTROL + N_IMAGE
-#: The controller's default hover height (GraspConfig.hover_mm): only used to express a
-#: difference of verticals in pixels at the goal.
-HOVER_MM = 75.0
 #: The descent's vertical and the recalled one agree when they put the goal this close (px).
 AGREE_PX = 4.0
 #: How far a lesson's vertical is drawn from the recalled one toward the descent's
@@ -87,8 +87,10 @@ def _finite(x: Any, shape: tuple[int, ...]) -> np.ndarray | None:
 
 
 @dataclass
-class Lesson:
-    """One grasp's lesson (see the module docstring)."""
+class Reading:
+    """A :class:`kb.memory.Lesson` as the memories here read it (see the module
+    docstring): the control words carried onto the goal if the error was told, the
+    goal's vertical as best known, and how much the lesson counts."""
 
     target: np.ndarray  # P0 (4)
     control: np.ndarray  # c (3)
@@ -121,26 +123,28 @@ class Lesson:
         return camera_norm(self.jacobian @ (self.control - np.asarray(self.recalled.control, dtype=float)))
 
 
-def make_lesson(target: Sequence[float], control: Sequence[float], *, recalled: Recalled | None,
-                recalled_was_close: bool, jacobian: np.ndarray | None, vertical: np.ndarray | None,
-                error: np.ndarray | None = None, hover_mm: float = HOVER_MM, agree_px: float = AGREE_PX) -> Lesson | None:
-    """The lesson of :meth:`Memory.learn`'s arguments; None for a target that is not a
-    finite 4-D point; ``ValueError`` for control words that are not 3 finite values.
-    ``error`` (``d - goal`` at the end of the approach, if the controller tells it): the
-    control words are carried onto the goal by the Jacobian, and the goal's unreachable
-    part is taken from it instead of from the descent's measurement."""
-    c = _finite(control, (N_CONTROL,))
+def read_lesson(lesson: Lesson, agree_px: float = AGREE_PX) -> Reading | None:
+    """The reading of ``lesson``; None for a target that is not a finite 4-D point;
+    ``ValueError`` for control words that are not 3 finite values. The descent's vertical
+    and the recalled one agree when they put the goal (``lesson.hover_mm`` below the
+    hover) within ``agree_px`` of each other. ``lesson.error`` (``d - goal`` at the end of
+    the approach, if the controller tells it): the control words are carried onto the
+    goal by the Jacobian, and the goal's unreachable part is taken from it instead of
+    from the descent's measurement."""
+    c = _finite(lesson.control, (N_CONTROL,))
     if c is None:
-        raise ValueError(f"a control-word vector needs {N_CONTROL} finite values, got {control!r}")
-    p = as_point(target)
+        raise ValueError(f"a control-word vector needs {N_CONTROL} finite values, got {lesson.control!r}")
+    p = as_point(lesson.target)
     if p is None:
         return None
-    jac = _finite(jacobian, (N_IMAGE, N_CONTROL))
-    measured = _finite(vertical, (N_IMAGE,))
+    hover_mm = float(lesson.hover_mm)
+    jac = _finite(lesson.jacobian, (N_IMAGE, N_CONTROL))
+    measured = _finite(lesson.vertical, (N_IMAGE,))
+    recalled = lesson.recalled
     rv = None if recalled is None else _finite(recalled.vertical, (N_IMAGE,))
     known = rv is not None and (measured is None or hover_mm * camera_norm(measured - rv) <= agree_px)
     v = rv if known else measured if measured is not None else rv
-    e = _finite(error, (N_IMAGE,))
+    e = _finite(lesson.error, (N_IMAGE,))
     if known and jac is not None and (e is not None or measured is not None):
         n = unreachable_direction(jac)
         v = v + n * (float(n @ e) / hover_mm if e is not None else float(n @ (measured - v)))
@@ -149,7 +153,7 @@ def make_lesson(target: Sequence[float], control: Sequence[float], *, recalled: 
             v = v + TANGENT_ANCHOR * (t - n * float(n @ t))
     if e is not None and jac is not None and known:
         c = c - np.linalg.pinv(jac) @ e
-    return Lesson(p, c, jac, v, measured, bool(known), bool(recalled_was_close), recalled, e is not None)
+    return Reading(p, c, jac, v, measured, bool(known), bool(lesson.recalled_was_close), recalled, e is not None)
 
 
 def unreachable_direction(jacobian: np.ndarray) -> np.ndarray:
@@ -274,20 +278,20 @@ def check_arrays(arrays: Mapping[str, np.ndarray], shapes: Mapping[str, tuple[in
     return 0 if n is None else n
 
 
-#: How much a close recall's lesson counts (see :meth:`Lesson.weight`).
+#: How much a close recall's lesson counts (see :meth:`Reading.weight`).
 CLOSE_TRUST = 0.3
 
 
 class FileMemory(Memory):
     """A memory kept in a file of :mod:`._file`: subclasses say what to keep
     (:meth:`_state`), how to take it back (:meth:`_restore`, ``ValueError`` if wrong) and
-    what to make of a lesson (:meth:`_learn`). ``hover_mm``, ``agree_px`` and
-    ``close_trust``: how a lesson is read (:func:`make_lesson`, :meth:`Lesson.weight`)."""
+    what to make of a lesson's reading (:meth:`_learn`). ``agree_px`` and ``close_trust``:
+    how a lesson is read (:func:`read_lesson`, :meth:`Reading.weight`)."""
 
     _file: MemoryFile | None = None
 
-    def __init__(self, *, hover_mm: float = HOVER_MM, agree_px: float = AGREE_PX, close_trust: float = CLOSE_TRUST) -> None:
-        self.hover_mm, self.agree_px, self.close_trust = float(hover_mm), float(agree_px), float(close_trust)
+    def __init__(self, *, agree_px: float = AGREE_PX, close_trust: float = CLOSE_TRUST) -> None:
+        self.agree_px, self.close_trust = float(agree_px), float(close_trust)
 
     @classmethod
     def create(cls, *, image_size: tuple[int, int], path: Path | None = None, lock: bool = False,
@@ -296,16 +300,13 @@ class FileMemory(Memory):
         ``path`` if it exists (``lock``: as its one writer)."""
         return cls(tuple(image_size), **options)._opened(path, lock)  # type: ignore[call-arg]
 
-    def learn(self, target: Sequence[float], control: Sequence[float], *, recalled: Recalled | None = None,
-              recalled_was_close: bool = False, jacobian: np.ndarray | None = None,
-              vertical: np.ndarray | None = None, error: np.ndarray | None = None) -> int:
-        lesson = make_lesson(target, control, recalled=recalled, recalled_was_close=recalled_was_close,
-                             jacobian=jacobian, vertical=vertical, error=error, hover_mm=self.hover_mm, agree_px=self.agree_px)
-        return 0 if lesson is None else self._learn(lesson)
+    def learn(self, lesson: Lesson) -> int:
+        reading = read_lesson(lesson, self.agree_px)
+        return 0 if reading is None else self._learn(reading)
 
     @abstractmethod
-    def _learn(self, lesson: Lesson) -> int:
-        """Take in one grasp's lesson; the number of stored items it changed."""
+    def _learn(self, lesson: Reading) -> int:
+        """Take in one grasp's lesson, as read; the number of stored items it changed."""
 
     @abstractmethod
     def _state(self) -> tuple[dict, dict[str, np.ndarray]]:

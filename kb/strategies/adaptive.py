@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from ..memory import N_CONTROL, N_IMAGE, Recall, Recalled
-from ._common import N_OUT, FileMemory, Lesson, RateLimit, as_point, blend, check_arrays, local_fit
+from ._common import N_OUT, FileMemory, RateLimit, Reading, as_point, blend, check_arrays, local_fit
 from ._shift import CHI2_3_999, ON_CHANGE, ChangeDetector, Remap, lesson_cov
 
 #: (name, shape per point) of the arrays a point holds.
@@ -229,7 +229,7 @@ class AdaptiveMemory(FileMemory):
         return (feats(p[None]) @ coef)[0], coef.T @ dfeat @ t / 100.0, f @ coef
 
     # -- learning ----------------------------------------------------------------------
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         changed = self._test(lesson)
         if self.remap.active and self.a["old"].any():
             self._look_up(lesson)
@@ -258,7 +258,7 @@ class AdaptiveMemory(FileMemory):
             self._merge_closest()
         return changed + 1
 
-    def _test(self, lesson: Lesson) -> int:
+    def _test(self, lesson: Reading) -> int:
         """The innovation test; on a jump (or a drift) the remap opens (or the memory empties)."""
         r = lesson.recalled
         info = getattr(r, "info", {}) if r is not None else {}
@@ -291,7 +291,7 @@ class AdaptiveMemory(FileMemory):
         self.remap.stop()
         return int(old.sum())
 
-    def _look_up(self, lesson: Lesson) -> None:
+    def _look_up(self, lesson: Reading) -> None:
         """Where the lesson's object lay among the old points: the point of their 2-D set
         (the table's index points) whose recalled control words are the lesson's, by
         Gauss-Newton along the set's local tangent plane, projecting back onto it after each
@@ -317,7 +317,7 @@ class AdaptiveMemory(FileMemory):
             self.remap.add(lesson.target, lesson.target - p, lesson.control - f["y"][:N_CONTROL],
                            f["y"][N_CONTROL:] if f["has_v"] else None, lesson.measured)
 
-    def _distrust(self, lesson: Lesson) -> int:
+    def _distrust(self, lesson: Reading) -> int:
         """Lower the trust of the points a recall leaned on when the lesson contradicts it."""
         r = lesson.recalled
         info = getattr(r, "info", {}) if r is not None else {}

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..memory import N_CONTROL, N_IMAGE, Recall, Recalled
-from ._common import N_OUT, FileMemory, Lesson, as_point, check_arrays, slope_prior
+from ._common import N_OUT, FileMemory, Reading, as_point, check_arrays, slope_prior
 
 
 class BroydenMemory(FileMemory):
@@ -109,7 +109,7 @@ class BroydenMemory(FileMemory):
         jac = self.last_jac if n <= self.far_px else None
         return Recall(control, jac, self.last_y[N_CONTROL:] if self.has_vertical else None, partial=n > self.radius)
 
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         y = lesson.y
         if lesson.vertical is None:
             y[N_CONTROL:] = self.last_y[N_CONTROL:]  # no vertical this time: the last one stands

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from ..memory import N_CONTROL, Recall, Recalled
-from ._common import N_OUT, FileMemory, Lesson, RateLimit, as_point, check_arrays, slope_prior
+from ._common import N_OUT, FileMemory, RateLimit, Reading, as_point, check_arrays, slope_prior
 from ._support import SupportGrid
 
 #: The 1-D base's range (px of disparity residual) and grid constant.
@@ -170,7 +170,7 @@ class FactoredMemory(FileMemory):
         return Recall(control, jac, y[N_CONTROL:], s=s, parts=[None if q is None else q[0] for q in parts], version=self.lessons)
 
     # -- learning ----------------------------------------------------------------------------
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         p, y = lesson.target, lesson.y
         weight = lesson.weight(self.close_trust)
         got = self._fused(p)
@@ -196,7 +196,7 @@ class FactoredMemory(FileMemory):
         self.lessons += 1
         return changed
 
-    def _track_errors(self, lesson: Lesson, parts: list) -> None:
+    def _track_errors(self, lesson: Reading, parts: list) -> None:
         """Each 2-D base's innovation at the target (px, through the Jacobian) into its running mean."""
         a = self.error_memory
         for k in (0, 1):

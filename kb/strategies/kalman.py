@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from ..memory import N_CONTROL, N_IMAGE, Recall, Recalled
-from ._common import FileMemory, Lesson, RateLimit, as_point, slope_prior
+from ._common import FileMemory, RateLimit, Reading, as_point, slope_prior
 from ._shift import Relearning
 from ._support import SupportGrid
 
@@ -105,7 +105,7 @@ class KalmanMemory(FileMemory):
         return Recall(control, jac, vertical, slope=slope, var=var, support=support, version=self.lessons)
 
     # -- learning ------------------------------------------------------------------------------
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         if self.relearning.take(lesson, self.lessons) == "jump":
             if self.relearning.on_change == "reset":
                 self.grid.clear()

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..memory import N_CONTROL, N_IMAGE, Recall, Recalled
-from ._common import N_OUT, FileMemory, Lesson, RateLimit, as_point, check_arrays, slope_prior
+from ._common import N_OUT, FileMemory, RateLimit, Reading, as_point, check_arrays, slope_prior
 
 _NODE_FIELDS: dict[str, tuple[int, ...]] = {"w": (N_IMAGE,), "theta": (N_OUT,), "a": (N_OUT, N_IMAGE),
                                             "jacobian": (N_IMAGE, N_CONTROL), "count": ()}
@@ -127,7 +127,7 @@ class LLMMemory(FileMemory):
         jac = np.tensordot(g, nd["jacobian"], axes=1)
         return Recall(self.limit.clip(u, y[:N_CONTROL]), jac, y[N_CONTROL:], winner=int(np.argmin(d)))
 
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         u, y = lesson.target, lesson.y
         nd = self.nodes
         if self.lessons == 0:

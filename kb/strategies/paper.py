@@ -18,10 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..knowledge_base import PAPER_GRID_CONSTANT_PX, Grid, KnowledgeBase
-from ..memory import Memory, Recalled
+from ..memory import Lesson, Memory, Recalled
 from .paper_jacobian import PaperJacobianMemory  # importable from here, where it was before it had a module
 
 
@@ -45,10 +43,12 @@ class PaperMemory(Memory):
     def recall(self, target: Sequence[float]) -> Recalled | None:
         return self.kb.recall(target)
 
-    def learn(self, target: Sequence[float], control: Sequence[float], *, recalled: Recalled | None = None,
-              recalled_was_close: bool = False, jacobian: np.ndarray | None = None,
-              vertical: np.ndarray | None = None, error: np.ndarray | None = None) -> int:
-        return self.kb.learn(target, control, recalled_was_close=recalled_was_close, jacobian=jacobian, vertical=vertical)
+    def learn(self, lesson: Lesson) -> int:
+        """Eq. (6) and 4.3 (:meth:`KnowledgeBase.learn`): the paper's base takes no recall
+        and no error (the servo's stopping point is what it stores) and no hover height
+        (it keeps the measured vertical as it is)."""
+        return self.kb.learn(lesson.target, lesson.control, recalled_was_close=lesson.recalled_was_close,
+                             jacobian=lesson.jacobian, vertical=lesson.vertical)
 
     def stats(self) -> dict[str, Any]:
         st = self.kb.stats()

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..knowledge_base import PAPER_GRID_CONSTANT_PX, UPDATE_RULES, Grid, KnowledgeBase
 from ..memory import N_CONTROL, N_IMAGE, Recall, Recalled
-from ._common import N_OUT, FileMemory, Lesson, RateLimit, as_point, blend, check_arrays, slope_prior
+from ._common import N_OUT, FileMemory, RateLimit, Reading, as_point, blend, check_arrays, slope_prior
 
 _ROW_FIELDS: dict[str, tuple[int, ...]] = {"anchor": (N_IMAGE,), "y": (N_OUT,), "slope": (N_OUT, N_IMAGE),
                                            "jacobian": (N_IMAGE, N_CONTROL), "has_vertical": (), "updates": ()}
@@ -138,7 +138,7 @@ class PaperJacobianMemory(FileMemory):
         return Recall(control, blend(r["jacobian"][idx], omega), vertical, corners=idx.tolist())
 
     # -- learning ----------------------------------------------------------------------------
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         got = self.grid.corners(lesson.target)
         if got is None:
             return 0
