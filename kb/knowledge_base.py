@@ -373,6 +373,13 @@ class KnowledgeBase:
 
     # -- statistics -----------------------------------------------------------------
     @property
+    def nbytes(self) -> int:
+        """Bytes of the arrays the base holds: every support point's control words, anchor,
+        Jacobian, vertical, flags and counts (filled or not: the grid is allocated whole)."""
+        return int(sum(a.nbytes for a in (self._rows, self.valid, self.jacobian, self.has_jacobian,
+                                          self.vertical, self.has_vertical, self._counts)))
+
+    @property
     def n_filled(self) -> int:
         """Support points that hold data."""
         return int(self.valid.sum())

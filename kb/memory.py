@@ -125,8 +125,10 @@ class Memory(ABC):
         """Take in one grasp's :class:`Lesson`; returns how many stored items changed."""
 
     def stats(self) -> dict[str, Any]:
-        """Figures for reports: at least ``items`` (stored points or nodes) and
-        ``memory_bytes`` (what the memory holds)."""
+        """Figures for reports (plain JSON values), the only way to them: at least ``items``
+        (stored points or nodes) and ``memory_bytes`` (what the memory holds). A memory on
+        the paper's grid of support points whose fill is reported as the base's adds
+        ``filled`` (support points holding data) and ``updates_total`` (eq. 6 updates)."""
         return {"items": 0, "memory_bytes": 0}
 
     def forget(self) -> None:

@@ -95,11 +95,6 @@ class GraspSession:
         self.config = dataclasses.replace(GraspConfig(ready_joints=self.ready), **(grasp or {}))
         self._controller: GraspController | None = None
 
-    @property
-    def kb(self) -> KnowledgeBase | None:
-        """The paper's knowledge base, for the strategies built on it (else None)."""
-        return getattr(self.memory, "kb", None)
-
     def start(self) -> None:
         """Connect (never moves), home (NT) and set the speed."""
         self.arm.connect()

@@ -89,3 +89,11 @@ def test_the_controller_teaches_one_lesson_per_grasp_with_its_own_hover_height()
     first, last = spy.lessons[0], spy.lessons[-1]
     assert first.recalled is None and last.recalled is not None  # the third grasp used what the first two taught
     assert np.allclose(first.target, outs[0].target_px) and first.jacobian.shape == (4, 3) and first.vertical.shape == (4,)
+
+
+def test_the_papers_statistics_are_its_bases_own() -> None:
+    memory = make_memory("paper", image_size=(512, 512))
+    memory.learn(Lesson((100.0, 150.0, 300.0, 20.0), (5.0, 40.0, -80.0), hover_mm=HOVER_MM))
+    st = memory.stats()
+    assert st["items"] == st["filled"] == 16 and st["grasps_learned"] == 1
+    assert st["memory_bytes"] == memory.kb.nbytes > 6561 * 7 * 8  # the whole grid's rows, at least

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from kb.knowledge_base import KnowledgeBase
+from kb.knowledge_base import Grid, KnowledgeBase
 from kb.session import GraspSession, check_speed, open_knowledge_base
 from movemaster.driver import MovemasterArm
 from movemaster.errors import LimitError
@@ -30,7 +30,7 @@ def test_the_base_takes_the_observers_image_size_and_is_saved_after_learning(tmp
     cams = PinholeTurretCameras(arm, size=(640, 512))
     path = tmp_path / "kb.json"
     session = GraspSession(arm, cams, speed=5, kb_path=path)
-    assert session.kb is not None and session.kb.grid.image_size == (640, 512)
+    assert session.memory is not None and session.memory.stats()["support_points"] == Grid(64.0, (640, 512)).size
     session.start()
     assert arm.homed and arm.speed_level == 5
     out = session.grasp()
@@ -56,7 +56,7 @@ def test_without_a_base_the_session_grasps_by_trial_and_error() -> None:
     session = GraspSession(arm, PinholeTurretCameras(arm), speed=4, strategy="trial-and-error")
     session.start()
     out = session.grasp()
-    assert session.kb is None and not out.used_kb and out.test_motions >= 3
+    assert session.memory is None and not out.used_kb and out.test_motions >= 3
 
 
 def test_open_arm_picks_the_backend_by_name(tmp_path) -> None:

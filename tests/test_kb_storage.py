@@ -510,5 +510,5 @@ def test_a_grasp_session_is_the_bases_one_writer(tmp_path):
         assert session.grasp().final_error_px is not None
         assert KnowledgeBase.load(path).n_events == 1  # saved by the session, read without a lock
     again = GraspSession(arm, PinholeTurretCameras(arm), speed=5, kb_path=path)  # released on close
-    assert again.kb is not None and again.kb.n_events == 1
+    assert again.memory is not None and again.memory.stats()["grasps_learned"] == 1
     again.close()

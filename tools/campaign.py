@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from kb.controller import GraspOutcome
-from kb.knowledge_base import PAPER_GRID_CONSTANT_PX, KnowledgeBase
+from kb.knowledge_base import PAPER_GRID_CONSTANT_PX
 from kb.records import TrialRecord, by_object, recovery, summarize
 from kb.session import GraspSession
 from kb.strategies import NO_MEMORY, memory_names
@@ -249,7 +249,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                                kb_path=kb_path, memory_options=cfg.memory_options(strategy), grasp=cfg.grasp, clock=clock)
         evaluator = Evaluator(twin, session.config)
         on_phase = evaluator if recorder is None else _both(evaluator, recorder.phase)
-        kb = session.kb
+        memory = session.memory
         session.start()
         for ev in events_through(events, start_after):
             twin.apply_event(ev)  # the scene as it stood when the campaign was interrupted
@@ -279,10 +279,13 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 _recover(arm, cfg.speed, RuntimeError(out.reason))
             if recorder is not None:
                 recorder.end(out.success, out.reason, out.approach_goal_px)
-            rec = _record(strategy, i, out, evaluator, kb, due, cfg.seed, time.perf_counter() - wall0)
+            stats = memory.stats() if memory is not None else None
+            if stats is not None and "filled" not in stats:
+                stats = None  # only a grid's fill (the paper's base's) is journalled and plotted
+            filled = stats["filled"] if stats is not None else 0
+            rec = _record(strategy, i, out, evaluator, filled, due, cfg.seed, time.perf_counter() - wall0)
             rec.object = twin.scene.object.name
             records.append(rec)
-            stats = kb.stats() if kb is not None else None
             if stats is not None:
                 fill.append({"index": i, **stats})
             if sink is not None:
@@ -309,14 +312,14 @@ def _both(first: Callable[[str, Any], None], second: Callable[[str], None]) -> C
     return call
 
 
-def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, kb: KnowledgeBase | None, due: list,
+def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, filled: int, due: list,
             seed: int, wall: float) -> TrialRecord:
     return TrialRecord(
         strategy=strategy, index=i, success=out.success, approach_motions=out.approach_motions,
         test_motions=out.test_motions, used_kb=out.used_kb, first_error_px=out.first_error_px,
         approach_error_px=out.final_error_px, sim_seconds=out.sim_seconds,
         grasp_motions=out.grasp_motions, approach_seconds=out.approach_seconds, recall_close=out.recall_close,
-        kb_filled=kb.n_filled if kb is not None else 0, approach_error_mm=ev.approach_error_mm,
+        kb_filled=filled, approach_error_mm=ev.approach_error_mm,
         hover_lateral_mm=ev.hover_lateral_mm, grasp_error_mm=ev.grasp_error_mm,
         grasp_error_px=getattr(out, "grasp_error_px", None), approach_unreachable_px=out.unreachable_px,
         reason=out.reason, events=[str(e) for e in due],

@@ -51,10 +51,10 @@ class PaperMemory(Memory):
                              jacobian=lesson.jacobian, vertical=lesson.vertical)
 
     def stats(self) -> dict[str, Any]:
+        """The base's own figures (:meth:`KnowledgeBase.stats`: ``filled`` among them), its
+        filled support points as ``items`` and its arrays' bytes."""
         st = self.kb.stats()
-        nbytes = sum(a.nbytes for a in (self.kb._rows, self.kb.valid, self.kb.jacobian, self.kb.has_jacobian,
-                                         self.kb.vertical, self.kb.has_vertical, self.kb._counts))
-        return {**st, "items": st["filled"], "memory_bytes": int(nbytes)}
+        return {**st, "items": st["filled"], "memory_bytes": self.kb.nbytes}
 
     def forget(self) -> None:
         self.kb.forget()
