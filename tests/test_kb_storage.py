@@ -4,6 +4,7 @@ About 500 lines: every way a file can be refused or a writer interrupted, one te
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import os
@@ -13,6 +14,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -451,11 +453,22 @@ def test_one_writer_in_one_process_too_and_close_releases(tmp_path):
 
 def test_an_abandoned_writer_does_not_block_the_next(tmp_path):
     path = tmp_path / "kb.json"
-    kb = KnowledgeBase.open(path, lock=True)
-    kb.cycle = kb  # garbage only the cycle collector frees
-    del kb
-    with KnowledgeBase.open(path, lock=True):
-        pass
+    gc.disable()  # so that only the next writer's open can collect the abandoned one
+    try:
+        kb = KnowledgeBase.open(path, lock=True)
+        kb.cycle = kb  # garbage only the cycle collector frees
+        abandoned = weakref.ref(kb)
+        del kb
+        assert abandoned() is not None  # unreachable, and still holding the lock
+        with KnowledgeBase.open(path, lock=True) as writer:
+            assert abandoned() is None and writer.file.lock.held  # collected, and the lock is the new writer's
+            with pytest.raises(KnowledgeBaseLockedError, match=f"pid {os.getpid()}"):
+                KnowledgeBase.open(path, lock=True)  # a live writer is not collected away
+            learn_step(writer, 0)
+            writer.save()
+    finally:
+        gc.enable()
+    assert KnowledgeBase.load(path).n_events == 1
 
 
 def test_a_save_refuses_a_file_another_writer_changed_since_it_was_read(tmp_path):

@@ -19,18 +19,24 @@ from kb.strategies._common import FileMemory
 FILED = [n for n in memory_names() if isinstance(make_memory(n, image_size=(512, 512)), FileMemory)]
 CENTRE = np.array([256.0, 256.0, 256.0, 256.0])
 HOVER_MM = GraspConfig().hover_mm
+#: The Jacobian ``taught`` teaches with.
+JAC = np.array([[3.0, -2.0, -3.0], [-4.0, -4.5, -1.0], [3.0, 2.0, 3.0], [3.5, -4.5, -1.0]])
+
+
+def _taught_control(p: np.ndarray) -> np.ndarray:
+    """The smooth mapping ``taught`` teaches: control words for the index point ``p``."""
+    return np.array([0.1 * (p[0] - 256), 14 + 0.01 * (p[1] - 256), -95 + 0.05 * (p[3] - 256)])
 
 
 def taught(name: str, path=None, lock: bool = False, n: int = 30, seed: int = 0):
     """A memory of strategy ``name`` taught ``n`` lessons of a smooth mapping around the centre."""
     m = make_memory(name, image_size=(512, 512), path=path, lock=lock)
     rng = np.random.default_rng(seed)
-    jac = np.array([[3.0, -2.0, -3.0], [-4.0, -4.5, -1.0], [3.0, 2.0, 3.0], [3.5, -4.5, -1.0]])
     for _ in range(n):
         p = CENTRE + rng.uniform(-60, 60, 4)
-        c = np.array([0.1 * (p[0] - 256), 14 + 0.01 * (p[1] - 256), -95 + 0.05 * (p[3] - 256)])
         got = m.recall(p)
-        m.learn(Lesson(p, c, hover_mm=HOVER_MM, recalled=got, jacobian=jac, vertical=np.array([0.0, -0.84, 0.0, -0.84])))
+        m.learn(Lesson(p, _taught_control(p), hover_mm=HOVER_MM, recalled=got, jacobian=JAC,
+                       vertical=np.array([0.0, -0.84, 0.0, -0.84])))
     return m
 
 
@@ -55,16 +61,31 @@ def test_a_saved_memory_recalls_the_same_after_loading(name: str, tmp_path) -> N
     assert not list(tmp_path.glob("*.tmp"))  # the atomic write left no temporary behind
 
 
+def _moved_toward(m, p: np.ndarray, control: np.ndarray, recalled) -> int:
+    """Teach ``m`` that ``control`` reached ``p``; how many items changed, after checking
+    that the recall at ``p`` came closer to ``control``."""
+    before = np.abs(m.recall(p).control - control).max()
+    changed = m.learn(Lesson(p, control, hover_mm=HOVER_MM, recalled=recalled, jacobian=JAC))
+    assert np.abs(m.recall(p).control - control).max() < before
+    return changed
+
+
 @pytest.mark.parametrize("name", FILED)
 def test_learning_goes_on_after_loading(name: str, tmp_path) -> None:
     path = tmp_path / "m.mem"
     with taught(name, path, n=20) as m:
         m.save()
+        lessons = m.stats()["lessons"]
+    p = CENTRE + 5.0
+    new = _taught_control(p) + np.array([2.0, 0.5, -1.0])  # the mapping has changed here
     with make_memory(name, image_size=(512, 512), path=path, lock=True) as m:
-        p = CENTRE + 5.0
-        assert m.learn(Lesson(p, (1.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=m.recall(p), jacobian=np.eye(4, 3))) >= 0
+        assert m.stats()["lessons"] == lessons  # resumed, not restarted
+        assert _moved_toward(m, p, new, m.recall(p)) > 0
+        assert m.stats()["lessons"] == lessons + 1
+        after = m.recall(p).control
         m.save()
-    assert make_memory(name, image_size=(512, 512), path=path).recall(p) is not None
+    again = make_memory(name, image_size=(512, 512), path=path)
+    assert again.stats()["lessons"] == lessons + 1 and np.allclose(again.recall(p).control, after)
 
 
 def _raw(name: str, tmp_path) -> bytes:
@@ -164,13 +185,24 @@ def test_a_grid_strategy_refuses_a_file_of_another_grid(tmp_path) -> None:
         make_memory("kalman", image_size=(512, 512), path=path, grid_constant=64.0)
 
 
-def test_the_recall_object_is_what_learn_gets_back() -> None:
-    """Strategies read their own recall's info back in learn; a foreign Recalled must do too."""
-    for name in FILED:
+class _Foreign:
+    """A Recalled of no strategy here: control words only, no ``info`` to read back."""
+
+    def __init__(self, control) -> None:
+        self.control, self.jacobian, self.vertical = np.asarray(control, dtype=float), None, None
+
+
+@pytest.mark.parametrize("name", FILED)
+def test_the_recall_object_is_what_learn_gets_back(name: str) -> None:
+    """Strategies read their own recall's info back in learn; a foreign Recalled must do too:
+    either way the lesson is learned (items change, the recall comes closer to it)."""
+    p = CENTRE + 3.0
+    new = _taught_control(p) + np.array([2.0, 0.5, -1.0])
+    own = taught(name, n=10)
+    assert _moved_toward(own, p, new, own.recall(p)) > 0
+    for foreign in (_Foreign(own.recall(p).control), Recall((0.0, 14.0, -95.0))):
         m = taught(name, n=10)
-        p = CENTRE + 3.0
-        assert m.learn(Lesson(p, (0.0, 14.0, -95.0), hover_mm=HOVER_MM, recalled=Recall((0.0, 14.0, -95.0)),
-                              jacobian=np.eye(4, 3))) >= 0
+        assert _moved_toward(m, p, new, foreign) > 0
 
 
 @pytest.mark.parametrize("name", FILED)
