@@ -35,7 +35,9 @@ N_IMAGE = 4
 #: The suffix of a memory's file: a checksummed binary file (``kb.storage`` for the
 #: paper's base, ``kb.strategies._file`` for the others), not text.
 MEMORY_SUFFIX = ".rvm2kb"
-#: The suffix memory files had before (they were never JSON); such files are still read.
+#: The suffix memory files were named with before, binary all the same (only the paper's
+#: base's format version 1 was JSON). Files are told apart by their content, never by
+#: their name, so files of either name are read alike.
 LEGACY_MEMORY_SUFFIX = ".json"
 
 

@@ -5,7 +5,10 @@ learned on one works on the other and both behave alike:
 
 * the strategy's memory (``kb.strategies``; the paper's knowledge base by default) is
   opened (or created) with the observer's image size and saved after every grasp that
-  taught it something; the session is the base's one writer
+  taught it something, to its file: a checksummed binary file of the strategy's own
+  format (``kb.storage`` for the paper's base, ``kb.strategies._file`` for the others),
+  recognised by its content whatever its name (``kb.memory.MEMORY_SUFFIX`` names new
+  ones; older ones end in ``.json``); the session is the memory's one writer
   (it holds the base file's lock until :meth:`GraspSession.close`, the end of a
   ``with`` block, or the process's end);
 * the speed is checked before anything moves: one policy, **refuse** a level above the
@@ -64,7 +67,7 @@ class GraspSession:
     ``strategy``: a name of ``kb.strategies`` (``paper`` by default), or
     ``trial-and-error`` for no memory at all. ``kb_path``: the memory's file (resumed,
     saved after every grasp that taught it something; none: the memory lives in this
-    process only). ``memory_options`` go to the strategy (``grid_constant``,
+    process only); :attr:`memory` is the memory, its figures :meth:`Memory.stats`. ``memory_options`` go to the strategy (``grid_constant``,
     ``update_rule`` for the paper's base). ``grasp`` overrides fields of
     :class:`GraspConfig` (the ready pose is always the model's).
     """

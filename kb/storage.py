@@ -7,8 +7,9 @@ whole base as JSON with base64 arrays and a sha256 on every save (16-60 ms here,
 the write grows with the grid: 16x for g = 32 px, and a full-base fsync per grasp on
 the SD card or laptop disk of a real arm). Version 2 appends what changed instead:
 
-* **One file**, so that ``cp kb.json elsewhere`` still copies the whole base (a journal
-  beside it would be left behind without a word). Layout::
+* **One file** (binary, whatever its name: ``kb.memory.MEMORY_SUFFIX`` for new files,
+  ``.json`` for those named before), so that copying it copies the whole base (a
+  journal beside it would be left behind without a word). Layout::
 
       [0, 512)     prelude: magic, version, length and sha256 of the header
       [512, 1024)  commit slot 0    [1024, 1536) commit slot 1
@@ -49,10 +50,13 @@ it is read; a truncated, corrupt, foreign or future-version file is refused with
 not finite, flags other than 0/1, negative counts, indices off the grid are refused
 even under a valid checksum; version 1 files are read (the next save writes version 2).
 
-This module is longer than the project's ~500 lines on purpose: it is one file format,
-whose layout, reader (which must refuse every corruption and truncation), writer and
-compaction are one design, tested together (``tests/test_kb_storage.py``); the writer's
-lock is :mod:`kb.filelock`.
+Why one module of about 640 lines, over the project's 600: it is one file format, whose
+layout, reader (which must refuse every corruption and truncation), writer and
+compaction are one design, tested together (``tests/test_kb_storage.py``). The parts
+that can stand alone already do: the writer's lock is :mod:`kb.filelock`, the atomic
+write :mod:`kb.atomicfile`. Version 1 (about 50 lines) shares the reader's checks of the
+grid, counters and values, so a module of its own would import this one and be imported
+by it.
 
 One writer: whoever opens a base to learn into it holds an advisory lock
 (``fcntl.flock`` on ``FILE.lock`` beside it, holding the writer's pid) until it closes

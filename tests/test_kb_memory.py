@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kb.controller import GraspConfig
-from kb.memory import Lesson, Memory, Recall, check_memory
+from kb.memory import LEGACY_MEMORY_SUFFIX, MEMORY_SUFFIX, Lesson, Memory, Recall, check_memory
 from kb.strategies import NO_MEMORY, make_memory, memory_names
 
 HOVER_MM = GraspConfig().hover_mm
@@ -20,8 +20,8 @@ def test_every_strategy_passes_the_memory_contract(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", memory_names())
-def test_a_memory_with_a_file_is_resumed_from_it(name: str, tmp_path) -> None:
-    path = tmp_path / f"{name}.mem"
+def test_a_memory_with_a_file_is_resumed_from_it_whatever_its_name(name: str, tmp_path) -> None:
+    path = tmp_path / f"kb-{name}{MEMORY_SUFFIX}"
     with make_memory(name, image_size=(512, 512), path=path, lock=True) as memory:
         p = np.array([250.0, 260.0, 240.0, 250.0])
         for k in range(5):
@@ -29,8 +29,11 @@ def test_a_memory_with_a_file_is_resumed_from_it(name: str, tmp_path) -> None:
                                 vertical=np.array([0.0, -1.0, 0.0, -1.0])))
         memory.save()
         before = memory.recall(p).control
-    again = make_memory(name, image_size=(512, 512), path=path)
-    assert np.allclose(again.recall(p).control, before)
+    legacy = path.with_suffix(LEGACY_MEMORY_SUFFIX)
+    legacy.write_bytes(path.read_bytes())  # as a file named before the suffix was its own
+    for name_of_file in (path, legacy):
+        again = make_memory(name, image_size=(512, 512), path=name_of_file)
+        assert np.allclose(again.recall(p).control, before)
 
 
 def test_an_unknown_strategy_names_the_known_ones() -> None:
