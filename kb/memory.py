@@ -117,6 +117,8 @@ class Memory(ABC):
     name: ClassVar[str] = ""
     #: Where the method comes from (paper section or reference), for docs and reports.
     source: ClassVar[str] = ""
+    #: Names it was known by before: still accepted where a strategy is named, and in its files.
+    former_names: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def recall(self, target: Sequence[float]) -> Recalled | None:

@@ -154,8 +154,8 @@ def test_broyden_keeps_one_matrix_whatever_the_number_of_grasps() -> None:
     assert small.stats()["memory_bytes"] == large.stats()["memory_bytes"] < 400
 
 
-def test_llm_nodes_spread_over_the_lessons() -> None:
-    memory, err = _synthetic("llm", n=150)
+def test_local_linear_nodes_spread_over_the_lessons() -> None:
+    memory, err = _synthetic("local-linear", n=150)
     w = memory.nodes["w"]
     assert memory.stats()["items"] == len(w) == 64
     assert np.median(err[-30:]) < np.median(err[5:20])  # it learns

@@ -231,3 +231,37 @@ def test_strategy_of_is_none_for_what_is_not_a_memory_file(tmp_path) -> None:
     other = tmp_path / "kb.json"
     other.write_bytes(b"RVM2KB\x00\x01 not a strategy memory")
     assert _file.strategy_of(other) is None
+
+
+def test_the_former_name_llm_is_taken_for_local_linear_with_a_note(caplog) -> None:
+    from kb.strategies import strategy_name
+    from tools.campaign import CampaignConfig
+    from tools.sweep import SweepSpec, cells_of
+
+    with caplog.at_level("WARNING", logger="kb.strategies"):
+        assert make_memory("llm", image_size=(512, 512)).name == "local-linear"
+        assert CampaignConfig(strategies=("paper", "llm")).strategies == ("paper", "local-linear")
+        assert [c.strategy for c in cells_of(SweepSpec(strategies=("llm",), trials=2))] == ["local-linear"]
+    assert caplog.text.count("'llm' is now named 'local-linear'") == 3
+    caplog.clear()
+    assert strategy_name("local-linear") == "local-linear" and strategy_name("magic") == "magic"
+    assert not caplog.text  # no note for a current name, nor for an unknown one (refused where it is used)
+
+
+def test_a_memory_file_of_llm_is_read_as_local_linears_and_saved_under_the_new_name(tmp_path, capsys) -> None:
+    from tools.cli import main as rvm2
+
+    raw = _raw("local-linear", tmp_path)
+    old = tmp_path / "kb-llm.json"
+    old.write_bytes(_with_header(raw, lambda h: h.update(strategy="llm")))  # as the strategy wrote it before its rename
+    assert _file.strategy_of(old) == "llm"
+    want = make_memory("local-linear", image_size=(512, 512), path=tmp_path / "good.mem").recall(CENTRE).control
+    for name in ("local-linear", "llm"):
+        assert np.allclose(make_memory(name, image_size=(512, 512), path=old).recall(CENTRE).control, want)
+    assert rvm2(["kb", str(old)]) == 0 and "memory of strategy 'llm'" in capsys.readouterr().out
+    with pytest.raises(KnowledgeBaseFileError, match="strategy 'llm'"):
+        make_memory("adaptive", image_size=(512, 512), path=old)  # still no other strategy's file
+    with make_memory("local-linear", image_size=(512, 512), path=old, lock=True) as m:
+        m.save()
+    assert _file.strategy_of(old) == "local-linear"
+    assert np.allclose(make_memory("local-linear", image_size=(512, 512), path=old).recall(CENTRE).control, want)

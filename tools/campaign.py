@@ -39,7 +39,7 @@ from kb.controller import GraspOutcome
 from kb.knowledge_base import PAPER_GRID_CONSTANT_PX
 from kb.records import TrialRecord, by_object, recovery, summarize
 from kb.session import GraspSession
-from kb.strategies import NO_MEMORY, memory_names
+from kb.strategies import NO_MEMORY, memory_names, strategy_name
 from movemaster.arm import Arm
 from movemaster.clock import SimulatedClock
 from movemaster.errors import (
@@ -98,6 +98,9 @@ class CampaignConfig:
     keep: str = "failures"
     #: Session log of each strategy's line: ``lines.jsonl`` -> ``lines-paper.jsonl`` (serial only).
     log: str | None = None
+
+    def __post_init__(self) -> None:
+        self.strategies = tuple(strategy_name(s) for s in self.strategies)  # a former name: the new one, noted
 
     def validate(self) -> None:
         """:class:`ValueError` for a config that cannot run (before any grasp); a logged

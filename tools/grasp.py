@@ -16,7 +16,7 @@ from pathlib import Path
 
 from kb.controller import GraspOutcome
 from kb.session import GRASP_SPEED_LEVEL, GraspSession, check_speed
-from kb.strategies import NO_MEMORY, memory_names
+from kb.strategies import NO_MEMORY, memory_names, strategy_name
 from movemaster.arm import Arm
 from movemaster.clock import RealClock
 from vision.observation import Observer
@@ -68,6 +68,7 @@ def main_grasp(args) -> int:
         raise ValueError("give two cameras: --camera A --camera B")
     if args.trials < 1:
         raise ValueError(f"--trials must be at least 1, got {args.trials}")
+    args.strategy = strategy_name(args.strategy)  # a former name: the new one, noted
     if args.strategy not in memory_names():
         raise ValueError(f"--strategy {args.strategy!r} is not a memory; choose from {', '.join(memory_names())}")
     model = get_model(args.model)

@@ -49,6 +49,7 @@ from typing import Any, Literal
 
 from kb.atomicfile import atomic_path, write_atomic
 from kb.records import json_default, read_json, write_csv, write_json
+from kb.strategies import strategy_name
 from movemaster.tomlconf import ConfigError, build, load_toml, setting
 from tools.campaign import DEFAULT_SPEED, STRATEGIES, CampaignConfig, run_campaign
 from tools.campaign_journal import JOURNAL_NAME, RESUMABLE_KEYS
@@ -133,6 +134,7 @@ def resolve_scene(name: str, base: Path) -> tuple[str, str | None]:
 
 def cells_of(spec: SweepSpec, base: Path = Path(".")) -> list[Cell]:
     """Every cell of the matrix, each with its checked campaign configuration."""
+    spec = dataclasses.replace(spec, strategies=tuple(strategy_name(s) for s in spec.strategies))  # former names noted
     bad = [s for s in spec.strategies if s not in STRATEGIES]
     if bad:
         raise ConfigError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES)}")

@@ -320,7 +320,7 @@ class FileMemory(Memory):
         """This memory resumed from ``path`` if it exists (``lock``: as its one writer)."""
         if path is None:
             return self
-        f = MemoryFile(path, self.name, lock=lock)
+        f = MemoryFile(path, self.name, lock=lock, former=self.former_names)
         try:
             got = f.load()
             if got is not None:
@@ -354,7 +354,7 @@ class FileMemory(Memory):
             return
         meta, arrays = self._state()
         if self._file is None:
-            self._file = MemoryFile(Path(path), self.name)  # type: ignore[arg-type]
+            self._file = MemoryFile(Path(path), self.name, former=self.former_names)  # type: ignore[arg-type]
         target = self._file.path if path is None else Path(path)
         self._file.save(meta, arrays, path, check=self._would_take(target))
 

@@ -13,8 +13,10 @@ The header names the format, the version, the strategy, the memory's settings an
 counters (``meta``, plain JSON) and each array's name, dtype and shape. Nothing is
 unpickled. A file is refused with :class:`~kb.storage.KnowledgeBaseFileError` naming
 it if it is over :data:`MAX_FILE_BYTES`, truncated, has any byte changed (the sha256),
-is of another strategy or a later version, or holds arrays of another dtype, shape or
+is of another strategy (a file naming a former name of this one is its own: see
+``Memory.former_names``) or a later version, or holds arrays of another dtype, shape or
 size than the header says, or non-finite floats; a refused file is never written over.
+The file's name plays no part (``kb.memory.MEMORY_SUFFIX``).
 
 A save writes a temporary file beside the target, fsyncs it, renames it over the
 target and fsyncs the folder: a crash at any moment leaves the previous file or the
@@ -65,8 +67,9 @@ def encode(strategy: str, meta: Mapping[str, Any], arrays: Mapping[str, np.ndarr
     return body + hashlib.sha256(body).digest()
 
 
-def decode(raw: bytes, strategy: str, origin: str) -> tuple[dict, dict[str, np.ndarray]]:
-    """(meta, arrays) of a file's bytes; :class:`KnowledgeBaseFileError` for anything wrong."""
+def decode(raw: bytes, strategy: str, origin: str, former: tuple[str, ...] = ()) -> tuple[dict, dict[str, np.ndarray]]:
+    """(meta, arrays) of a file's bytes, of ``strategy`` or one of its ``former`` names;
+    :class:`KnowledgeBaseFileError` for anything wrong."""
     def bad(what: str) -> KnowledgeBaseFileError:
         return KnowledgeBaseFileError(f"{origin} is not a valid {strategy!r} memory file: {what}; the file is left as it is")
 
@@ -85,7 +88,7 @@ def decode(raw: bytes, strategy: str, origin: str) -> tuple[dict, dict[str, np.n
         raise bad(f"its header is not JSON ({exc})") from exc
     if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("version") != VERSION:
         raise bad("its header names another format")
-    if header.get("strategy") != strategy:
+    if header.get("strategy") != strategy and header.get("strategy") not in former:
         raise bad(f"it holds the memory of strategy {header.get('strategy')!r}")
     meta, fields = header.get("meta"), header.get("arrays")
     if not isinstance(meta, dict) or not isinstance(fields, list):
@@ -133,8 +136,9 @@ def strategy_of(path: str | Path) -> str | None:
     return name if isinstance(name, str) else None
 
 
-def read(path: str | Path, strategy: str) -> tuple[dict, dict[str, np.ndarray]]:
-    """(meta, arrays) of the memory file at ``path``; :class:`KnowledgeBaseFileError` if it is not one."""
+def read(path: str | Path, strategy: str, former: tuple[str, ...] = ()) -> tuple[dict, dict[str, np.ndarray]]:
+    """(meta, arrays) of the memory file at ``path`` (of ``strategy`` or a ``former`` name of
+    it); :class:`KnowledgeBaseFileError` if it is not one."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -144,15 +148,18 @@ def read(path: str | Path, strategy: str) -> tuple[dict, dict[str, np.ndarray]]:
             raw = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise KnowledgeBaseFileError(f"cannot read memory file {path}: {exc}") from exc
-    return decode(raw, strategy, str(path))
+    return decode(raw, strategy, str(path), former)
 
 
 class MemoryFile:
-    """A memory's file and, with ``lock``, its one writer's lock (until :meth:`close`)."""
+    """A memory's file and, with ``lock``, its one writer's lock (until :meth:`close`).
+    ``former``: names the strategy had before, whose files are read as its own (a save
+    writes the current name)."""
 
-    def __init__(self, path: str | Path, strategy: str, *, lock: bool = False) -> None:
+    def __init__(self, path: str | Path, strategy: str, *, lock: bool = False, former: tuple[str, ...] = ()) -> None:
         self.path = Path(path)
         self.strategy = strategy
+        self.former = tuple(former)
         self.lock: WriterLock | None = WriterLock(self.path).acquire() if lock else None
         self._known = False  # the file at ``path`` was read or written here: a memory file
 
@@ -161,7 +168,7 @@ class MemoryFile:
         """What the file holds, or None if there is no file yet."""
         if not self.path.exists():
             return None
-        got = read(self.path, self.strategy)
+        got = read(self.path, self.strategy, self.former)
         self._known = True
         return got
 
@@ -179,7 +186,7 @@ class MemoryFile:
         try:
             if target.exists() and not (self._known and target == self.path):
                 try:
-                    got = read(target, self.strategy)
+                    got = read(target, self.strategy, self.former)
                     if check is not None:
                         check(*got)
                 except KnowledgeBaseFileError as exc:

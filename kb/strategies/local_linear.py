@@ -1,4 +1,4 @@
-"""``llm``: a topology-preserving map with a local linear map per node.
+"""``local-linear``: a topology-preserving map with a local linear map per node.
 
 Source: H. Ritter, T. Martinetz and K. Schulten, "Topology-conserving maps for learning
 visuo-motor-coordination", Neural Networks 2 (1989) 159-168, and their book "Neural
@@ -30,6 +30,10 @@ stay (so that the map keeps adapting). The lattice starts as a flat sheet, ``spa
 px a step, through the first lesson along the images' two common directions (both
 cameras' u, both cameras' v); its first ``nodes`` lessons each also pull the nearest
 untaught node onto themselves, so the sheet is spread over the data from the start.
+
+**Its name.** It was ``llm`` (for local linear maps) until that read as a language
+model; ``llm`` is still accepted wherever a strategy is named (with a logged note), and
+its memory files are read (the next save names the new strategy).
 """
 
 from __future__ import annotations
@@ -46,10 +50,12 @@ _NODE_FIELDS: dict[str, tuple[int, ...]] = {"w": (N_IMAGE,), "theta": (N_OUT,), 
                                             "jacobian": (N_IMAGE, N_CONTROL), "count": ()}
 
 
-class LLMMemory(FileMemory):
+class LocalLinearMemory(FileMemory):
     """Ritter, Martinetz and Schulten's local linear maps on a self-organizing lattice."""
 
-    name = "llm"
+    name = "local-linear"
+    #: It was ``llm`` (local linear maps), which reads as a language model.
+    former_names = ("llm",)
     source = ("Ritter, Martinetz and Schulten, Neural Networks 2 (1989) 159-168: topology-conserving maps with "
               "a local linear map per node for visuo-motor coordination with two cameras")
 
