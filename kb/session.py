@@ -67,9 +67,10 @@ class GraspSession:
     ``strategy``: a name of ``kb.strategies`` (``paper`` by default), or
     ``trial-and-error`` for no memory at all. ``kb_path``: the memory's file (resumed,
     saved after every grasp that taught it something; none: the memory lives in this
-    process only); :attr:`memory` is the memory, its figures :meth:`Memory.stats`. ``memory_options`` go to the strategy (``grid_constant``,
+    process only). ``memory_options`` go to the strategy (``grid_constant``,
     ``update_rule`` for the paper's base). ``grasp`` overrides fields of
-    :class:`GraspConfig` (the ready pose is always the model's).
+    :class:`GraspConfig` (the ready pose is always the model's). :attr:`memory` is the
+    strategy's memory (None for trial and error), its figures ``memory.stats()``.
     """
 
     def __init__(
