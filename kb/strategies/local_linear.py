@@ -1,4 +1,4 @@
-"""``llm``: a topology-preserving map with a local linear map per node.
+"""``local-linear``: a topology-preserving map with a local linear map per node.
 
 Source: H. Ritter, T. Martinetz and K. Schulten, "Topology-conserving maps for learning
 visuo-motor-coordination", Neural Networks 2 (1989) 159-168, and their book "Neural
@@ -30,6 +30,10 @@ stay (so that the map keeps adapting). The lattice starts as a flat sheet, ``spa
 px a step, through the first lesson along the images' two common directions (both
 cameras' u, both cameras' v); its first ``nodes`` lessons each also pull the nearest
 untaught node onto themselves, so the sheet is spread over the data from the start.
+
+**Its name.** It was ``llm`` (for local linear maps) until that read as a language
+model; ``llm`` is still accepted wherever a strategy is named (with a logged note), and
+its memory files are read (the next save names the new strategy).
 """
 
 from __future__ import annotations
@@ -40,16 +44,18 @@ from typing import Any
 import numpy as np
 
 from ..memory import N_CONTROL, N_IMAGE, Recall, Recalled
-from ._common import N_OUT, FileMemory, Lesson, RateLimit, as_point, check_arrays, slope_prior
+from ._common import N_OUT, FileMemory, RateLimit, Reading, as_point, check_arrays, slope_prior
 
 _NODE_FIELDS: dict[str, tuple[int, ...]] = {"w": (N_IMAGE,), "theta": (N_OUT,), "a": (N_OUT, N_IMAGE),
                                             "jacobian": (N_IMAGE, N_CONTROL), "count": ()}
 
 
-class LLMMemory(FileMemory):
+class LocalLinearMemory(FileMemory):
     """Ritter, Martinetz and Schulten's local linear maps on a self-organizing lattice."""
 
-    name = "llm"
+    name = "local-linear"
+    #: It was ``llm`` (local linear maps), which reads as a language model.
+    former_names = ("llm",)
     source = ("Ritter, Martinetz and Schulten, Neural Networks 2 (1989) 159-168: topology-conserving maps with "
               "a local linear map per node for visuo-motor coordination with two cameras")
 
@@ -127,7 +133,7 @@ class LLMMemory(FileMemory):
         jac = np.tensordot(g, nd["jacobian"], axes=1)
         return Recall(self.limit.clip(u, y[:N_CONTROL]), jac, y[N_CONTROL:], winner=int(np.argmin(d)))
 
-    def _learn(self, lesson: Lesson) -> int:
+    def _learn(self, lesson: Reading) -> int:
         u, y = lesson.target, lesson.y
         nd = self.nodes
         if self.lessons == 0:
