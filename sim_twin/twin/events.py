@@ -12,17 +12,12 @@ command line (``rvm2 campaign --event``); :meth:`Twin.apply_event
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from movemaster.tomlconf import setting
-
-if TYPE_CHECKING:
-    from .scene import CameraSpec, Scene
 
 _EVENT_RE = re.compile(
     r"^\s*(?P<target>[A-Za-z_][\w]*)\.(?P<field>[A-Za-z_][\w]*)"
@@ -45,7 +40,6 @@ RENDER_FIELDS = {"exposure": "exposure_drift", "defocus": "defocus_px", "jpeg": 
 TIMING_FIELDS = {"drop": "drop_probability", "delay": "camera2_delay_s"}
 #: Scene-wide event targets and their fields.
 SCENE_TARGETS = {"light": LIGHT_FIELDS, "render": tuple(RENDER_FIELDS), "timing": tuple(TIMING_FIELDS)}
-_DISTORTION_FIELDS = ("k1", "k2", "p1", "p2", "k3")
 
 
 @dataclass(frozen=True)
@@ -150,76 +144,3 @@ def events_through(events: Iterable[Event], trial: int) -> list[Event]:
     what brings a fresh scene to where it stood after ``trial``, for a resumed campaign."""
     events = list(events)
     return [e for i in range(trial + 1) for e in events_due(events, i)]
-
-
-def apply_camera_event(cam: CameraSpec, ev: Event) -> CameraSpec:
-    """A copy of ``cam`` with the event's field changed."""
-    f = ev.field
-    if f in ("x", "y", "z"):
-        pos = list(cam.position_mm)
-        i = "xyz".index(f)
-        pos[i] = ev.apply_to(pos[i])
-        return dataclasses.replace(cam, position_mm=tuple(pos))  # type: ignore[arg-type]
-    if f in ("yaw", "pitch", "roll"):
-        name = f"{f}_deg"
-        return dataclasses.replace(cam, **{name: ev.apply_to(getattr(cam, name))})
-    if f == "focal":
-        return dataclasses.replace(cam, fx_px=ev.apply_to(cam.fx_px), fy_px=ev.apply_to(cam.fy_px))
-    if f in ("fx", "fy"):
-        return dataclasses.replace(cam, **{f"{f}_px": ev.apply_to(getattr(cam, f"{f}_px"))})
-    if f in ("cx", "cy"):
-        cx, cy = cam.principal_point
-        old = cx if f == "cx" else cy
-        return dataclasses.replace(cam, **{f"{f}_px": ev.apply_to(old)})
-    if f in _DISTORTION_FIELDS:
-        d = list(cam.distortion)
-        i = _DISTORTION_FIELDS.index(f)
-        d[i] = ev.apply_to(d[i])
-        return dataclasses.replace(cam, distortion=tuple(d))  # type: ignore[arg-type]
-    if f == "noise":
-        return dataclasses.replace(cam, noise_px=max(0.0, ev.apply_to(cam.noise_px)))
-    if f == "pixel_noise":
-        return dataclasses.replace(cam, pixel_noise=max(0.0, ev.apply_to(cam.pixel_noise)))
-    raise ValueError(f"event {ev}: unknown camera field {f!r}")
-
-
-def light_angles(direction: Iterable[float]) -> tuple[float, float]:
-    """(azimuth, elevation) in degrees of a direction toward the light; azimuth like the
-    waist (0 = +Y, + toward +X), elevation above the table."""
-    x, y, z = (float(v) for v in direction)
-    return math.degrees(math.atan2(x, y)), math.degrees(math.atan2(z, math.hypot(x, y)))
-
-
-def light_direction(azimuth_deg: float, elevation_deg: float, length: float = 1.0) -> tuple[float, float, float]:
-    """The direction toward a light at ``azimuth_deg``, ``elevation_deg`` (of ``length``)."""
-    a, e = math.radians(azimuth_deg), math.radians(elevation_deg)
-    return (length * math.cos(e) * math.sin(a), length * math.cos(e) * math.cos(a), length * math.sin(e))
-
-
-def apply_scene_event(scene: Scene, ev: Event) -> Scene:
-    """A copy of ``scene`` with a ``light``, ``render`` or ``timing`` event applied; the
-    changed section checks its bounds (a :class:`~movemaster.tomlconf.ConfigError`)."""
-    if ev.target == "timing":
-        key = TIMING_FIELDS[ev.field]
-        timing = dataclasses.replace(scene.timing, **{key: ev.apply_to(getattr(scene.timing, key))})
-        return dataclasses.replace(scene, timing=timing)
-    r = scene.render
-    if ev.target == "render":
-        key = RENDER_FIELDS[ev.field]
-        value = ev.apply_to(getattr(r, key))
-        changes: dict[str, object] = {key: int(round(value)) if key == "jpeg_quality" else value}
-    elif ev.field == "level":
-        changes = {"light_level": ev.apply_to(r.light_level)}
-    elif ev.field == "shadows":
-        changes = {"shadows": ev.apply_to(float(r.shadows)) != 0.0}
-    else:
-        az, el = light_angles(r.light_direction)
-        if ev.field == "azimuth":
-            az = ev.apply_to(az)
-        else:
-            el = ev.apply_to(el)
-            if not -90.0 <= el <= 90.0:
-                raise ValueError(f"event {ev}: the elevation must lie in -90..90 deg, got {el:g}")
-        length = math.sqrt(sum(v * v for v in r.light_direction))
-        changes = {"light_direction": light_direction(az, el, length)}
-    return dataclasses.replace(scene, render=dataclasses.replace(r, **changes))

@@ -28,8 +28,9 @@ the controller sees only :class:`~vision.observation.Observation` objects.
 
 Parts live in their own modules: the cameras' view and rendering in :mod:`.views`,
 ground truth in :mod:`.truth`, object placement in :mod:`.placement`, the scene file in
-:mod:`.scene` and its events in :mod:`.events`, the motions' set-points in :mod:`.paths`
-and where they need physics in :mod:`.freespace`; :class:`Twin` delegates to them.
+:mod:`.scene`, its events in :mod:`.events` and what they change in :mod:`.changes`,
+the motions' set-points in :mod:`.paths` and where they need physics in
+:mod:`.freespace`; :class:`Twin` delegates to them.
 What stays here (about 700 lines, over the project's 500) is the one PyBullet client's
 state and what must change it together: building the bodies, executing a motion (set-
 points, stepping or kinematic following, the gripper's contact), the joint offsets and
@@ -86,7 +87,8 @@ from vision.observation import Observation
 
 from . import distractors, placement, truth, urdf
 from .cameras import TwinCamera
-from .events import SCENE_TARGETS, Event, apply_camera_event, apply_scene_event, events_due
+from .changes import apply_camera_event, apply_scene_event
+from .events import SCENE_TARGETS, Event, events_due
 from .freespace import MARGIN_MM, FreeSpace
 from .paths import FingerPath, JointPath, steps_for
 from .scene import Scene, get_scene
