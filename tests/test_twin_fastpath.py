@@ -4,6 +4,7 @@ can happen) and its straight lines (DS blended into one motion along the line)."
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,12 +15,21 @@ from movemaster.clock import SimulatedClock
 pytest.importorskip("pybullet")
 
 from sim_twin.twin import Twin, TwinArm, TwinBackend  # noqa: E402
-from sim_twin.twin import twin as twin_module  # noqa: E402
 from sim_twin.twin.paths import JointPath  # noqa: E402
+from sim_twin.twin.scene import DEFAULT_SCENE_PATH  # noqa: E402
 from sim_twin.unit import DriveUnit  # noqa: E402
 
 #: How far the tool point may stray from a straight line (mm).
 LINE_TOLERANCE_MM = 1.0
+
+
+def _scene_file(folder: Path, fast: bool) -> Path:
+    """The default scene file with its ``[physics] fast_path`` set to ``fast``."""
+    text = DEFAULT_SCENE_PATH.read_text(encoding="utf-8")
+    assert "\nfast_path = true\n" in text
+    path = folder / f"scene-fast-{str(fast).lower()}.toml"
+    path.write_text(text.replace("\nfast_path = true\n", f"\nfast_path = {str(fast).lower()}\n"), encoding="utf-8")
+    return path
 
 
 def _settled(twin: Twin) -> Twin:
@@ -125,13 +135,15 @@ def test_fast_path_off_steps_every_motion() -> None:
         twin.move(start, target, 0.5)
         twin.gripper(True)
         assert twin.steps_skipped == 0 and twin.steps_stepped - before >= 2 * 0.5 / twin.dt
-    saved = twin_module.FAST_PATH
-    try:
-        twin_module.FAST_PATH = False
-        with Twin(seed=2) as twin:
-            assert not twin.fast_path
-    finally:
-        twin_module.FAST_PATH = saved
+
+
+def test_the_fast_path_is_the_scenes_setting_unless_the_twin_is_told(tmp_path: Path) -> None:
+    with Twin(seed=2) as twin:
+        assert twin.scene.physics.fast_path and twin.fast_path
+    with Twin(scene=_scene_file(tmp_path, fast=False), seed=2) as twin:
+        assert not twin.scene.physics.fast_path and not twin.fast_path
+    with Twin(scene=_scene_file(tmp_path, fast=False), seed=2, fast_path=True) as twin:
+        assert twin.fast_path
 
 
 def test_a_paced_kinematic_motion_passes_the_set_points() -> None:
@@ -239,7 +251,7 @@ def test_blended_path_shares_the_fraction_by_weight() -> None:
 
 
 # -- a whole campaign ---------------------------------------------------------------------------
-def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(monkeypatch) -> None:
+def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(tmp_path: Path) -> None:
     """Same placements, same seed: the fast path changes only where nothing touches, so
     the grasps succeed alike, the approaches take the same motions and end within the
     geometric cameras' image noise (0.2 px) of each other. (The trials are not identical
@@ -251,8 +263,7 @@ def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(mon
 
     runs = {}
     for fast in (True, False):
-        monkeypatch.setattr(twin_module, "FAST_PATH", fast)
-        cfg = CampaignConfig(trials=16, strategies=("paper",), seed=1, workers=1)
+        cfg = CampaignConfig(trials=16, strategies=("paper",), seed=1, workers=1, scene=str(_scene_file(tmp_path, fast)))
         runs[fast] = run_campaign(cfg, show_progress=False)["records"]
     fast, slow = runs[True], runs[False]
     ok_f, ok_s = sum(r.success for r in fast), sum(r.success for r in slow)

@@ -99,19 +99,20 @@ def profile_split(stats: pstats.Stats) -> dict[str, float]:
 
 def campaign(trials: int, cameras: str, *, fast: bool, seed: int = 3) -> dict:
     """One single-strategy campaign in this process; grasps/s of wall and CPU time."""
-    from sim_twin.twin import twin as twin_module
+    from sim_twin.twin.scene import DEFAULT_SCENE_PATH, load_scene
     from tools.campaign import CampaignConfig, run_campaign
 
-    saved = twin_module.FAST_PATH
-    twin_module.FAST_PATH = fast
-    try:
-        with tempfile.TemporaryDirectory(prefix="rvm2-bench-") as out:
-            t0, c0 = time.perf_counter(), time.process_time()
-            res = run_campaign(CampaignConfig(trials=trials, strategies=("paper",), seed=seed, workers=1, cameras=cameras),
-                               out=out, show_progress=False)
-            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    finally:
-        twin_module.FAST_PATH = saved
+    with tempfile.TemporaryDirectory(prefix="rvm2-bench-") as out:
+        # The default scene with its [physics] fast_path as asked.
+        scene = Path(out) / "scene.toml"
+        text = DEFAULT_SCENE_PATH.read_text(encoding="utf-8")
+        scene.write_text(text.replace("\nfast_path = true\n", f"\nfast_path = {str(fast).lower()}\n"), encoding="utf-8")
+        if load_scene(scene).physics.fast_path != fast:
+            raise RuntimeError(f"{DEFAULT_SCENE_PATH}: no line 'fast_path = true' in [physics] to change")
+        cfg = CampaignConfig(trials=trials, strategies=("paper",), seed=seed, workers=1, cameras=cameras, scene=str(scene))
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = run_campaign(cfg, out=str(Path(out) / "campaign"), show_progress=False)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     s = res["summary"]["strategies"]["paper"]["all"]
     return {"wall_s": wall, "cpu_s": cpu, "per_wall_s": trials / wall, "per_cpu_s": trials / cpu,
             "success": s["success_rate"], "errors": res["errors"]}

@@ -208,7 +208,8 @@ class GraspSpec:
 
 @dataclass(frozen=True)
 class PhysicsSpec:
-    """The PyBullet simulation's step rate, gravity and joint motors."""
+    """The PyBullet simulation's step rate, gravity and joint motors, and whether it steps
+    where nothing can touch (the fast path)."""
 
     rate_hz: float = setting(240.0, gt=0.0, unit="Hz", doc="fixed physics step rate")
     gravity_m_s2: float = setting(9.81, ge=0.0, unit="m/s^2", doc="gravity (down)")
@@ -217,6 +218,7 @@ class PhysicsSpec:
     velocity_gain: float = setting(1.0, ge=0.0, le=1.0, doc="PyBullet velocity-control gain (per step)")
     settle_s: float = setting(0.05, ge=0.0, unit="s", doc="physics time after each move or gripper action (not on the clock)")
     solver_iterations: int = setting(100, ge=1, doc="constraint solver iterations per step")
+    fast_path: bool = setting(True, doc="move kinematically where nothing can touch (same durations and end poses; false: step every motion)")
 
     def __post_init__(self) -> None:
         check_instance(self, section="physics")

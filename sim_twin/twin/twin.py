@@ -15,8 +15,8 @@ steps only where contact can happen (the descent onto the object, closing, lifti
 putting down, any path that comes near a body), and under constant set-points (fingers
 closed on the object, a motion's settle) only until everything is at rest, after which
 stepping on would change nothing. A motion's duration, end pose and
-:attr:`Twin.sim_time` are the same either way; ``Twin(fast_path=False)`` (or
-:data:`FAST_PATH` = False before building) steps every motion.
+:attr:`Twin.sim_time` are the same either way. The fast path is a setting: the scene's
+``[physics] fast_path = false``, or ``Twin(fast_path=False)``, steps every motion.
 
 The twin distinguishes the *commanded* joints (what the controller counts and WH reports)
 from the *physical* ones: a scene event ``joint.<name>+d`` adds a mechanical offset, which
@@ -108,8 +108,6 @@ FINGER_TRAVEL_FRACTION = 0.8
 MIN_GRIP_LEVEL = 1
 #: How often (simulated Hz) a move or gripper action calls its pacing callback.
 PACE_HZ = 60.0
-#: Twins built without ``fast_path`` move kinematically where nothing can touch.
-FAST_PATH = True
 #: While the physics steps, every this many steps the twin asks whether the rest of
 #: the motion is free (a released object at rest, the fingers clear of it).
 FREE_CHECK_STEPS = 12
@@ -171,14 +169,14 @@ class Twin:
         free_margin_mm: float = MARGIN_MM,
     ) -> None:
         self.model = model if isinstance(model, RobotModel) else get_model(model)
-        #: Move kinematically where nothing can touch (default :data:`FAST_PATH`).
-        self.fast_path = FAST_PATH if fast_path is None else bool(fast_path)
         self.free_margin_mm = float(free_margin_mm)
         #: Physics steps stepped, and motion steps carried out kinematically instead.
         self.steps_stepped = 0
         self.steps_skipped = 0
         self._object_steps = 0  # physics steps since the object was placed
         self.scene = get_scene(scene)
+        #: Move kinematically where nothing can touch (default: the scene's ``[physics] fast_path``).
+        self.fast_path = self.scene.physics.fast_path if fast_path is None else bool(fast_path)
         #: The clock the twin's motions are paced against (shared with the arm/observer).
         self.clock: Clock = clock if clock is not None else SimulatedClock()
         #: ``effects_seed`` seeds the image effects, frame drops and distractors (:func:`.views.seeded`).
