@@ -23,6 +23,7 @@ a rendered table agrees 98.8-99.4 % (tests/test_twin_lab.py checks > 98.5 %).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -71,7 +72,7 @@ class TableShadow:
     """The painted table's shadow: which pixels of a camera's pinhole render see a table
     point that a body hides from the light. Call :meth:`mask` while the table is away."""
 
-    def __init__(self, client: Any, render: RenderSpec, *, arm_id: int, object_id: int) -> None:
+    def __init__(self, client: Any, render: RenderSpec, *, arm_id: int, object_id: Callable[[], int]) -> None:
         self.client = client
         self.arm_id, self.object_id = arm_id, object_id
         self._joints = list(range(client.getNumJoints(arm_id)))
@@ -87,7 +88,7 @@ class TableShadow:
 
     def _state_key(self) -> tuple:
         joints = tuple(s[0] for s in self.client.getJointStates(self.arm_id, self._joints))
-        pos, orn = self.client.getBasePositionAndOrientation(self.object_id)
+        pos, orn = self.client.getBasePositionAndOrientation(self.object_id())
         return joints + tuple(pos) + tuple(orn)
 
     def light_view_mask(self, cam: TwinCamera) -> np.ndarray:

@@ -4,7 +4,7 @@ grasps them in turn.
 
 PyBullet cannot reshape a body, so :func:`use_object` removes the object's body and loads
 the new one's in its place; everything that refers to the object (the cameras' ray tests
-and shadows, contact checks, placement, ground truth) follows the twin's ``object_id``
+and shadows, contact checks, placement, ground truth) asks the twin for its ``object_id``
 and ``scene.object``, which it updates.
 """
 
@@ -33,10 +33,6 @@ def use_object(twin: Twin, spec: ObjectSpec) -> None:
         c.changeDynamics(twin.object_id, -1, lateralFriction=spec.friction, spinningFriction=SPINNING_FRICTION,
                          rollingFriction=0.0)
         twin.scene = dataclasses.replace(twin.scene, object=spec)
-        twin.rig.object_id = twin.object_id
-        shadow = twin.rig.table._shadow  # noqa: SLF001 - the shadow's caster list is the table look's business
-        if shadow is not None:
-            shadow.object_id = twin.object_id
         twin.place_object(x, y)
     log.debug("object is now %s (%s, %.0f mm tall)", spec.name, spec.shape, spec.height_mm)
 

@@ -218,7 +218,7 @@ class Twin:
         self._grip_levels = tuple(self.scene.gripper.default_force)
         #: The two turret cameras and what they see.
         self.rig = CameraRig(self.client, self.scene, arm_id=self.arm_id, turret_link=self.turret_link,
-                             tool_link=self.tool_link, object_id=self.object_id, table_id=self.table_id,
+                             tool_link=self.tool_link, object_id=lambda: self.object_id, table_id=self.table_id,
                              link_name=self.link_name, noise_rng=self.noise_rng, paint_table=paint_table,
                              effects_seed=self.effects_seed, distractor_ids=self.distractor_ids)
         self.set_joints(self._commanded)

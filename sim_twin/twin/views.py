@@ -11,7 +11,7 @@ client.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -39,12 +39,13 @@ def seeded(seed: np.random.SeedSequence, key: int) -> np.random.Generator:
 class CameraRig:
     """The two cameras on the turret of one twin's arm, and what they see.
 
-    ``client`` is the twin's BulletClient; ``link_name`` maps the arm's link indices to
-    names (for occlusion reasons)."""
+    ``client`` is the twin's BulletClient; ``object_id()`` the graspable object's body
+    (asked each time: a scene may swap its object); ``link_name`` maps the arm's link
+    indices to names (for occlusion reasons)."""
 
-    def __init__(self, client: Any, scene: Scene, *, arm_id: int, turret_link: int, tool_link: int, object_id: int,
-                 table_id: int, link_name: dict[int, str], noise_rng: np.random.Generator, paint_table: bool,
-                 effects_seed: np.random.SeedSequence, distractor_ids: Sequence[int] = ()) -> None:
+    def __init__(self, client: Any, scene: Scene, *, arm_id: int, turret_link: int, tool_link: int,
+                 object_id: Callable[[], int], table_id: int, link_name: dict[int, str], noise_rng: np.random.Generator,
+                 paint_table: bool, effects_seed: np.random.SeedSequence, distractor_ids: Sequence[int] = ()) -> None:
         self.client = client
         self.render_spec = scene.render
         self.noise_rng = noise_rng
@@ -99,7 +100,8 @@ class CameraRig:
         turret, tool = self._get_link_states(self.arm_id, self._camera_links, 0, 1)
         self.update(turret)
         g = tool[4]
-        o = self._get_base_pose(self.object_id)[0]
+        object_id = self.object_id()
+        o = self._get_base_pose(object_id)[0]
         pts = np.array([g, o])
         c0, c1 = (tuple(cam.centre) for cam in self.cameras)
         hits = self._ray_test_batch([c0, c0, c1, c1], [g, o, g, o])
@@ -115,7 +117,7 @@ class CameraRig:
             for ti in (0, 1):
                 hit = hits[2 * ci + ti]
                 reason = why[ti]
-                if not reason and hit[0] >= 0 and not (ti == 1 and hit[0] == self.object_id):
+                if not reason and hit[0] >= 0 and not (ti == 1 and hit[0] == object_id):
                     reason = f"occluded by the {self.body_name(hit[0], hit[1])}"
                 cols[ti].append((None, reason) if reason else ((float(uv[ti, 0]), float(uv[ti, 1])), ""))
         (ga, gra), (gb, grb) = cols[0]
@@ -125,7 +127,7 @@ class CameraRig:
     def body_name(self, body: int, link: int) -> str:
         if body == self.arm_id:
             return self.link_name.get(link, f"link {link}")
-        if body == self.object_id:
+        if body == self.object_id():
             return "object"
         if body == self.table_id:
             return "table"
