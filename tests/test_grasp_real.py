@@ -15,6 +15,7 @@ from sim_twin import sessions
 from sim_twin.twin import Twin
 from sim_twin.twin.arm import TwinBackend
 from sim_twin.twin.observer import TwinCameraSource
+from sim_twin.twin.placement import random_object_position
 from tools.cli import main as rvm2
 from tools.grasp import run_grasps
 from vision import synthetic
@@ -31,7 +32,7 @@ def test_real_arm_code_path_grasps_and_learns(tmp_path):
         observer = VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1))
         with MovemasterArm("rvm2sim://?session=real-path", twin.model) as arm, observer:
             def place(i: int) -> bool:
-                twin.place_object(*twin.random_object_position(rng))
+                twin.place_object(*random_object_position(twin, rng))
                 return True
 
             outs = run_grasps(arm, observer, kb_path, 3, before_each=place)
@@ -79,7 +80,7 @@ def test_a_vanishing_port_stops_the_session_and_keeps_the_base(tmp_path):
         arm.connect()
         with pytest.raises(NotConnectedError):
             run_grasps(arm, GeometricObserver(twin, seed=1), kb_path, 20,
-                       before_each=lambda i: twin.place_object(*twin.random_object_position(rng)) or True,
+                       before_each=lambda i: twin.place_object(*random_object_position(twin, rng)) or True,
                        report=lambda i, o: done.append(o))
     finally:
         sessions.unregister("vanish")

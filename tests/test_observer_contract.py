@@ -143,10 +143,11 @@ def test_check_observer_catches_a_broken_observer(name: str) -> None:
 def twin() -> Iterator:
     pytest.importorskip("pybullet")
     from sim_twin.twin import Twin
+    from sim_twin.twin.placement import hover_height_mm, vertical_ik
 
     with Twin(seed=31) as t:
         x, y, _ = t.object_position_mm()
-        t.set_joints(t.vertical_ik(x, y, t.hover_height_mm()))  # gripper and object in view
+        t.set_joints(vertical_ik(t.model, x, y, hover_height_mm(t.scene)))  # gripper and object in view
         yield t
 
 

@@ -14,7 +14,10 @@ from movemaster.model import RV_M1, RV_M2, RobotModel
 pytest.importorskip("pybullet")
 
 from sim_twin.twin import Event, Twin, TwinArm, events_due, events_through, load_scene  # noqa: E402
+from sim_twin.twin.observer import geometric_observation  # noqa: E402
+from sim_twin.twin.placement import grasp_height_mm, hover_height_mm, place_object_random, placement_problem, vertical_ik  # noqa: E402
 from sim_twin.twin.scene import scene_from_mapping  # noqa: E402
+from sim_twin.twin.truth import ground_truth  # noqa: E402
 
 FK_TOLERANCE_MM = 0.1
 
@@ -67,8 +70,8 @@ def test_forward_kinematics_match_the_twin_links(model: RobotModel) -> None:
 
 def test_physical_move_follows_the_trapezoid_and_ends_on_target() -> None:
     with Twin(seed=2) as twin:
-        start = twin.vertical_ik(0.0, 380.0, 150.0)
-        target = twin.vertical_ik(120.0, 360.0, 60.0)
+        start = vertical_ik(twin.model, 0.0, 380.0, 150.0)
+        target = vertical_ik(twin.model, 120.0, 360.0, 60.0)
         assert start is not None and target is not None
         twin.set_joints(start)
         duration = twin.model.move_duration([b - a for a, b in zip(start, target)], 4)
@@ -89,9 +92,9 @@ def test_grasp_and_lift_over_random_placements() -> None:
     with Twin(seed=3) as twin:
         lifted = 0
         for _ in range(6):
-            x, y = twin.place_object_random()
-            hover = twin.vertical_ik(x, y, twin.hover_height_mm())
-            grasp = twin.vertical_ik(x, y, twin.grasp_height_mm())
+            x, y = place_object_random(twin)
+            hover = vertical_ik(twin.model, x, y, hover_height_mm(twin.scene))
+            grasp = vertical_ik(twin.model, x, y, grasp_height_mm(twin.scene))
             assert hover is not None and grasp is not None
             twin.set_joints(hover)
             twin.gripper(True)
@@ -117,38 +120,38 @@ def test_random_placements_are_reachable_and_visible() -> None:
         reg = twin.scene.object.region
         for _ in range(25):
             waist = twin.physical_joints()[0]
-            x, y = twin.place_object_random()
+            x, y = place_object_random(twin)
             r, az = math.hypot(x, y), math.degrees(math.atan2(x, y))
             assert reg.r_min_mm - 1e-6 <= r <= reg.r_max_mm + 1e-6
             assert abs(az - waist) <= reg.half_angle_deg + 1e-6
-            for z in (twin.grasp_height_mm(), twin.hover_height_mm()):
-                joints = twin.vertical_ik(x, y, z)
+            for z in (grasp_height_mm(twin.scene), hover_height_mm(twin.scene)):
+                joints = vertical_ik(twin.model, x, y, z)
                 assert joints is not None and twin.model.within_limits(joints)
                 assert np.allclose(twin.model.tool_point(joints), (x, y, z), atol=1e-6)
-            truth = twin.ground_truth()
+            truth = ground_truth(twin)
             assert truth.object.valid, truth.object.reasons
             for ci in range(2):
                 u, v = truth.object.uv[ci]
                 assert reg.margin_px <= u <= 511 - reg.margin_px and reg.margin_px <= v <= 511 - reg.margin_px
             # Seen, unoccluded, with the gripper hovering above it (the waist turned to it).
-            twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
-            truth = twin.ground_truth()
+            twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
+            truth = ground_truth(twin)
             assert truth.object.valid and truth.gripper.valid, (truth.object.reasons, truth.gripper.reasons)
 
 
 def test_placement_refuses_unreachable_or_unseen_spots() -> None:
     with Twin(seed=5) as twin:
-        assert twin.placement_problem(0.0, 150.0) == "out of reach"  # inside the elbow limit
-        assert twin.placement_problem(0.0, 900.0) == "out of reach"
-        assert twin.placement_problem(-420.0, 150.0).startswith("not seen")  # reachable, behind camera 1's view
-        assert twin.placement_problem(0.0, 380.0) == ""
+        assert placement_problem(twin, 0.0, 150.0) == "out of reach"  # inside the elbow limit
+        assert placement_problem(twin, 0.0, 900.0) == "out of reach"
+        assert placement_problem(twin, -420.0, 150.0).startswith("not seen")  # reachable, behind camera 1's view
+        assert placement_problem(twin, 0.0, 380.0) == ""
 
 
 def test_placements_are_seeded() -> None:
     with Twin(seed=7) as a, Twin(seed=7) as b, Twin(seed=8) as c:
-        pa = [a.place_object_random() for _ in range(3)]
-        pb = [b.place_object_random() for _ in range(3)]
-        pc = [c.place_object_random() for _ in range(3)]
+        pa = [place_object_random(a) for _ in range(3)]
+        pb = [place_object_random(b) for _ in range(3)]
+        pc = [place_object_random(c) for _ in range(3)]
         assert pa == pb and pa != pc
 
 
@@ -156,7 +159,7 @@ def test_twins_share_no_state() -> None:
     with Twin(seed=1) as a, Twin(seed=1) as b:
         assert a.client._client != b.client._client
         before = b.gripper_position_mm()
-        a.set_joints(a.vertical_ik(100.0, 350.0, 80.0))
+        a.set_joints(vertical_ik(a.model, 100.0, 350.0, 80.0))
         a.apply_event("camera1.yaw+5")
         assert np.allclose(b.gripper_position_mm(), before)
         assert b.scene.cameras[0].yaw_deg == pytest.approx(a.scene.cameras[0].yaw_deg - 5.0)
@@ -168,15 +171,15 @@ def test_mechanical_offset_changes_what_cameras_see_not_wh() -> None:
         arm.connect()
         arm.home()
         x, y, _ = twin.object_position_mm()
-        arm.move_to_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
-        wh, seen, truth = arm.where(), twin.observe_geometric(), twin.ground_truth()
+        arm.move_to_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
+        wh, seen, truth = arm.where(), geometric_observation(twin), ground_truth(twin)
         twin.apply_event(Event.parse("joint.shoulder+2"))
         assert arm.where() == wh  # the controller's count and kinematics are unchanged
-        after = twin.ground_truth()
+        after = ground_truth(twin)
         assert after.physical_joints[1] == pytest.approx(truth.physical_joints[1] + 2.0, abs=1e-3)
         assert after.commanded_joints == truth.commanded_joints
         assert np.linalg.norm(np.subtract(after.gripper_mm, truth.gripper_mm)) > 5.0
-        moved = np.subtract(twin.observe_geometric().gripper.point(), seen.gripper.point())
+        moved = np.subtract(geometric_observation(twin).gripper.point(), seen.gripper.point())
         assert np.abs(moved).max() > 3.0  # the cameras see the gripper elsewhere
         # Further moves keep the offset: physical = commanded + offset.
         arm.move_joints((2.0, 0.0, 0.0, 0.0, 0.0))
@@ -190,24 +193,24 @@ def test_camera_events_change_the_image_not_wh() -> None:
         arm.connect()
         arm.home()
         x, y, _ = twin.object_position_mm()
-        arm.move_to_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
+        arm.move_to_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
         wh = arm.where()
-        before = twin.ground_truth()
+        before = ground_truth(twin)
         twin.apply_event("camera1.yaw+5")
-        mid = twin.ground_truth()
+        mid = ground_truth(twin)
         assert arm.where() == wh
         # Turning camera 1 toward +X moves the scene to the left in its image; camera 2 is unchanged.
         du = mid.object.uv[0][0] - before.object.uv[0][0]
         assert du < -30.0
         assert mid.object.uv[1] == pytest.approx(before.object.uv[1])
         twin.apply_event("camera2.focal*1.1")
-        after = twin.ground_truth()
+        after = ground_truth(twin)
         c = np.array(twin.scene.cameras[1].principal_point)
         r_before = np.linalg.norm(np.subtract(mid.object.uv[1], c))
         r_after = np.linalg.norm(np.subtract(after.object.uv[1], c))
         assert r_after == pytest.approx(1.1 * r_before, rel=0.02)  # zoom about the principal point
         twin.apply_event("camera2.x+30")
-        assert twin.ground_truth().object.uv[1] != after.object.uv[1]
+        assert ground_truth(twin).object.uv[1] != after.object.uv[1]
         assert arm.where() == wh
 
 

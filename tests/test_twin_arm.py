@@ -17,6 +17,7 @@ pytest.importorskip("pybullet")
 
 from sim_twin import sessions  # noqa: E402
 from sim_twin.twin import GeometricObserver, Twin, TwinArm, TwinBackend, twin_backend_factory  # noqa: E402
+from sim_twin.twin.placement import hover_height_mm  # noqa: E402
 
 
 @pytest.mark.parametrize("model", [RV_M2, RV_M1], ids=lambda m: m.name)
@@ -72,7 +73,7 @@ def test_grasp_and_lift_through_the_arm_interface() -> None:
         arm.connect()
         arm.home()
         x, y, _ = twin.object_position_mm()
-        arm.move_pose(Pose(x, y, twin.hover_height_mm(), -90.0, 0.0))
+        arm.move_pose(Pose(x, y, hover_height_mm(twin.scene), -90.0, 0.0))
         arm.open_gripper()
         arm.move_straight(0.0, 0.0, -twin.scene.grasp.hover_mm)
         arm.close_gripper()
@@ -109,12 +110,12 @@ def test_driver_moves_the_twin_through_the_virtual_controller() -> None:
             arm.connect()
             arm.home()
             x, y, _ = twin.object_position_mm()
-            arm.move_pose(Pose(x, y, twin.hover_height_mm(), -90.0, 0.0))
-            assert np.linalg.norm(twin.gripper_position_mm() - (x, y, twin.hover_height_mm())) < 0.5
+            arm.move_pose(Pose(x, y, hover_height_mm(twin.scene), -90.0, 0.0))
+            assert np.linalg.norm(twin.gripper_position_mm() - (x, y, hover_height_mm(twin.scene))) < 0.5
             assert clock.now() > 0.5  # the emulator advanced the shared clock by the motions
             twin.apply_event("joint.elbow+3")  # a mechanical change: WH does not see it
-            assert arm.where().distance_mm(Pose(x, y, twin.hover_height_mm(), -90.0, 0.0)) < 0.2
-            assert np.linalg.norm(twin.gripper_position_mm() - (x, y, twin.hover_height_mm())) > 5.0
+            assert arm.where().distance_mm(Pose(x, y, hover_height_mm(twin.scene), -90.0, 0.0)) < 0.2
+            assert np.linalg.norm(twin.gripper_position_mm() - (x, y, hover_height_mm(twin.scene))) > 5.0
             arm.close()
         finally:
             sessions.unregister(name)

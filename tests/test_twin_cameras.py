@@ -14,6 +14,9 @@ pytest.importorskip("pybullet")
 from movemaster.clock import SimulatedClock  # noqa: E402
 from sim_twin.twin import GeometricObserver, Twin, TwinCameraSource  # noqa: E402
 from sim_twin.twin.cameras import blob_centroid, flat, opencv_from_pybullet, projection_matrix_from_k  # noqa: E402
+from sim_twin.twin.observer import geometric_observation  # noqa: E402
+from sim_twin.twin.placement import hover_height_mm, vertical_ik  # noqa: E402
+from sim_twin.twin.truth import ground_truth  # noqa: E402
 from vision import pipeline  # noqa: E402
 
 #: Rendered marker centroid vs the image-of-sphere centre (issue 3).
@@ -36,7 +39,7 @@ def _poses(twin: Twin, n: int, seed: int, z_range=(50.0, 160.0)) -> list[tuple[f
     out: list[tuple[float, ...]] = []
     while len(out) < n:
         r, a = rng.uniform(320.0, 450.0), math.radians(rng.uniform(-35.0, 35.0))
-        j = twin.vertical_ik(r * math.sin(a), r * math.cos(a), rng.uniform(*z_range))
+        j = vertical_ik(twin.model, r * math.sin(a), r * math.cos(a), rng.uniform(*z_range))
         if j is not None:
             out.append(j)
     return out
@@ -89,8 +92,8 @@ def test_rendered_marker_centroid_matches_the_sphere_image_centre(twin: Twin) ->
 
 def test_rendered_object_lies_at_its_projection(twin: Twin) -> None:
     x, y, _ = twin.object_position_mm()
-    twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
-    truth = twin.ground_truth()
+    twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
+    truth = ground_truth(twin)
     for ci in range(2):
         _, seg = twin.render_with_segmentation(ci, noise=False)
         got = blob_centroid(seg == twin.object_id)
@@ -110,7 +113,7 @@ def _palm_on_sight_line(twin: Twin, camera: int) -> tuple[float, ...] | None:
             twin.rig.update()
             obj = twin.object_position_mm()
             palm = obj + frac * (twin.cameras[camera].centre * 1e3 - obj)
-            j = twin.vertical_ik(*(palm - drop))
+            j = vertical_ik(twin.model, *(palm - drop))
             if j is None:
                 break
             twin.set_joints(j)
@@ -124,13 +127,13 @@ def test_occlusion_is_flagged_when_the_arm_hides_the_object() -> None:
         twin.set_joints((0.0, 20.0, -110.0, 0.0, 0.0))
         twin.place_object(0.0, 420.0)
         clear = [int((twin.render_with_segmentation(ci, noise=False)[1] == twin.object_id).sum()) for ci in range(2)]
-        assert twin.ground_truth().object.valid and min(clear) > 300
+        assert ground_truth(twin).object.valid and min(clear) > 300
         flagged = 0
         for ci in range(2):
             j = _palm_on_sight_line(twin, ci)
             assert j is not None
             twin.set_joints(j)
-            truth = twin.ground_truth()
+            truth = ground_truth(twin)
             seen = int((twin.render_with_segmentation(ci, noise=False)[1] == twin.object_id).sum())
             hidden = not truth.object.valid_in(ci)
             assert hidden == (seen < 0.5 * clear[ci]), (ci, truth.object.reasons, seen, clear[ci])
@@ -142,16 +145,16 @@ def test_occlusion_is_flagged_when_the_arm_hides_the_object() -> None:
 
 def test_points_outside_the_image_are_invalid_with_a_reason(twin: Twin) -> None:
     twin.set_joints(twin.model.nest_joints_deg)  # tool point 485 mm up: far above the view
-    truth = twin.ground_truth()
+    truth = ground_truth(twin)
     assert not truth.gripper.valid_in(0) and not truth.gripper.valid_in(1)
     assert all(r in ("outside the image", "outside the field of view") for r in truth.gripper.reasons)
-    obs = twin.observe_geometric()
+    obs = geometric_observation(twin)
     assert obs.gripper.uv == (None, None) and obs.gripper.reasons == truth.gripper.reasons
 
 
 def test_cameras_see_the_whole_region_and_not_the_arm_body(twin: Twin) -> None:
     reg = twin.scene.object.region
-    twin.set_joints(twin.vertical_ik(0.0, 380.0, 110.0))
+    twin.set_joints(vertical_ik(twin.model, 0.0, 380.0, 110.0))
     twin.rig.update()
     # The table region (object bottom and top), and the gripper up to 160 mm where reachable.
     pts = [(r * math.sin(math.radians(a)), r * math.cos(math.radians(a)), z)
@@ -173,7 +176,7 @@ def test_cameras_see_the_whole_region_and_not_the_arm_body(twin: Twin) -> None:
 
 
 def test_stereo_geometry_and_no_roll(twin: Twin) -> None:
-    twin.set_joints(twin.vertical_ik(0.0, 380.0, 110.0))
+    twin.set_joints(vertical_ik(twin.model, 0.0, 380.0, 110.0))
     twin.rig.update()
     a, b = (cam.optical_axis for cam in twin.cameras)
     angle = math.degrees(math.acos(float(a @ b)))
@@ -188,8 +191,8 @@ def test_geometric_observer_noise_and_clock() -> None:
     clock = SimulatedClock()
     with Twin(seed=23, clock=clock) as twin:
         x, y, _ = twin.object_position_mm()
-        twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
-        exact = twin.ground_truth()
+        twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
+        exact = ground_truth(twin)
         obs = GeometricObserver(twin, seed=1, processing_time_s=0.01)
         assert obs.image_size == (512, 512)
         points = []
@@ -220,7 +223,7 @@ def test_camera_sources_deliver_fresh_frames_on_frame_ticks() -> None:
             assert src[0].name == "twin:camera1"
             clock.advance(0.5)  # a move happened: the next frame shows the scene after it
             x, y, _ = twin.object_position_mm()
-            twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
+            twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
             h = src[0].read()
             assert h.timestamp >= clock.now() - 1e-9 and h.timestamp > g1.timestamp
             assert not np.array_equal(h.image, g1.image)
@@ -230,8 +233,8 @@ def test_vision_pipeline_consumes_rendered_frames() -> None:
     clock = SimulatedClock()
     with Twin(seed=3, clock=clock) as twin:
         x, y, _ = twin.object_position_mm()
-        twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
-        truth = twin.ground_truth()
+        twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
+        truth = ground_truth(twin)
         observer = pipeline.VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1))
         with observer:
             obs = observer.observe()
@@ -247,7 +250,7 @@ def test_painted_table_equals_the_rendered_table() -> None:
     with Twin(seed=3, render_table=True) as slow, Twin(seed=3) as fast:
         for t in (slow, fast):
             x, y, _ = t.object_position_mm()
-            t.set_joints(t.vertical_ik(x, y, t.hover_height_mm()))
+            t.set_joints(vertical_ik(t.model, x, y, hover_height_mm(t.scene)))
         a, b = slow.render(0, noise=False), fast.render(0, noise=False)
         diff = np.abs(a.astype(int) - b.astype(int)).max(axis=2)
         assert (diff > 2).mean() < 1e-3  # only the object's contact line with the table

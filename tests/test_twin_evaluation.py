@@ -13,6 +13,8 @@ pytest.importorskip("pybullet")
 
 from sim_twin.twin import Twin  # noqa: E402
 from sim_twin.twin.evaluation import Evaluator, triangulate  # noqa: E402
+from sim_twin.twin.placement import hover_height_mm, vertical_ik  # noqa: E402
+from sim_twin.twin.truth import ground_truth  # noqa: E402
 
 #: What the campaign's figures may lose to triangulation (mm); OpenCV does far better.
 TRIANGULATION_TOLERANCE_MM = 0.01
@@ -43,7 +45,7 @@ def _check_against_truth(twin: Twin, seed: int) -> float:
 def test_triangulation_recovers_true_points_over_the_views() -> None:
     with Twin(seed=1) as twin:
         assert _check_against_truth(twin, seed=1) < TRIANGULATION_TOLERANCE_MM
-        twin.set_joints(twin.vertical_ik(-200.0, 300.0, 120.0))  # the turret and its cameras turned
+        twin.set_joints(vertical_ik(twin.model, -200.0, 300.0, 120.0))  # the turret and its cameras turned
         assert _check_against_truth(twin, seed=2) < TRIANGULATION_TOLERANCE_MM
 
 
@@ -57,11 +59,11 @@ def test_triangulation_undistorts_a_strong_lens() -> None:
 def test_evaluator_measures_the_gripper_against_the_approach_target_and_the_grasp_point() -> None:
     with Twin(seed=3) as twin:
         x, y, z = twin.object_position_mm()
-        twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm()))
-        hover = twin.hover_height_mm() - z  # the approach target: this far above the object's point
+        twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene)))
+        hover = hover_height_mm(twin.scene) - z  # the approach target: this far above the object's point
         evaluator = Evaluator(twin, SimpleNamespace(grasp_mm=30.0, hover_mm=hover, table_z_mm=0.0, finger_reach_mm=35.0,
                                                    table_clearance_mm=3.0))
-        gt = twin.ground_truth()
+        gt = ground_truth(twin)
         evaluator("approached", SimpleNamespace(approach_goal_px=list(gt.gripper.point())))
         assert evaluator.approach_error_mm == pytest.approx(0.0, abs=0.1)
         assert evaluator.hover_lateral_mm == pytest.approx(0.0, abs=0.1)

@@ -16,6 +16,7 @@ pytest.importorskip("pybullet")
 
 from sim_twin.twin import Twin, TwinArm, TwinBackend  # noqa: E402
 from sim_twin.twin.paths import JointPath  # noqa: E402
+from sim_twin.twin.placement import grasp_height_mm, hover_height_mm, vertical_ik  # noqa: E402
 from sim_twin.twin.scene import DEFAULT_SCENE_PATH  # noqa: E402
 from sim_twin.unit import DriveUnit  # noqa: E402
 
@@ -39,7 +40,7 @@ def _settled(twin: Twin) -> Twin:
 
 def _over_object(twin: Twin, dz: float = 0.0) -> tuple[float, ...]:
     x, y, _ = twin.object_position_mm()
-    joints = twin.vertical_ik(x, y, twin.hover_height_mm() + dz)
+    joints = vertical_ik(twin.model, x, y, hover_height_mm(twin.scene) + dz)
     assert joints is not None
     return joints
 
@@ -48,7 +49,7 @@ def test_a_free_motion_skips_the_physics_and_ends_as_the_stepped_one() -> None:
     ends = {}
     for fast in (True, False):
         with _settled(Twin(seed=2, fast_path=fast)) as twin:
-            start = twin.vertical_ik(0.0, 400.0, 150.0)
+            start = vertical_ik(twin.model, 0.0, 400.0, 150.0)
             twin.set_joints(start)
             target = _over_object(twin)
             duration = twin.model.move_duration([b - a for a, b in zip(start, target)], 5)
@@ -85,7 +86,7 @@ def test_a_path_through_the_object_pushes_it_as_the_stepped_one_does() -> None:
         with _settled(Twin(seed=3, fast_path=fast)) as twin:
             x, y, _ = twin.object_position_mm()
             ux, uy = x / math.hypot(x, y), y / math.hypot(x, y)  # radial: where the fingers are
-            a, b = (twin.vertical_ik(x + s * ux, y + s * uy, twin.grasp_height_mm()) for s in (-90.0, 50.0))
+            a, b = (vertical_ik(twin.model, x + s * ux, y + s * uy, grasp_height_mm(twin.scene)) for s in (-90.0, 50.0))
             twin.set_joints(a)
             twin.settle(0.1)
             stepped, skipped = twin.steps_stepped, twin.steps_skipped
@@ -107,7 +108,7 @@ def test_the_free_check_is_conservative_along_random_paths() -> None:
         x, y, _ = twin.object_position_mm()
         checked = 0
         for _ in range(12):
-            pts = [twin.vertical_ik(x + rng.uniform(-60, 60), y + rng.uniform(-60, 60), rng.uniform(40, 160))
+            pts = [vertical_ik(twin.model, x + rng.uniform(-60, 60), y + rng.uniform(-60, 60), rng.uniform(40, 160))
                    for _ in range(3)]
             if any(p is None for p in pts):
                 continue
@@ -148,7 +149,7 @@ def test_the_fast_path_is_the_scenes_setting_unless_the_twin_is_told(tmp_path: P
 
 def test_a_paced_kinematic_motion_passes_the_set_points() -> None:
     with _settled(Twin(seed=2)) as twin:
-        start = twin.vertical_ik(0.0, 400.0, 150.0)
+        start = vertical_ik(twin.model, 0.0, 400.0, 150.0)
         twin.set_joints(start)
         target = _over_object(twin)
         duration = 0.6
@@ -213,7 +214,7 @@ def test_twin_arm_move_straight_follows_the_line_in_the_drive_units_time() -> No
         arm.connect()
         arm.home()
         x, y, _ = twin.object_position_mm()
-        arm.move_to_joints(twin.vertical_ik(x - 50.0, y + 30.0, 150.0))
+        arm.move_to_joints(vertical_ik(twin.model, x - 50.0, y + 30.0, 150.0))
         a = twin.gripper_position_mm()
         samples: list[np.ndarray] = []
         move_path = twin.move_path

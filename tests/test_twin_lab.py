@@ -18,6 +18,7 @@ from movemaster.clock import SimulatedClock
 from sim_twin.twin import Twin, TwinCameraSource, effects, load_scene
 from sim_twin.twin.events import Event
 from sim_twin.twin.lighting import SHADOW_DIRECT_FACTOR, table_gain, unit_light
+from sim_twin.twin.placement import hover_height_mm, random_object_position, vertical_ik
 from sim_twin.twin.scene import DEFAULT_SCENE_PATH, Scene, TableSpec, distractor_inner_radius_mm
 from sim_twin.twin.sensor import CameraSensor
 from sim_twin.twin.tabletop import texture_pattern
@@ -40,7 +41,7 @@ def _scene(path: Path | None = None, **sections: dict) -> Scene:
 
 def _hover(twin: Twin, dz: float = 0.0) -> None:
     x, y, _ = twin.object_position_mm()
-    twin.set_joints(twin.vertical_ik(x, y, twin.hover_height_mm() + dz))
+    twin.set_joints(vertical_ik(twin.model, x, y, hover_height_mm(twin.scene) + dz))
 
 
 def _digest(img: np.ndarray) -> str:
@@ -204,7 +205,7 @@ def test_jpeg_quality_shows_as_blockiness() -> None:
 def test_table_texture_is_fixed_to_the_table_and_unsaturated() -> None:
     scene = _scene(table={"texture": "concrete", "texture_contrast": 0.1, "texture_scale_mm": 30.0})
     with Twin(scene=scene, seed=8) as t:
-        t.set_joints(t.vertical_ik(0.0, 380.0, 150.0))
+        t.set_joints(vertical_ik(t.model, 0.0, 380.0, 150.0))
         flat = t.rig.table.lit_bgr
         # Table points both cameras see: their image brightness must agree (same texel).
         g = np.random.default_rng(0)
@@ -266,7 +267,7 @@ def test_distractors_lie_seeded_outside_the_placement_region_and_are_seen() -> N
         # Random object placements never come near one.
         region_out = scene.object.region.r_max_mm + scene.object.radius_mm
         for _ in range(30):
-            x, y = t.random_object_position()
+            x, y = random_object_position(t)
             assert math.hypot(x, y) + scene.object.radius_mm <= region_out + 1e-9
             assert all(math.hypot(x - d.x_mm, y - d.y_mm) > d.footprint_mm + scene.object.radius_mm for d in t.distractors)
 

@@ -12,6 +12,7 @@ from sim_twin.twin import Twin, TwinArm
 from sim_twin.twin.evaluation import intended_grasp_point
 from sim_twin.twin.objects import object_for_trial, use_object
 from sim_twin.twin.scene import load_scene, scene_from_mapping
+from sim_twin.twin.truth import ground_truth
 from tests.test_twin_scene import _two_cameras
 from tools.campaign import CampaignConfig, run_campaign
 
@@ -40,7 +41,7 @@ def test_a_swapped_object_is_the_one_the_cameras_and_contacts_see() -> None:
         lo, hi = twin.client.getAABB(twin.object_id)
         assert np.allclose(np.subtract(hi, lo) * 1e3, (44.0, 44.0, 14.0), atol=1.0)  # the disc, plus 2 mm of collision margin
         assert np.allclose(twin.object_position_mm(), [x, y, 5.0], atol=1e-6)
-        gt = twin.ground_truth()
+        gt = ground_truth(twin)
         assert gt.object.valid  # the ray tests know the new body
         _, seg = twin.render_with_segmentation(0, noise=False)
         assert np.count_nonzero((seg & 0xFFFFFF) == twin.object_id) > 200

@@ -23,6 +23,8 @@ pytest.importorskip("pybullet")
 
 from sim_twin.twin import Twin  # noqa: E402
 from sim_twin.twin.observer import TwinCameraSource  # noqa: E402
+from sim_twin.twin.placement import grasp_height_mm, place_object_random, vertical_ik  # noqa: E402
+from sim_twin.twin.truth import ground_truth  # noqa: E402
 from vision.pipeline import VisionObserver  # noqa: E402
 
 PLACEMENTS = 6
@@ -67,18 +69,18 @@ def records() -> list[dict]:
         marker_id = twin.arm_id + ((twin.tool_link + 1) << 24)
         with obs:
             for _ in range(PLACEMENTS):
-                ox, oy = twin.place_object_random(rng)
+                ox, oy = place_object_random(twin, rng)
                 # (no obs.reset(): as in a session, the trackers keep what they learned)
                 poses = [("away", _away(twin, math.degrees(math.atan2(ox, oy))))]
                 while len(poses) < 1 + POSES_PER_PLACEMENT:
-                    j = twin.vertical_ik(ox + rng.uniform(-NEAR_MM, NEAR_MM), oy + rng.uniform(-NEAR_MM, NEAR_MM),
-                                         twin.grasp_height_mm() + rng.uniform(0.0, ABOVE_MM))
+                    j = vertical_ik(twin.model, ox + rng.uniform(-NEAR_MM, NEAR_MM), oy + rng.uniform(-NEAR_MM, NEAR_MM),
+                                    grasp_height_mm(twin.scene) + rng.uniform(0.0, ABOVE_MM))
                     if j is not None:
                         poses.append(("near", j))
                 for kind, joints in poses:
                     twin.set_joints(joints)
                     o = obs.observe()
-                    gt = twin.ground_truth()
+                    gt = ground_truth(twin)
                     segs = [segmentation[0], segmentation[1]]
                     twin.set_joints(_away(twin, joints[0]))
                     full = [twin.render_with_segmentation(c, noise=False)[1] for c in (0, 1)]

@@ -55,7 +55,9 @@ import cv2
 import numpy as np
 
 from sim_twin.twin import Twin, effects, load_scene
+from sim_twin.twin.placement import grasp_height_mm, place_object_random, vertical_ik
 from sim_twin.twin.scene import Scene
+from sim_twin.twin.truth import ground_truth
 from sim_twin.twin.urdf import ARM_DARK, ARM_LIGHT
 from vision.calibrate import FITTED, fit_sigma_model, honesty, negative_log_likelihood
 from vision.config import GRIPPER_RGB, OBJECT_RGB, VisionConfig
@@ -163,10 +165,10 @@ def render_views(poses: int, seed: int, scene: Scene | str | None = None) -> lis
         nest = twin.model.nest_joints_deg
         done = 0
         while done < poses:
-            ox, oy = twin.place_object_random(rng)
+            ox, oy = place_object_random(twin, rng)
             for _ in range(3):
-                j = twin.vertical_ik(ox + rng.uniform(-NEAR_MM, NEAR_MM), oy + rng.uniform(-NEAR_MM, NEAR_MM),
-                                     twin.grasp_height_mm() + rng.uniform(0.0, ABOVE_MM))
+                j = vertical_ik(twin.model, ox + rng.uniform(-NEAR_MM, NEAR_MM), oy + rng.uniform(-NEAR_MM, NEAR_MM),
+                                grasp_height_mm(twin.scene) + rng.uniform(0.0, ABOVE_MM))
                 if j is None:
                     continue
                 joints = list(j)
@@ -179,7 +181,7 @@ def render_views(poses: int, seed: int, scene: Scene | str | None = None) -> lis
                 narrowest = max(gg.closed_half_gap_mm, twin.scene.marker.radius_mm + 1.0)
                 twin._set_fingers(rng.uniform(narrowest, gg.open_half_gap_mm) * 1e-3, reset=True)
                 twin.set_joints(joints)
-                gt = twin.ground_truth()
+                gt = ground_truth(twin)
                 frames = [(c, *twin.render_with_segmentation(c)) for c in (0, 1) if gt.gripper_blob_uv[c] is not None]
                 g = twin.gripper_position_mm() * 1e-3
                 outlines = {c: twin.cameras[c].sphere_outline(g, radius_m) for c, _, _ in frames}

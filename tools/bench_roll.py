@@ -19,6 +19,7 @@ import argparse
 import numpy as np
 
 from sim_twin.twin import Twin
+from sim_twin.twin.placement import grasp_height_mm, place_object_random, vertical_ik
 from tools.bench_occlusion import outline_mask
 
 ROLLS = (-90, -60, -30, 0, 30, 60, 90)
@@ -37,9 +38,9 @@ def hidden_by_roll(scene: str | None, poses: int, seed: int) -> dict[int, list[f
         twin._set_fingers(twin.geometry.open_half_gap_mm * 1e-3, reset=True)
         done = 0
         while done < poses:
-            ox, oy = twin.place_object_random(rng)
-            j = twin.vertical_ik(ox + rng.uniform(-NEAR_MM, NEAR_MM), oy + rng.uniform(-NEAR_MM, NEAR_MM),
-                                 twin.grasp_height_mm() + rng.uniform(0.0, ABOVE_MM))
+            ox, oy = place_object_random(twin, rng)
+            j = vertical_ik(twin.model, ox + rng.uniform(-NEAR_MM, NEAR_MM), oy + rng.uniform(-NEAR_MM, NEAR_MM),
+                            grasp_height_mm(twin.scene) + rng.uniform(0.0, ABOVE_MM))
             if j is None:
                 continue
             done += 1

@@ -21,11 +21,13 @@ TARGET_GEOMETRIC_S = 5000.0
 def _poses(twin, n: int):  # type: ignore[no-untyped-def]
     import numpy as np
 
+    from sim_twin.twin.placement import vertical_ik
+
     rng = np.random.default_rng(0)
     out = []
     while len(out) < n:
         r, a, z = rng.uniform(320, 450), math.radians(rng.uniform(-35, 35)), rng.uniform(50, 160)
-        j = twin.vertical_ik(r * math.sin(a), r * math.cos(a), z)
+        j = vertical_ik(twin.model, r * math.sin(a), r * math.cos(a), z)
         if j is not None:
             out.append(j)
     return out

@@ -54,6 +54,7 @@ from sim_twin.controller import FaultPlan
 from sim_twin.twin import Event, Twin, events_through, get_scene
 from sim_twin.twin.evaluation import Evaluator, OracleController
 from sim_twin.twin.objects import object_for_trial, use_object
+from sim_twin.twin.placement import random_object_position
 from tools.arms import open_arm
 from tools.campaign_journal import CampaignJournal
 from tools.campaign_report import format_table, plot, write_outputs
@@ -268,7 +269,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 recorder.begin(strategy, i)
             try:
                 session.to_ready()
-                x, y = twin.random_object_position(np.random.default_rng([cfg.seed, i]))
+                x, y = random_object_position(twin, np.random.default_rng([cfg.seed, i]))
                 twin.place_object(x, y)
                 out = ctl.grasp(check=twin.object_held)
             except TRANSIENT as exc:  # the line failed between grasps: this trial is lost, not the campaign

@@ -53,6 +53,8 @@ def run_snapshot(args: argparse.Namespace) -> int:
     import cv2
 
     from sim_twin.twin import Twin
+    from sim_twin.twin.placement import hover_height_mm, vertical_ik
+    from sim_twin.twin.truth import ground_truth
     from vision.config import default_gripper, default_object
     from vision.detect import detect
 
@@ -67,11 +69,11 @@ def run_snapshot(args: argparse.Namespace) -> int:
             twin.set_joints(joints)
         else:
             x, y, _ = twin.object_position_mm()
-            hover = twin.vertical_ik(x, y, twin.hover_height_mm())
+            hover = vertical_ik(twin.model, x, y, hover_height_mm(twin.scene))
             if hover is None:
                 raise ValueError(f"the object at ({x:.0f}, {y:.0f}) has no hover pose")
             twin.set_joints(hover)
-        gt = twin.ground_truth()
+        gt = ground_truth(twin)
         lines = [f"scene {twin.scene.origin}", f"model {twin.model.name}",
                  f"joints {', '.join(f'{j:.1f}' for j in twin.commanded_joints)}",
                  f"gripper {tuple(round(v, 1) for v in gt.gripper_mm)} mm", f"object {tuple(round(v, 1) for v in gt.object_mm)} mm"]

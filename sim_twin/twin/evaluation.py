@@ -16,7 +16,7 @@ module needs only the attributes named in :class:`GraspHeights` and :class:`Outc
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -27,9 +27,8 @@ from vision.errors import VisionError
 from vision.observation import Observer
 
 from .cameras import TwinCamera
-
-if TYPE_CHECKING:
-    from .twin import Twin
+from .truth import ground_truth
+from .world import World
 
 #: Stop rule of the iterative undistortion (``cv2.undistortPoints`` runs 5 iterations
 #: without one): converged to 1e-12 in normalised coordinates or 50 iterations.
@@ -91,7 +90,7 @@ def intended_grasp_point(obj_mm: np.ndarray, config: GraspHeights) -> np.ndarray
 class Evaluator:
     """Records ground truth at the controller's phases (twin only)."""
 
-    def __init__(self, twin: Twin, config: GraspHeights) -> None:
+    def __init__(self, twin: World, config: GraspHeights) -> None:
         self.twin = twin
         self.config = config
         self.reset()
@@ -105,7 +104,7 @@ class Evaluator:
         self.grasp_error_mm: float | None = None
 
     def __call__(self, phase: str, out: Outcome) -> None:
-        gt = self.twin.ground_truth()
+        gt = ground_truth(self.twin)
         grip, obj = np.array(gt.gripper_mm), np.array(gt.object_mm)
         if phase == "approached":
             self.hover_lateral_mm = float(np.hypot(*(grip - obj)[:2]))
@@ -120,7 +119,7 @@ class OracleController:
     ``new_outcome`` makes the (empty) outcome each grasp fills in, e.g.
     ``kb.controller.GraspOutcome``."""
 
-    def __init__(self, arm: Arm, observer: Observer, twin: Twin, config: GraspHeights, *,
+    def __init__(self, arm: Arm, observer: Observer, twin: World, config: GraspHeights, *,
                  new_outcome: Callable[[], Outcome], on_phase: PhaseCallback | None = None) -> None:
         self.arm, self.observer, self.twin, self.config = arm, observer, twin, config
         self.new_outcome = new_outcome

@@ -2,38 +2,31 @@
 ``[[objects]]``: a 40 mm cylinder, a 15 mm cube, a 10 mm tall disc ...), and a campaign
 grasps them in turn.
 
-PyBullet cannot reshape a body, so :func:`use_object` removes the object's body and loads
-the new one's in its place; everything that refers to the object (the cameras' ray tests
-and shadows, contact checks, placement, ground truth) asks the twin for its ``object_id``
-and ``scene.object``, which it updates.
+:func:`use_object` swaps the world's object for another (:meth:`~.world.World.swap_object`:
+PyBullet cannot reshape a body, so the new one's body replaces the old) standing where
+the present one stands; everything that refers to the object (the cameras' ray tests and
+shadows, contact checks, placement, ground truth) asks the world for it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-
 from collections.abc import Sequence
 
-from . import urdf
 from .scene import ObjectSpec
-from .twin import SPINNING_FRICTION, Twin
+from .world import World
 
 log = logging.getLogger(__name__)
 
-def use_object(twin: Twin, spec: ObjectSpec) -> None:
-    """Make ``spec`` the twin's graspable object, standing where the present one stands."""
-    if spec == twin.scene.object:
+
+def use_object(world: World, spec: ObjectSpec) -> None:
+    """Make ``spec`` the world's graspable object, standing where the present one stands."""
+    if spec == world.scene.object:
         return
-    with twin.lock:
-        c = twin.client
-        x, y, _ = twin.object_position_mm()
-        c.removeBody(twin.object_id)
-        twin.object_id = urdf.load_object(c, spec)
-        c.changeDynamics(twin.object_id, -1, lateralFriction=spec.friction, spinningFriction=SPINNING_FRICTION,
-                         rollingFriction=0.0)
-        twin.scene = dataclasses.replace(twin.scene, object=spec)
-        twin.place_object(x, y)
+    with world.lock:
+        x, y, _ = world.object_position_mm()
+        world.swap_object(spec)
+        world.place_object(x, y)
     log.debug("object is now %s (%s, %.0f mm tall)", spec.name, spec.shape, spec.height_mm)
 
 

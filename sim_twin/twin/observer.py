@@ -1,5 +1,8 @@
-"""The twin's cameras behind the vision interfaces.
+"""The twin's cameras behind the vision interfaces, on a :class:`~.world.World`'s public
+API (its clock, :meth:`~.world.World.targets` and :meth:`~.world.World.render`).
 
+* :func:`geometric_observation`: an :class:`~vision.observation.Observation` of what
+  the geometric cameras see now, with their noise (no clock change).
 * :class:`GeometricObserver` is an :class:`~vision.observation.Observer`: each
   :meth:`~GeometricObserver.observe` projects the marker and the object straight to
   image points (distortion, noise, occlusion by ray tests) and lets the camera frame time
@@ -27,14 +30,26 @@ from vision.errors import CameraTimeout
 from vision.frame import Frame, FrameSource
 from vision.observation import Observation, Observer
 
-from .twin import Twin
 from .views import DROP_KEY, seeded
+from .world import World
+
+
+def geometric_observation(world: World, rng: np.random.Generator | None = None, *,
+                          timestamp: float | None = None) -> Observation:
+    """What the geometric cameras see now, with their noise drawn from ``rng`` (default:
+    the world's noise generator), stamped ``timestamp`` (default: now); no clock change
+    (:class:`GeometricObserver` adds the frame time)."""
+    with world.lock:
+        grip, obj = world.targets(noise_rng=rng if rng is not None else world.noise_rng)
+        t = world.clock.now() if timestamp is None else timestamp
+        cam = world.cameras[0]
+        return Observation(grip, obj, (t, t), (cam.width, cam.height), {"source": "twin-geometric"})
 
 
 class GeometricObserver(Observer):
     """Observations from the twin's geometric cameras; seeded noise."""
 
-    def __init__(self, twin: Twin, *, seed: int | None = None, processing_time_s: float | None = None,
+    def __init__(self, twin: World, *, seed: int | None = None, processing_time_s: float | None = None,
                  frame_time_s: float | None = None) -> None:
         self.twin = twin
         self.rng = np.random.default_rng(seed)
@@ -53,7 +68,7 @@ class GeometricObserver(Observer):
         clock = self.twin.clock
         clock.sleep(self.frame_time_s)
         t = clock.now()
-        obs = self.twin.observe_geometric(self.rng, timestamp=t)
+        obs = geometric_observation(self.twin, self.rng, timestamp=t)
         if self.processing_time_s > 0.0:
             clock.sleep(self.processing_time_s)
         self.count += 1
@@ -63,7 +78,7 @@ class GeometricObserver(Observer):
 class TwinCameraSource(FrameSource):
     """One rendered twin camera (0 or 1) as a frame source."""
 
-    def __init__(self, twin: Twin, camera: int, *, noise: bool = True, frame_time_s: float | None = None) -> None:
+    def __init__(self, twin: World, camera: int, *, noise: bool = True, frame_time_s: float | None = None) -> None:
         if camera not in (0, 1):
             raise ValueError(f"the twin has cameras 0 and 1, not {camera!r}")
         self.twin = twin

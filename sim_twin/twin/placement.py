@@ -7,14 +7,18 @@ gripper hovering above it (object and marker), each image point ``margin_px`` in
 image. Random placements are drawn by rejection sampling in the scene's region (radius
 ``r_min_mm``..``r_max_mm`` from the waist axis, ``half_angle_deg`` about the turret's
 present direction) from the twin's placement generator, so the same seed gives the same
-placements. :class:`~sim_twin.twin.twin.Twin` exposes these as methods.
+placements.
+
+The functions take a :class:`~.world.World` (a :class:`~.twin.Twin` is one) and use its
+public API: the object and the arm are tried at a spot with :meth:`~.world.World.object_at`
+and :meth:`~.world.World.arm_at`, which put them back, and looked at with
+:meth:`~.world.World.targets`. Each holds the world's lock while it works.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,9 +27,7 @@ from movemaster.model import PITCH_DOWN_DEG, RobotModel
 from vision.observation import TargetPoint
 
 from .scene import Scene
-
-if TYPE_CHECKING:
-    from .twin import Twin
+from .world import World
 
 log = logging.getLogger(__name__)
 
@@ -54,67 +56,57 @@ def _reasons(target: TargetPoint) -> str:
     return "; ".join(r for r in target.reasons if r)
 
 
-def placement_problem(twin: Twin, x_mm: float, y_mm: float) -> str:
-    """Why the object may not go to (x, y) in ``twin``: "" if it may (see the module
-    doc). The twin's object and arm are put back as they were."""
-    scene, client = twin.scene, twin.client
-    margin = max(twin.model.limit_margin_deg, scene.object.region.joint_margin_deg)
-    grasp = vertical_ik(twin.model, x_mm, y_mm, grasp_height_mm(scene), margin)
-    hover = vertical_ik(twin.model, x_mm, y_mm, hover_height_mm(scene), margin)
+def placement_problem(world: World, x_mm: float, y_mm: float) -> str:
+    """Why the object may not go to (x, y) in ``world``: "" if it may (see the module
+    doc). The world's object and arm are put back as they were."""
+    scene, model = world.scene, world.model
+    margin = max(model.limit_margin_deg, scene.object.region.joint_margin_deg)
+    grasp = vertical_ik(model, x_mm, y_mm, grasp_height_mm(scene), margin)
+    hover = vertical_ik(model, x_mm, y_mm, hover_height_mm(scene), margin)
     if grasp is None or hover is None:
         return "out of reach"
-    saved_obj = client.getBasePositionAndOrientation(twin.object_id)
-    twin.place_object(x_mm, y_mm)
     margin_px = scene.object.region.margin_px
-    try:
-        _, obj = twin.rig.targets(margin_px=margin_px)
+    with world.object_at(x_mm, y_mm):
+        _, obj = world.targets(margin_px=margin_px)
         if not obj.valid:
             return "not seen by both cameras now: " + _reasons(obj)
         # The hover pose as a grasp has it: the fingers open, whatever the last grasp left
         # them at (a line fault once ended one with a finger jammed shut, and every
         # placement after it failed on that finger in front of the marker).
-        joints = twin.arm_joints + twin.finger_joints
-        saved = client.getJointStates(twin.arm_id, joints)
-        open_m = twin.geometry.open_half_gap_mm * 1e-3
-        for j, v in zip(joints, [*twin.physical_radians(hover), *[open_m] * len(twin.finger_joints)]):
-            client.resetJointState(twin.arm_id, j, float(v), 0.0)
-        try:
-            grip, obj = twin.rig.targets(margin_px=margin_px)
-        finally:
-            for j, st in zip(joints, saved):
-                client.resetJointState(twin.arm_id, j, st[0], st[1])
+        with world.arm_at(hover):
+            grip, obj = world.targets(margin_px=margin_px)
         if not obj.valid:
             return "object not seen at the hover pose: " + _reasons(obj)
         if not grip.valid:
             return "gripper not seen at the hover pose: " + _reasons(grip)
         return ""
-    finally:
-        client.resetBasePositionAndOrientation(twin.object_id, saved_obj[0], saved_obj[1])
 
 
-def random_object_position(twin: Twin, rng: np.random.Generator | None = None) -> tuple[float, float]:
+def random_object_position(world: World, rng: np.random.Generator | None = None) -> tuple[float, float]:
     """A random (x, y) in the scene's placement region around the turret's present
     direction that passes :func:`placement_problem`; drawn from ``rng`` (default: the
-    twin's placement generator)."""
-    g = rng if rng is not None else twin.rng
-    reg = twin.scene.object.region
-    waist = twin.physical_joints()[0]
-    last = ""
-    for _ in range(reg.max_tries):
-        r = math.sqrt(g.uniform(reg.r_min_mm**2, reg.r_max_mm**2))
-        a = math.radians(waist + g.uniform(-reg.half_angle_deg, reg.half_angle_deg))
-        x, y = r * math.sin(a), r * math.cos(a)
-        last = placement_problem(twin, x, y)
-        if not last:
-            return x, y
+    world's placement generator)."""
+    g = rng if rng is not None else world.rng
+    with world.lock:
+        reg = world.scene.object.region
+        waist = world.physical_joints()[0]
+        last = ""
+        for _ in range(reg.max_tries):
+            r = math.sqrt(g.uniform(reg.r_min_mm**2, reg.r_max_mm**2))
+            a = math.radians(waist + g.uniform(-reg.half_angle_deg, reg.half_angle_deg))
+            x, y = r * math.sin(a), r * math.cos(a)
+            last = placement_problem(world, x, y)
+            if not last:
+                return x, y
     raise RuntimeError(f"no valid object placement found in {reg.max_tries} tries (last: {last})")
 
 
-def place_object_random(twin: Twin, rng: np.random.Generator | None = None) -> tuple[float, float]:
+def place_object_random(world: World, rng: np.random.Generator | None = None) -> tuple[float, float]:
     """Place the object at :func:`random_object_position`, turned at random about its
     axis; returns (x, y) in mm."""
-    g = rng if rng is not None else twin.rng
-    x, y = random_object_position(twin, g)
-    twin.place_object(x, y, float(g.uniform(0.0, 360.0)))
+    g = rng if rng is not None else world.rng
+    with world.lock:
+        x, y = random_object_position(world, g)
+        world.place_object(x, y, float(g.uniform(0.0, 360.0)))
     log.debug("object placed at (%.1f, %.1f) mm", x, y)
     return x, y

@@ -3,19 +3,17 @@
 :func:`ground_truth` gathers, at one instant, the true 3-D positions of the tool point
 and the object, their exact (noise-free, distorted) image points, the marker's
 image-of-sphere centroid, whether the object is held, and the commanded and physical
-joints. :meth:`Twin.ground_truth <sim_twin.twin.twin.Twin.ground_truth>` calls it.
+joints, read through a :class:`~.world.World`'s public API.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from movemaster.arm import JointVector
 from vision.observation import TargetPoint
 
-if TYPE_CHECKING:
-    from .twin import Twin
+from .world import World
 
 
 @dataclass(frozen=True)
@@ -37,23 +35,23 @@ class GroundTruth:
     joint_offsets: tuple[float, float, float, float, float]
 
 
-def ground_truth(twin: Twin) -> GroundTruth:
-    """Exact positions and projections of ``twin`` now (call with its lock held)."""
-    twin.rig.update()
-    grip, obj = twin.rig.targets()
-    g = twin.gripper_position_mm()
-    r = twin.scene.marker.radius_mm * 1e-3
-    blobs = tuple(tuple(float(v) for v in cam.sphere_image_centroid(g * 1e-3, r)) if grip.valid_in(ci) else None
-                  for ci, cam in enumerate(twin.cameras))
-    return GroundTruth(
-        time=twin.clock.now(),
-        gripper_mm=tuple(float(v) for v in g),  # type: ignore[arg-type]
-        object_mm=tuple(float(v) for v in twin.object_position_mm()),  # type: ignore[arg-type]
-        gripper=grip,
-        object=obj,
-        gripper_blob_uv=blobs,  # type: ignore[arg-type]
-        held=twin.object_held(),
-        commanded_joints=twin.commanded_joints,
-        physical_joints=twin.physical_joints(),
-        joint_offsets=twin.joint_offsets,  # type: ignore[arg-type]
-    )
+def ground_truth(world: World) -> GroundTruth:
+    """Exact positions and projections of ``world`` now (for evaluation only)."""
+    with world.lock:
+        grip, obj = world.targets()
+        g = world.gripper_position_mm()
+        r = world.scene.marker.radius_mm * 1e-3
+        blobs = tuple(tuple(float(v) for v in cam.sphere_image_centroid(g * 1e-3, r)) if grip.valid_in(ci) else None
+                      for ci, cam in enumerate(world.cameras))
+        return GroundTruth(
+            time=world.clock.now(),
+            gripper_mm=tuple(float(v) for v in g),  # type: ignore[arg-type]
+            object_mm=tuple(float(v) for v in world.object_position_mm()),  # type: ignore[arg-type]
+            gripper=grip,
+            object=obj,
+            gripper_blob_uv=blobs,  # type: ignore[arg-type]
+            held=world.object_held(),
+            commanded_joints=world.commanded_joints,
+            physical_joints=world.physical_joints(),
+            joint_offsets=world.joint_offsets,  # type: ignore[arg-type]
+        )

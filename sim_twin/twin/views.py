@@ -4,9 +4,9 @@ The rig keeps the cameras on the turret link (their poses follow it), computes t
 geometric view of the gripper marker and the object (exact projection with distortion,
 field of view, one ray test per target for occlusion, optional noise) and renders images
 with the painted-table trick: the table's look (flat, textured, shadowed) is
-:mod:`.tabletop`'s, each camera's exposure, defocus and JPEG its :mod:`.sensor`'s. The
-:class:`~sim_twin.twin.twin.Twin` owns one rig and serialises the calls on its PyBullet
-client.
+:mod:`.tabletop`'s, each camera's exposure, defocus and JPEG its :mod:`.sensor`'s. A
+:class:`~sim_twin.twin.world.World` owns one rig, built on its PyBullet client, and
+serialises the calls on it.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def seeded(seed: np.random.SeedSequence, key: int) -> np.random.Generator:
 class CameraRig:
     """The two cameras on the turret of one twin's arm, and what they see.
 
-    ``client`` is the twin's BulletClient; ``object_id()`` the graspable object's body
+    ``client`` is the world's BulletClient; ``object_id()`` the graspable object's body
     (asked each time: a scene may swap its object); ``link_name`` maps the arm's link
     indices to names (for occlusion reasons)."""
 
