@@ -4,6 +4,7 @@ can happen) and its straight lines (DS blended into one motion along the line)."
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,12 +15,22 @@ from movemaster.clock import SimulatedClock
 pytest.importorskip("pybullet")
 
 from sim_twin.twin import Twin, TwinArm, TwinBackend  # noqa: E402
-from sim_twin.twin import twin as twin_module  # noqa: E402
 from sim_twin.twin.paths import JointPath  # noqa: E402
+from sim_twin.twin.placement import grasp_height_mm, hover_height_mm, vertical_ik  # noqa: E402
+from sim_twin.twin.scene import DEFAULT_SCENE_PATH  # noqa: E402
 from sim_twin.unit import DriveUnit  # noqa: E402
 
 #: How far the tool point may stray from a straight line (mm).
 LINE_TOLERANCE_MM = 1.0
+
+
+def _scene_file(folder: Path, fast: bool) -> Path:
+    """The default scene file with its ``[physics] fast_path`` set to ``fast``."""
+    text = DEFAULT_SCENE_PATH.read_text(encoding="utf-8")
+    assert "\nfast_path = true\n" in text
+    path = folder / f"scene-fast-{str(fast).lower()}.toml"
+    path.write_text(text.replace("\nfast_path = true\n", f"\nfast_path = {str(fast).lower()}\n"), encoding="utf-8")
+    return path
 
 
 def _settled(twin: Twin) -> Twin:
@@ -29,7 +40,7 @@ def _settled(twin: Twin) -> Twin:
 
 def _over_object(twin: Twin, dz: float = 0.0) -> tuple[float, ...]:
     x, y, _ = twin.object_position_mm()
-    joints = twin.vertical_ik(x, y, twin.hover_height_mm() + dz)
+    joints = vertical_ik(twin.model, x, y, hover_height_mm(twin.scene) + dz)
     assert joints is not None
     return joints
 
@@ -38,7 +49,7 @@ def test_a_free_motion_skips_the_physics_and_ends_as_the_stepped_one() -> None:
     ends = {}
     for fast in (True, False):
         with _settled(Twin(seed=2, fast_path=fast)) as twin:
-            start = twin.vertical_ik(0.0, 400.0, 150.0)
+            start = vertical_ik(twin.model, 0.0, 400.0, 150.0)
             twin.set_joints(start)
             target = _over_object(twin)
             duration = twin.model.move_duration([b - a for a, b in zip(start, target)], 5)
@@ -75,7 +86,7 @@ def test_a_path_through_the_object_pushes_it_as_the_stepped_one_does() -> None:
         with _settled(Twin(seed=3, fast_path=fast)) as twin:
             x, y, _ = twin.object_position_mm()
             ux, uy = x / math.hypot(x, y), y / math.hypot(x, y)  # radial: where the fingers are
-            a, b = (twin.vertical_ik(x + s * ux, y + s * uy, twin.grasp_height_mm()) for s in (-90.0, 50.0))
+            a, b = (vertical_ik(twin.model, x + s * ux, y + s * uy, grasp_height_mm(twin.scene)) for s in (-90.0, 50.0))
             twin.set_joints(a)
             twin.settle(0.1)
             stepped, skipped = twin.steps_stepped, twin.steps_skipped
@@ -97,7 +108,7 @@ def test_the_free_check_is_conservative_along_random_paths() -> None:
         x, y, _ = twin.object_position_mm()
         checked = 0
         for _ in range(12):
-            pts = [twin.vertical_ik(x + rng.uniform(-60, 60), y + rng.uniform(-60, 60), rng.uniform(40, 160))
+            pts = [vertical_ik(twin.model, x + rng.uniform(-60, 60), y + rng.uniform(-60, 60), rng.uniform(40, 160))
                    for _ in range(3)]
             if any(p is None for p in pts):
                 continue
@@ -125,18 +136,20 @@ def test_fast_path_off_steps_every_motion() -> None:
         twin.move(start, target, 0.5)
         twin.gripper(True)
         assert twin.steps_skipped == 0 and twin.steps_stepped - before >= 2 * 0.5 / twin.dt
-    saved = twin_module.FAST_PATH
-    try:
-        twin_module.FAST_PATH = False
-        with Twin(seed=2) as twin:
-            assert not twin.fast_path
-    finally:
-        twin_module.FAST_PATH = saved
+
+
+def test_the_fast_path_is_the_scenes_setting_unless_the_twin_is_told(tmp_path: Path) -> None:
+    with Twin(seed=2) as twin:
+        assert twin.scene.physics.fast_path and twin.fast_path
+    with Twin(scene=_scene_file(tmp_path, fast=False), seed=2) as twin:
+        assert not twin.scene.physics.fast_path and not twin.fast_path
+    with Twin(scene=_scene_file(tmp_path, fast=False), seed=2, fast_path=True) as twin:
+        assert twin.fast_path
 
 
 def test_a_paced_kinematic_motion_passes_the_set_points() -> None:
     with _settled(Twin(seed=2)) as twin:
-        start = twin.vertical_ik(0.0, 400.0, 150.0)
+        start = vertical_ik(twin.model, 0.0, 400.0, 150.0)
         twin.set_joints(start)
         target = _over_object(twin)
         duration = 0.6
@@ -201,7 +214,7 @@ def test_twin_arm_move_straight_follows_the_line_in_the_drive_units_time() -> No
         arm.connect()
         arm.home()
         x, y, _ = twin.object_position_mm()
-        arm.move_to_joints(twin.vertical_ik(x - 50.0, y + 30.0, 150.0))
+        arm.move_to_joints(vertical_ik(twin.model, x - 50.0, y + 30.0, 150.0))
         a = twin.gripper_position_mm()
         samples: list[np.ndarray] = []
         move_path = twin.move_path
@@ -239,7 +252,7 @@ def test_blended_path_shares_the_fraction_by_weight() -> None:
 
 
 # -- a whole campaign ---------------------------------------------------------------------------
-def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(monkeypatch) -> None:
+def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(tmp_path: Path) -> None:
     """Same placements, same seed: the fast path changes only where nothing touches, so
     the grasps succeed alike, the approaches take the same motions and end within the
     geometric cameras' image noise (0.2 px) of each other. (The trials are not identical
@@ -251,8 +264,7 @@ def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(mon
 
     runs = {}
     for fast in (True, False):
-        monkeypatch.setattr(twin_module, "FAST_PATH", fast)
-        cfg = CampaignConfig(trials=16, strategies=("paper",), seed=1, workers=1)
+        cfg = CampaignConfig(trials=16, strategies=("paper",), seed=1, workers=1, scene=str(_scene_file(tmp_path, fast)))
         runs[fast] = run_campaign(cfg, show_progress=False)["records"]
     fast, slow = runs[True], runs[False]
     ok_f, ok_s = sum(r.success for r in fast), sum(r.success for r in slow)
