@@ -25,6 +25,7 @@ import random
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from movemaster.model import SerialSettings
@@ -80,6 +81,70 @@ class FaultPlan:
     @property
     def corrupts(self) -> bool:
         return self.drop > 0.0 or self.garble > 0.0
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, str]) -> FaultPlan:
+        """The plan of ``{name: text}`` options named as :data:`FAULT_OPTIONS` (what an
+        ``rvm2sim://`` query gives); ``ValueError`` naming an unknown option or a bad value."""
+        unknown = sorted(set(options) - set(FAULT_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown fault option(s): {', '.join(unknown)}; known: {', '.join(FAULT_OPTIONS)}")
+        return cls(
+            drop=option_number("drop", options.get("drop", "0")),
+            garble=option_number("garble", options.get("garble", "0")),
+            delay=option_number("delay", options.get("delay", "0")),
+            seed=int(option_number("seed", options["seed"], int)) if "seed" in options else None,
+            vanish_after=int(option_number("vanish_after", options["vanish_after"], int)) if "vanish_after" in options else None,
+            errmode1=option_flag("errmode1", options.get("errmode1", "0")),
+        )
+
+    @classmethod
+    def parse(cls, text: str) -> FaultPlan:
+        """The plan written as ``"drop=0.005,garble=0.005"``: comma-separated ``NAME=VALUE``
+        of :data:`FAULT_OPTIONS` (``""``: no faults); ``ValueError`` naming what is wrong."""
+        options: dict[str, str] = {}
+        for part in (p.strip() for p in text.split(",")):
+            if not part:
+                continue
+            name, eq, value = part.partition("=")
+            name = name.strip()
+            if not eq:
+                raise ValueError(f"fault option {part!r} has no value: write {name}=VALUE")
+            if name in options:
+                raise ValueError(f"fault option {name!r} given twice")
+            options[name] = value.strip()
+        return cls.from_options(options)
+
+
+#: The fault options by name (``rvm2sim://`` query keys, ``rvm2 campaign --faults``) and what they mean.
+FAULT_OPTIONS: dict[str, str] = {
+    "drop": "probability a reply byte is lost",
+    "garble": "probability a reply byte is garbled",
+    "delay": "seconds before each reply",
+    "seed": "fault RNG seed",
+    "vanish_after": "port disappears after N command lines",
+    "errmode1": "1: error mode I latched from power-on",
+}
+_TRUE = ("1", "true", "yes", "on", "")
+_FALSE = ("0", "false", "no", "off")
+
+
+def option_flag(name: str, text: str) -> bool:
+    """An option's ``0|1`` (or yes/no, on/off, true/false) text; ``ValueError`` naming it."""
+    t = text.strip().lower()
+    if t in _TRUE:
+        return True
+    if t in _FALSE:
+        return False
+    raise ValueError(f"{name}= must be 0 or 1, got {text!r}")
+
+
+def option_number(name: str, text: str, kind: type = float) -> float:
+    """An option's number (``kind``: float or int); ``ValueError`` naming it."""
+    try:
+        return kind(text)
+    except ValueError:
+        raise ValueError(f"{name}= must be a {'number' if kind is float else 'whole number'}, got {text!r}") from None
 
 
 @dataclass
@@ -403,4 +468,5 @@ class SerialLine:
         return None
 
 
-__all__ = ["FaultPlan", "HostLine", "LINE_END_BYTES", "PortVanishedError", "REPLY_END", "SerialLine"]
+__all__ = ["FAULT_OPTIONS", "FaultPlan", "HostLine", "LINE_END_BYTES", "PortVanishedError", "REPLY_END", "SerialLine",
+           "option_flag", "option_number"]

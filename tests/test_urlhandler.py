@@ -15,7 +15,7 @@ from movemaster.protocol import parse_pose
 from sim_twin import sessions
 from sim_twin.backend import KinematicBackend
 from sim_twin.controller import FaultPlan, VirtualController
-from sim_twin.urlhandler.protocol_rvm2sim import URL_OPTIONS, parse_url
+from sim_twin.urlhandler.protocol_rvm2sim import URL_OPTIONS, parse_url, port_opener
 
 NEST_WH = b"+0.0,+320.0,+485.0,-90.0,+0.0\r\n"
 
@@ -274,6 +274,36 @@ def test_the_port_vanishes_on_demand():
             p.write(b"WH\r")
     finally:
         p.close()
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [("shake=0.1", ["shake", "drop"]), ("drop", ["drop", "no value"]), ("drop=x", ["drop", "number"]),
+     ("drop=0.1,drop=0.2", ["drop", "twice"]), ("drop=2", ["drop"]), ("seed=1.5", ["seed", "whole"])],
+)
+def test_a_fault_plan_is_written_as_text_and_a_bad_one_names_the_option(text, words):
+    assert FaultPlan.parse("drop=0.005, garble=0.01,seed=3,vanish_after=9") == \
+        FaultPlan(drop=0.005, garble=0.01, seed=3, vanish_after=9)
+    assert FaultPlan.parse("") == FaultPlan() == parse_url("rvm2sim://").faults
+    with pytest.raises(ValueError) as err:
+        FaultPlan.parse(text)
+    assert all(w in str(err.value) for w in words), str(err.value)
+
+
+def test_a_program_reaches_its_own_controller_without_a_url_and_closing_the_port_closes_it():
+    be = RecordingBackend()
+    ctl = VirtualController(backend=be)
+    p = port_opener(ctl)("rvm2sim://#mine", timeout=1.0)
+    try:
+        assert p.controller is ctl and all(sessions.get(n) is not ctl for n in sessions.names())  # no registry holds it
+        p.write(b"NT\rMJ +10.0,+0,+0,+0,+0\r")
+        assert be.moves and be.moves[-1][1][0] == 10.0
+        assert parse_pose(ask(p, b"WH"))[0] == pytest.approx(RV_M2.forward((10, 90, -90, -90, 0))[0], abs=0.05)
+    finally:
+        p.close()
+    assert ctl.closed and not be.closed  # the port owned the controller, not the program's backend
+    with pytest.raises(serial.SerialException):
+        port_opener(ctl)("rvm2sim://#mine")
 
 
 # -- sessions ------------------------------------------------------------------------------

@@ -24,6 +24,9 @@ Query options (unknown ones raise ``ValueError`` naming them):
 ========================  =============================================================
 
 Closing the port closes a controller the URL created; a session's controller stays.
+
+A program that builds its own controller reaches it without a URL: :func:`port_opener`
+gives ports onto that controller (what ``tools.arms.open_arm`` hands the driver).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from __future__ import annotations
 import logging
 import numbers
 import urllib.parse
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from serial.serialutil import LF, PortNotOpenError, SerialBase, SerialException, to_bytes
@@ -40,13 +44,12 @@ from movemaster.model import get_model
 
 from .. import sessions
 from ..controller import FaultPlan, PortVanishedError, VirtualController
+from ..line import FAULT_OPTIONS, option_flag, option_number
 
 log = logging.getLogger(__name__)
 
 SCHEME = "rvm2sim"
 CLOCK_KINDS = ("sim", "real")
-_TRUE = ("1", "true", "yes", "on", "")
-_FALSE = ("0", "false", "no", "off")
 
 #: Every query option and what it means (the error for an unknown one lists them).
 URL_OPTIONS: dict[str, str] = {
@@ -56,12 +59,7 @@ URL_OPTIONS: dict[str, str] = {
     "wire": "0|1: emulate the wire's character rate",
     "session": "name registered in sim_twin.sessions",
     "twin": "1: use the registered 'twin' backend factory",
-    "drop": "probability a reply byte is lost",
-    "garble": "probability a reply byte is garbled",
-    "delay": "seconds before each reply",
-    "seed": "fault RNG seed",
-    "vanish_after": "port disappears after N command lines",
-    "errmode1": "1: error mode I latched from power-on",
+    **FAULT_OPTIONS,
 }
 
 
@@ -86,22 +84,6 @@ class SimOptions:
             raise ValueError("scale= applies to clock=real only")
 
 
-def _flag(name: str, text: str) -> bool:
-    t = text.strip().lower()
-    if t in _TRUE:
-        return True
-    if t in _FALSE:
-        return False
-    raise ValueError(f"{name}= must be 0 or 1, got {text!r}")
-
-
-def _number(name: str, text: str, kind: type = float) -> float:
-    try:
-        return kind(text)
-    except ValueError:
-        raise ValueError(f"{name}= must be a {'number' if kind is float else 'whole number'}, got {text!r}") from None
-
-
 def parse_url(url: str) -> SimOptions:
     """The options of an ``rvm2sim://`` URL; ``ValueError`` for anything it does not know."""
     parts = urllib.parse.urlsplit(url)
@@ -123,22 +105,14 @@ def parse_url(url: str) -> SimOptions:
     if "session" in query and len(query) > 1:
         others = ", ".join(sorted(k for k in query if k != "session"))
         raise ValueError(f"session= cannot be combined with other options ({others}): the session fixes them")
-    faults = FaultPlan(
-        drop=_number("drop", query.get("drop", "0")),
-        garble=_number("garble", query.get("garble", "0")),
-        delay=_number("delay", query.get("delay", "0")),
-        seed=int(_number("seed", query["seed"], int)) if "seed" in query else None,
-        vanish_after=int(_number("vanish_after", query["vanish_after"], int)) if "vanish_after" in query else None,
-        errmode1=_flag("errmode1", query.get("errmode1", "0")),
-    )
     return SimOptions(
         model=query.get("model") or None,
         clock=query.get("clock", "sim"),
-        scale=_number("scale", query.get("scale", "1")),
-        wire=_flag("wire", query.get("wire", "0")),
+        scale=option_number("scale", query.get("scale", "1")),
+        wire=option_flag("wire", query.get("wire", "0")),
         session=query.get("session") or None,
-        twin=_flag("twin", query.get("twin", "0")),
-        faults=faults,
+        twin=option_flag("twin", query.get("twin", "0")),
+        faults=FaultPlan.from_options({k: v for k, v in query.items() if k in FAULT_OPTIONS}),
     )
 
 
@@ -168,9 +142,10 @@ class Serial(SerialBase):
 
     BAUDRATES = (300, 600, 1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200)
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
+    def __init__(self, *args: object, controller: VirtualController | None = None, **kwargs: object) -> None:
         self.controller: VirtualController | None = None
         self._owns_controller = False
+        self._given = controller  # a controller the program built (port_opener), instead of the URL's
         super().__init__(*args, **kwargs)
 
     # -- life cycle ---------------------------------------------------------------------
@@ -179,11 +154,14 @@ class Serial(SerialBase):
             raise SerialException("Port is already open.")
         if self._port is None:
             raise SerialException("Port must be configured before it can be used.")
-        opts = parse_url(self._port)
-        if opts.session:
-            self.controller, self._owns_controller = sessions.get(opts.session), False
+        if self._given is not None:
+            self.controller, self._owns_controller = self._given, True
         else:
-            self.controller, self._owns_controller = build_controller(opts), True
+            opts = parse_url(self._port)
+            if opts.session:
+                self.controller, self._owns_controller = sessions.get(opts.session), False
+            else:
+                self.controller, self._owns_controller = build_controller(opts), True
         if self.controller.closed:
             raise SerialException(f"{self._port}: the virtual controller is closed")
         self._reconfigure_port()
@@ -300,4 +278,19 @@ class Serial(SerialBase):
         return not self._ctl().vanished
 
 
-__all__ = ["SCHEME", "URL_OPTIONS", "Serial", "SimOptions", "build_controller", "make_clock", "parse_url"]
+def port_opener(controller: VirtualController) -> Callable[..., Serial]:
+    """An opener (``serial.serial_for_url``'s signature, as ``LineTransport(opener=...)``
+    takes it) of ports onto ``controller``, whatever the port is called. The port owns the
+    controller as a URL's port owns the one it built: closing the port closes it."""
+
+    def open_port(port: str, *args: object, do_not_open: bool = False, **kwargs: object) -> Serial:
+        ser = Serial(None, *args, controller=controller, **kwargs)
+        ser.port = port
+        if not do_not_open:
+            ser.open()
+        return ser
+
+    return open_port
+
+
+__all__ = ["SCHEME", "URL_OPTIONS", "Serial", "SimOptions", "build_controller", "make_clock", "parse_url", "port_opener"]
