@@ -56,6 +56,26 @@ def test_contract_over_a_session_and_connect_does_not_move() -> None:
         sim_twin.sessions.unregister(name)
 
 
+def test_contract_over_the_virtual_controller_a_program_builds_on_its_twin() -> None:
+    from sim_twin.twin import Twin
+    from tools.arms import open_arm
+
+    twin = Twin(RV_M2, seed=1)
+    try:
+        arm = open_arm("rvm2sim://", twin.model, twin=twin, wire=True, name="contract")
+        assert arm.transport.port == "rvm2sim://#contract"  # a label: no URL carries the controller
+        check_arm(arm)
+        assert not arm.connected
+        with pytest.raises(NotConnectedError, match="closed"):  # closing the arm closed its controller
+            arm.connect()
+        for port, options in (("rvm2sim://?wire=1", {"twin": twin}), ("inprocess", {"wire": True}),
+                              ("rvm2sim://", {"faults": sim_twin.FaultPlan(drop=0.1)})):
+            with pytest.raises(ValueError):
+                open_arm(port, twin.model, **options)
+    finally:
+        twin.close()
+
+
 @pytest.fixture(params=["sim", "real-x50"])
 def pty_path(request: pytest.FixtureRequest) -> Iterator[str]:
     pty_port = pytest.importorskip("sim_twin.pty_port", reason="sim_twin.pty_port is not there yet")

@@ -50,11 +50,11 @@ from movemaster.errors import (
 )
 from movemaster.model import check_speed_level
 from movemaster.sessionlog import SessionLog
-from sim_twin.controller import FaultPlan
+from sim_twin.line import FaultPlan
 from sim_twin.twin import Event, Twin, events_through, get_scene
 from sim_twin.twin.evaluation import Evaluator, OracleController
 from sim_twin.twin.objects import object_for_trial, use_object
-from tools.arms import open_arm
+from tools.arms import VIRTUAL_PORT, open_arm
 from tools.campaign_journal import CampaignJournal
 from tools.campaign_report import format_table, plot, write_outputs
 from tools.processes import ProgressBar, die_with_parent
@@ -89,8 +89,8 @@ class CampaignConfig:
     kb_dir: str | None = None  # where each strategy's base is saved (and resumed from)
     workers: int = 2
     grasp: dict = field(default_factory=dict)  # GraspConfig overrides
-    #: Line faults of the virtual port, in the ``rvm2sim://`` option names:
-    #: ``"drop=0.005,garble=0.005"`` (seeded from ``seed`` unless ``seed=`` is given).
+    #: Line faults of the virtual port (:meth:`FaultPlan.parse`, the ``rvm2sim://`` option
+    #: names): ``"drop=0.005,garble=0.005"`` (seeded from ``seed`` unless ``seed=`` is given).
     faults: str = ""
     #: Rendered mode: keep the frames of chosen grasps here as sessions and videos
     #: (``tools.recording``); ``keep``: ``failures``, ``all`` or ``every:N``.
@@ -143,13 +143,14 @@ class CampaignConfig:
         return {}
 
     def fault_plan(self) -> FaultPlan | None:
-        """The line faults as a :class:`FaultPlan` (``ValueError`` for an unknown or bad option)."""
+        """The line faults as a :class:`FaultPlan`, None for none; ``ValueError`` naming
+        ``--faults`` and the unknown or bad option."""
         if not self.faults.strip():
             return None
-        from sim_twin.urlhandler.protocol_rvm2sim import parse_url
-
-        query = "&".join(part.strip() for part in self.faults.split(",") if part.strip())
-        plan = parse_url(f"rvm2sim://?{query}").faults
+        try:
+            plan = FaultPlan.parse(self.faults)
+        except ValueError as exc:
+            raise ValueError(f"--faults {self.faults!r}: {exc}") from exc
         return plan if plan.seed is not None else dataclasses.replace(plan, seed=self.seed)
 
     def scene_events(self) -> list[Event]:
@@ -170,18 +171,13 @@ TRANSIENT = (CommunicationTimeout, ProtocolError, SyncError, NotHomedError)
 RECOVERY_ATTEMPTS = 3
 
 
-def _make_arm(cfg: CampaignConfig, twin: Twin, clock: SimulatedClock, name: str,
-              line_log: SessionLog | None = None) -> tuple[Arm, Callable[[], None]]:
-    """The strategy's arm (through ``tools.arms``) and what releases its virtual port."""
+def _make_arm(cfg: CampaignConfig, twin: Twin, name: str, line_log: SessionLog | None = None) -> Arm:
+    """The strategy's arm (through ``tools.arms``): the in-process twin, or the driver
+    through a virtual controller on the twin (closing the arm closes it)."""
     if cfg.backend == "inprocess":
-        return open_arm("inprocess", twin.model, twin=twin), lambda: None
-    from sim_twin import sessions
-    from sim_twin.twin.arm import TwinBackend
-
-    sessions.register(name, backend=TwinBackend(twin), clock=clock, model=twin.model, wire=cfg.wire,
-                      faults=cfg.fault_plan(), replace=True)
+        return open_arm("inprocess", twin.model, twin=twin)
     options = {"log": line_log} if line_log is not None else {}
-    return open_arm(f"rvm2sim://?session={name}", twin.model, **options), lambda: sessions.unregister(name)
+    return open_arm(VIRTUAL_PORT, twin.model, twin=twin, faults=cfg.fault_plan(), wire=cfg.wire, name=name, **options)
 
 
 def _make_observer(cfg: CampaignConfig, twin: Twin, seed: int) -> Observer:
@@ -234,7 +230,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     log_file = Path(cfg.log) if cfg.log else None
     line_log = (SessionLog(log_file.with_name(f"{log_file.stem}-{strategy}{log_file.suffix}"), append=start_after > 0)
                 if log_file else None)
-    arm, release = _make_arm(cfg, twin, clock, f"campaign-{strategy}-{cfg.seed}-{os.getpid()}", line_log)
+    arm = _make_arm(cfg, twin, f"campaign-{strategy}-{cfg.seed}", line_log)
     observer = _make_observer(cfg, twin, seed=cfg.seed * 1000 + 7)
     recorder = None
     if cfg.record is not None and isinstance(observer, VisionObserver):
@@ -293,7 +289,6 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 progress(strategy, i)
     finally:
         arm.close()
-        release()
         observer.close()
         twin.close()
         if line_log is not None:
