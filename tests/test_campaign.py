@@ -70,15 +70,29 @@ def test_inprocess_backend_and_an_event(tmp_path):
     assert recs[4].events == ["camera1.yaw+5@5"] and all(not r.events for i, r in enumerate(recs) if i != 4)
     assert "camera1.yaw+5@5" in res["recovery"]
     # The base was saved after every update and can be resumed.
-    kb = KnowledgeBase.load(tmp_path / "kb-paper.json")
+    kb = KnowledgeBase.load(tmp_path / "kb-paper.rvm2kb")
     reached = sum(r.approach_error_px is not None and r.approach_error_px <= 1.5 for r in recs)  # learned from these
     assert kb.n_events == reached and kb.n_filled > 0
     res2 = run_campaign(CampaignConfig(trials=2, strategies=("paper",), seed=7, backend="inprocess", workers=1, kb_dir=str(tmp_path)), show_progress=False)
     assert res2["records"][0].used_kb
 
 
-def test_a_corrupt_base_is_refused_and_kept(tmp_path):
-    path = tmp_path / "kb-paper.json"
+def test_a_memory_under_its_old_name_is_read_and_resumed_in_place(tmp_path):
+    cfg = CampaignConfig(trials=4, strategies=("paper",), seed=6, backend="inprocess", workers=1, kb_dir=str(tmp_path))
+    run_campaign(cfg, show_progress=False)
+    legacy = tmp_path / "kb-paper.json"
+    (tmp_path / "kb-paper.rvm2kb").rename(legacy)
+    learned = KnowledgeBase.load(legacy).n_events
+    assert learned > 0
+    res = run_campaign(CampaignConfig(trials=2, strategies=("paper",), seed=7, backend="inprocess", workers=1,
+                                      kb_dir=str(tmp_path)), show_progress=False)
+    assert res["records"][0].used_kb  # recalled from the old file
+    assert not (tmp_path / "kb-paper.rvm2kb").exists() and KnowledgeBase.load(legacy).n_events >= learned
+
+
+@pytest.mark.parametrize("name", ["kb-paper.rvm2kb", "kb-paper.json"])
+def test_a_corrupt_base_is_refused_and_kept(tmp_path, name):
+    path = tmp_path / name
     path.write_bytes(b'{"format": "rvm2-knowledge-base", "version": 1, "sha256": "0", "payload": {}}')
     with pytest.raises(KnowledgeBaseFileError):
         run_campaign(CampaignConfig(trials=1, strategies=("paper",), backend="inprocess", workers=1, kb_dir=str(tmp_path)), show_progress=False)

@@ -5,7 +5,6 @@ arguments refused before the first grasp."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from tools.campaign import CampaignConfig, run_campaign
-from tools.campaign_journal import JOURNAL_NAME, CampaignJournal, JournalError
+from tools.campaign_journal import CampaignJournal, JournalError
+from tools.rundir import RunDir
 from tools.cli import main as rvm2
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,7 +24,7 @@ RVM2 = [sys.executable, "-m", "tools.cli"]
 
 def journal_lines(folder: Path) -> list[dict]:
     """The journal's complete lines (a last line cut by a kill is left out)."""
-    text = (folder / JOURNAL_NAME).read_text()
+    text = RunDir(folder).journal.read_text()
     lines = text.splitlines()
     if text and not text.endswith("\n"):
         lines = lines[:-1]
@@ -44,7 +44,7 @@ def test_every_trial_is_journaled_as_it_ends_and_a_rerun_resumes(tmp_path):
     lines = journal_lines(tmp_path)
     assert lines[0]["kind"] == "header" and lines[0]["config"]["seed"] == 3
     assert trials_by_strategy(tmp_path) == {"paper": [1, 2, 3, 4], "trial-and-error": [1, 2, 3, 4]}
-    assert (tmp_path / "kb-paper.json").exists()  # the base lives beside the journal, for resumption
+    assert (tmp_path / "kb-paper.rvm2kb").exists()  # the base lives beside the journal, for resumption
     longer = CampaignConfig(trials=6, strategies=("paper", "trial-and-error"), seed=3, backend="inprocess", workers=1)
     second = run_campaign(longer, out=tmp_path, show_progress=False)
     assert trials_by_strategy(tmp_path) == {"paper": list(range(1, 7)), "trial-and-error": list(range(1, 7))}
@@ -68,7 +68,7 @@ def test_another_configuration_is_refused_and_fresh_starts_anew(tmp_path):
 def test_a_line_cut_by_a_kill_is_ignored_and_the_trial_rerun(tmp_path):
     cfg = CampaignConfig(trials=3, strategies=("oracle",), seed=1, backend="inprocess", workers=1)
     run_campaign(cfg, out=tmp_path, show_progress=False)
-    path = tmp_path / JOURNAL_NAME
+    path = RunDir(tmp_path).journal
     text = path.read_text().splitlines(keepends=True)
     path.write_text("".join(text[:-1]) + text[-1][: len(text[-1]) // 2])  # trial 3 cut in half
     journal = CampaignJournal(tmp_path, __import__("dataclasses").asdict(cfg))
@@ -106,7 +106,7 @@ def test_bad_arguments_are_refused_before_the_first_grasp(argv, words, tmp_path,
     assert rvm2(["campaign", "--trials", "2", "--out", str(out), *argv]) == 1
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
-    assert not (out / JOURNAL_NAME).exists()  # nothing ran
+    assert not RunDir(out).journal.exists()  # nothing ran
 
 
 def test_an_unwritable_out_folder_is_refused_before_the_first_grasp(tmp_path, capsys):
@@ -117,7 +117,7 @@ def test_an_unwritable_out_folder_is_refused_before_the_first_grasp(tmp_path, ca
     assert rvm2(["campaign", "--trials", "2", "--strategies", "paper", "--out", str(tmp_path / "ok"),
                  "--kb-dir", str(blocker / "kb")]) == 1
     assert "--kb-dir" in capsys.readouterr().err
-    assert not (tmp_path / "ok" / JOURNAL_NAME).exists()
+    assert not RunDir(tmp_path / "ok").journal.exists()
 
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
@@ -130,7 +130,7 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
 def _wait_for_trials(out: Path, n: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
-        if (out / JOURNAL_NAME).exists() and sum(map(len, trials_by_strategy(out).values())) >= n:
+        if RunDir(out).journal.exists() and sum(map(len, trials_by_strategy(out).values())) >= n:
             return
         time.sleep(0.05)
     raise AssertionError(f"the campaign did not get to {n} trials (exit {proc.poll()})")
@@ -203,4 +203,4 @@ def test_sigterm_ends_the_campaign_and_keeps_its_records(tmp_path):
     assert sum(map(len, done.values())) >= 2
     for idx in done.values():
         assert idx == list(range(1, len(idx) + 1))
-    assert os.path.exists(out / JOURNAL_NAME)
+    assert RunDir(out).journal.exists()

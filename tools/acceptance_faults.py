@@ -28,7 +28,7 @@ from pathlib import Path
 from movemaster.commands import COMMANDS
 from movemaster.driver import MovemasterArm
 from tools.campaign import CampaignConfig, run_campaign
-from tools.campaign_journal import JOURNAL_NAME
+from tools.rundir import RunDir
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The issue's targets.
@@ -81,7 +81,7 @@ def noisy_campaign(trials: int, out: Path) -> dict:
 
 
 def _journal(out: Path) -> dict[str, list[int]]:
-    path = out / JOURNAL_NAME
+    path = RunDir(out).journal
     if not path.exists():
         return {}
     text = path.read_text()

@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import multiprocessing as mp
-import os
 import queue as queue_module
 import signal
 import time
@@ -58,6 +57,7 @@ from tools.arms import VIRTUAL_PORT, open_arm
 from tools.campaign_journal import CampaignJournal
 from tools.campaign_report import format_table, plot, write_outputs
 from tools.processes import ProgressBar, die_with_parent
+from tools.rundir import RunDir, check_writable
 from vision.observation import Observer
 from vision.pipeline import VisionObserver
 
@@ -342,25 +342,24 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     """All strategies (in parallel processes where ``workers`` > 1); the result document.
 
     With ``out``, every finished trial is journaled there at once (``campaign.jsonl``)
-    and the paper's base is kept there (unless ``kb_dir`` says elsewhere), so a re-run
+    and the memories are kept there (unless ``kb_dir`` says elsewhere), so a re-run
     with the same ``out`` resumes where the last one stopped (``fresh``: start anew).
     A strategy whose run fails is reported with its error; the others go on.
     """
     cfg.validate()
     t0 = time.perf_counter()
     journal = None
-    kb_dir = Path(cfg.kb_dir) if cfg.kb_dir else None
-    if kb_dir is not None:
-        check_writable(kb_dir, "--kb-dir")
+    memories = RunDir(cfg.kb_dir) if cfg.kb_dir else None
+    if memories is not None:
+        check_writable(memories.path, "--kb-dir")
     if out is not None:
-        out = Path(out)
-        check_writable(out, "--out")
-        journal = CampaignJournal(out, {k: v for k, v in dataclasses.asdict(cfg).items() if k != "log"}, fresh=fresh)
-        if kb_dir is None:  # the base beside the journal, so that a re-run resumes it too
-            kb_dir = out
+        folder = RunDir(out)
+        check_writable(folder.path, "--out")
+        journal = CampaignJournal(folder.path, {k: v for k, v in dataclasses.asdict(cfg).items() if k != "log"}, fresh=fresh)
+        if memories is None:  # the memories beside the journal, so that a re-run resumes them too
+            memories = folder
             if fresh:
-                for s in cfg.strategies:
-                    (out / f"kb-{s}.json").unlink(missing_ok=True)
+                folder.forget_memories(cfg.strategies)
     start = {s: journal.finished(s) if journal else 0 for s in cfg.strategies}
     total = sum(cfg.trials - start[s] for s in cfg.strategies)
     bar = ProgressBar(total) if show_progress and total else None
@@ -373,15 +372,18 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
         if bar:
             bar.update(1, rec.strategy)
 
+    def kb_path(strategy: str) -> Path | None:
+        return memories.memory(strategy) if memories is not None and strategy in memory_names() else None
+
     todo = [s for s in cfg.strategies if start[s] < cfg.trials]
     runs: dict[str, StrategyRun] = {}
     try:
         workers = max(1, min(cfg.workers, len(todo)))
         if workers == 1:
             for s in todo:
-                runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=_kb_path(kb_dir, s))
+                runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=kb_path(s))
         else:
-            runs, errors = _run_parallel(cfg, todo, start, kb_dir, workers, sink)
+            runs, errors = _run_parallel(cfg, todo, start, kb_path, workers, sink)
     finally:
         if bar:
             bar.close()
@@ -392,12 +394,8 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     return _result(cfg, journal, runs, errors, image_size, t0)
 
 
-def _kb_path(kb_dir: Path | None, strategy: str) -> Path | None:
-    return kb_dir / f"kb-{strategy}.json" if kb_dir is not None and strategy in memory_names() else None
-
-
-def _run_parallel(cfg: CampaignConfig, todo: list[str], start: dict[str, int], kb_dir: Path | None, workers: int,
-                  sink: RecordSink) -> tuple[dict[str, StrategyRun], dict[str, str]]:
+def _run_parallel(cfg: CampaignConfig, todo: list[str], start: dict[str, int], kb_path: Callable[[str], Path | None],
+                  workers: int, sink: RecordSink) -> tuple[dict[str, StrategyRun], dict[str, str]]:
     """Strategies in worker processes that die with this one; records come back through
     a queue as each trial ends (this process alone writes the journal)."""
     ctx = mp.get_context("fork")
@@ -419,7 +417,7 @@ def _run_parallel(cfg: CampaignConfig, todo: list[str], start: dict[str, int], k
             sink(rec, stats)
 
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
-        futures = {pool.submit(_worker, cfg, s, start[s], _kb_path(kb_dir, s)): s for s in todo}
+        futures = {pool.submit(_worker, cfg, s, start[s], kb_path(s)): s for s in todo}
         try:
             pending = set(futures)
             while pending:
@@ -474,16 +472,5 @@ def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str
     }
 
 
-def check_writable(folder: Path, what: str) -> None:
-    """Make sure ``folder`` exists and takes files, before the first grasp."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".rvm2-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise ValueError(f"{what} {folder} is not a writable folder: {exc.strerror or exc}") from exc
-
-
-__all__ = ["CampaignConfig", "DEFAULT_SPEED", "STRATEGIES", "StrategyRun", "check_writable", "format_table", "plot",
-           "run_campaign", "run_strategy", "write_outputs"]
+__all__ = ["CampaignConfig", "DEFAULT_SPEED", "STRATEGIES", "StrategyRun", "format_table", "plot", "run_campaign",
+           "run_strategy", "write_outputs"]

@@ -24,10 +24,10 @@ from types import TracebackType
 from typing import Any, TextIO
 
 from kb.records import TrialRecord, json_default, record_from_dict
+from tools.rundir import RunDir
 
 log = logging.getLogger(__name__)
 
-JOURNAL_NAME = "campaign.jsonl"
 JOURNAL_SCHEMA = 1
 #: Configuration keys that may change between a run and its resumption: how the
 #: trials are run (workers), what is recorded of them, and how many (a longer campaign
@@ -45,7 +45,7 @@ class CampaignJournal:
     :data:`RESUMABLE_KEYS`), else :class:`JournalError`."""
 
     def __init__(self, out: str | Path, config: Mapping[str, Any], *, fresh: bool = False) -> None:
-        self.path = Path(out) / JOURNAL_NAME
+        self.path = RunDir(out).journal
         self.config = json.loads(json.dumps(dict(config), default=json_default))
         self.done: dict[str, dict[int, tuple[TrialRecord, dict | None]]] = {}
         self._fh: TextIO | None = None
@@ -144,4 +144,4 @@ class CampaignJournal:
         self.close()
 
 
-__all__ = ["CampaignJournal", "JOURNAL_NAME", "JournalError", "RESUMABLE_KEYS"]
+__all__ = ["CampaignJournal", "JournalError", "RESUMABLE_KEYS"]

@@ -6,8 +6,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from kb.knowledge_base import Grid
-from kb.records import moving_average, write_csv, write_json
+from kb.records import moving_average
 from sim_twin.twin import Event
+from tools.rundir import RunDir
 
 
 # -- output ------------------------------------------------------------------------------
@@ -70,11 +71,7 @@ def format_table(result: dict) -> str:
 def write_outputs(result: dict, out_dir: str | Path, *, plots: bool = True) -> list[Path]:
     """campaign.json, campaign.csv and the PNG plots; the paths written."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    meta = {k: v for k, v in result.items() if k != "records"}
-    write_json(out / "campaign.json", result["records"], meta)
-    write_csv(out / "campaign.csv", result["records"])
-    paths = [out / "campaign.json", out / "campaign.csv"]
+    paths = RunDir(out).write_result(result["records"], {k: v for k, v in result.items() if k != "records"})
     if plots:
         paths += plot(result, out)
     return paths
@@ -111,7 +108,7 @@ def plot(result: dict, out: Path, window: int = 10) -> list[Path]:
     axes[1].set_xlabel("trial")
     fig.suptitle("Learning curve: approach motions and simulated seconds per grasp")
     fig.tight_layout()
-    p1 = out / "learning_curve.png"
+    p1 = RunDir(out).learning_curve
     fig.savefig(p1, dpi=110)
     plt.close(fig)
     paths = [p1]
@@ -130,7 +127,7 @@ def plot(result: dict, out: Path, window: int = 10) -> list[Path]:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        p2 = out / "kb_fill.png"
+        p2 = RunDir(out).kb_fill
         fig.savefig(p2, dpi=110)
         plt.close(fig)
         paths.append(p2)

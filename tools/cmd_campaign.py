@@ -68,6 +68,7 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tools.campaign import DEFAULT_SPEED, CampaignConfig, format_table, run_campaign, write_outputs
+    from tools.rundir import RunDir
 
     cfg = CampaignConfig(
         trials=args.trials,
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_campaign(cfg, out=args.out, fresh=args.fresh)
     except KeyboardInterrupt:
-        print(f"rvm2 campaign: interrupted; every finished trial is in {Path(args.out) / 'campaign.jsonl'}: "
+        print(f"rvm2 campaign: interrupted; every finished trial is in {RunDir(args.out).journal}: "
               "run the same command again to resume", file=sys.stderr)
         return 130
     finally:

@@ -7,7 +7,6 @@ import contextlib
 import signal
 import sys
 from collections.abc import Iterator
-from pathlib import Path
 from types import FrameType
 
 
@@ -33,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.rundir import SweepDir
     from tools.sweep import run_sweep
 
     if args.workers is not None and args.workers < 1:
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"rvm2 sweep: interrupted; finished cells are in {args.out}, cells in progress resume from their "
                   "journals: run the same command again", file=sys.stderr)
             return 130
-    print(Path(args.out, "summary.md").read_text(encoding="utf-8"))
+    print(SweepDir(args.out).summary_md.read_text(encoding="utf-8"))
     print(f"{len(res['cells'])} cells: {len(res['ran'])} run now, {len(res['skipped'])} done before, "
           f"{len(res['failed'])} failed")
     for cell, error in res["failed"].items():

@@ -27,6 +27,7 @@ import numpy as np
 
 from kb import strategies
 from kb.strategies import _shift
+from tools.rundir import SweepDir
 from tools.sweep import cells_of, events_label, load_sweep, run_sweep
 from tools.sweep_report import write_summary
 
@@ -114,7 +115,7 @@ def declared_changes(cells: Sequence[Any], out: Path) -> str:
     ``change_lessons``) declared in each cell, read from the cells' memory files."""
     lines = ["| strategy | events | seed | declared changes (kind@lesson) |", "|---|---|---|---|"]
     for cell in cells:
-        path = out / cell.name / f"kb-{cell.strategy}.json"
+        path = SweepDir(out).cell(cell.name).memory(cell.strategy)
         if cell.strategy not in strategies.memory_names() or not path.exists():
             continue
         memory = strategies.make_memory(cell.strategy, image_size=(512, 512), path=path)
@@ -156,7 +157,7 @@ def write_report(sweep: Path, out: Path, doc: Path) -> Path:
         "",
         "## The table",
         "",
-        (out / "summary.md").read_text(encoding="utf-8").rstrip(),
+        SweepDir(out).summary_md.read_text(encoding="utf-8").rstrip(),
         "",
         "## Issue 9's goals, per memory",
         "",

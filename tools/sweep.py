@@ -47,12 +47,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from kb.atomicfile import atomic_path, write_atomic
-from kb.records import json_default, read_json, write_csv, write_json
+from kb.records import json_default, record_from_dict
 from movemaster.tomlconf import ConfigError, build, load_toml, setting
 from tools.campaign import DEFAULT_SPEED, STRATEGIES, CampaignConfig, run_campaign
-from tools.campaign_journal import JOURNAL_NAME, RESUMABLE_KEYS
+from tools.campaign_journal import RESUMABLE_KEYS
 from tools.processes import die_with_parent
+from tools.rundir import SweepDir, check_writable
 
 log = logging.getLogger(__name__)
 
@@ -171,9 +171,8 @@ def _same_config(stored: dict, cfg: CampaignConfig) -> bool:
 
 def cell_done(cell: Cell, out: Path) -> bool:
     """True if ``out/<cell>/campaign.json`` holds this cell's configuration and all its trials."""
-    path = out / cell.name / "campaign.json"
     try:
-        records, doc = read_json(path)
+        records, doc = SweepDir(out).cell(cell.name).read_result()
     except (OSError, ValueError, KeyError, TypeError):
         return False
     return _same_config(doc.get("config", {}), cell.config) and len(records) == cell.config.trials and not doc.get("errors")
@@ -184,11 +183,11 @@ class JournalCounter:
     was appended since the last look."""
 
     def __init__(self, out: Path) -> None:
-        self.out = out
+        self.out = SweepDir(out)
         self.seen: dict[str, tuple[int, int]] = {}  # cell -> (bytes read, lines)
 
     def trials(self, cell: str) -> int:
-        path = self.out / cell / JOURNAL_NAME
+        path = self.out.cell(cell).journal
         read, lines = self.seen.get(cell, (0, 0))
         try:
             size = path.stat().st_size
@@ -208,30 +207,23 @@ class JournalCounter:
 
 def write_cell(out: Path, cell_name_: str, doc: dict) -> Path:
     """The cell's ``campaign.json`` and ``campaign.csv`` from its result document (atomic)."""
-    from kb.records import record_from_dict
-
-    folder = out / cell_name_
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = SweepDir(out).cell(cell_name_)
     records = [record_from_dict(t) for t in doc["trials"]]
-    meta = {k: v for k, v in doc.items() if k != "trials"}
-    with atomic_path(folder / "campaign.csv") as tmp:
-        write_csv(tmp, records)
-    with atomic_path(folder / "campaign.json") as tmp:
-        write_json(tmp, records, meta)
-    (folder / "error.json").unlink(missing_ok=True)
-    return folder / "campaign.json"
+    folder.write_result(records, {k: v for k, v in doc.items() if k != "trials"})
+    folder.error.unlink(missing_ok=True)
+    return folder.result
 
 
 def run_cell(cell: Cell, out: str, fresh: bool = False) -> dict:
     """Run one cell's campaign in ``out/<cell>`` (resuming its journal unless ``fresh``)
     and write its ``campaign.json``; never raises: ``{"cell", "ok", "doc" | "error"}``.
     This is what a worker runs, locally or on a Dask cluster."""
-    folder = Path(out) / cell.name
+    folder = SweepDir(out).cell(cell.name)
     t0 = time.perf_counter()
     try:
         if fresh:
-            (folder / "campaign.json").unlink(missing_ok=True)
-        result = run_campaign(cell.config, out=folder, fresh=fresh, show_progress=False)
+            folder.result.unlink(missing_ok=True)
+        result = run_campaign(cell.config, out=folder.path, fresh=fresh, show_progress=False)
         records = result.pop("records")
         doc = json.loads(json.dumps({**result, "trials": [r.to_dict() for r in records]}, default=json_default))
         if result["errors"]:
@@ -245,9 +237,9 @@ def run_cell(cell: Cell, out: str, fresh: bool = False) -> dict:
 
 
 def record_failure(out: Path, result: dict) -> None:
-    folder = out / result["cell"]
-    folder.mkdir(parents=True, exist_ok=True)
-    write_atomic(folder / "error.json", json.dumps({k: result.get(k) for k in ("cell", "error", "traceback", "wall_s")}, indent=1))
+    """The failed cell's ``error.json``."""
+    fields = {k: result.get(k) for k in ("cell", "error", "traceback", "wall_s")}
+    SweepDir(out).cell(result["cell"]).write_error(json.dumps(fields, indent=1))
 
 
 # -- engines -------------------------------------------------------------------------------------
@@ -416,7 +408,6 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
     """Run every cell of the sweep file ``path`` that is not done in ``out``; then the
     summary (:func:`tools.sweep_report.summarize`). Returns ``{"cells", "ran", "skipped",
     "failed": {cell: error}, "summary", "paths"}``."""
-    from tools.campaign import check_writable
     from tools.sweep_report import write_summary
 
     path = Path(path)
@@ -425,7 +416,7 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
     out = Path(out)
     check_writable(out, "--out")
     runner = make_engine(engine, workers, scheduler)
-    (out / "sweep.toml").write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
+    SweepDir(out).sweep_file.write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
     done = set() if fresh else {c.name for c in cells if cell_done(c, out)}
     todo = [c for c in cells if c.name not in done]
     log.info("sweep %s: %d cells, %d done, %d to run (%s engine)", path, len(cells), len(done), len(todo), runner.name)
@@ -446,7 +437,7 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
     def on_result(res: dict) -> None:
         name = res["cell"]
         if res["ok"]:
-            if not (out / name / "campaign.json").exists():  # a cluster worker without our filesystem
+            if not SweepDir(out).cell(name).result.exists():  # a cluster worker without our filesystem
                 write_cell(out, name, res["doc"])
             finished.add(name)
             failed.pop(name, None)

@@ -30,8 +30,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from kb.records import TrialRecord, moving_average, read_json, recovery, window
+from kb.records import TrialRecord, moving_average, recovery, window
 from sim_twin.twin.events import Event
+from tools.rundir import SweepDir
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only
     from tools.sweep import Cell
@@ -112,25 +113,25 @@ def write_summary(cells: Sequence[Cell], out: Path, *, plots: bool = True,
     """``summary.csv``, ``summary.md`` and the plots from every done cell in ``out``;
     (the summary as a dict, the paths written)."""
     errors = dict(errors or {})
+    sweep = SweepDir(out)
     rows: list[dict[str, Any]] = []
     runs: dict[str, list[TrialRecord]] = {}
     for cell in cells:
         row: dict[str, Any] = {"cell": cell.name, "strategy": cell.strategy, "scene": cell.scene,
                                "events": cell.events_label, "seed": cell.seed, "trials": cell.config.trials}
-        path = out / cell.name / "campaign.json"
-        error_file = out / cell.name / "error.json"
+        folder = sweep.cell(cell.name)
         if cell.name in errors:
             row.update(status="failed", error=errors[cell.name])
-        elif path.exists():
-            records, doc = read_json(path)
+        elif folder.result.exists():
+            records, doc = folder.read_result()
             runs[cell.name] = records
             row.update(status="done", error="", **cell_figures(records, doc))
-            memory = out / cell.name / f"kb-{cell.strategy}.json"
+            memory = folder.memory(cell.strategy)
             row["memory_kib"] = memory.stat().st_size / 1024 if memory.exists() else None
-        elif error_file.exists():
+        elif folder.error.exists():
             import json
 
-            row.update(status="failed", error=json.loads(error_file.read_text(encoding="utf-8")).get("error", ""))
+            row.update(status="failed", error=json.loads(folder.error.read_text(encoding="utf-8")).get("error", ""))
         else:
             row.update(status="not run", error="")
         rows.append(row)
@@ -145,7 +146,7 @@ def write_summary(cells: Sequence[Cell], out: Path, *, plots: bool = True,
     columns = ["cell", "strategy", "scene", "events", "seed", "trials", "status", "error",
                *[k for k, _, _ in FIGURES], *recovery_keys]
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "summary.csv", "w", newline="", encoding="utf-8") as fh:
+    with open(sweep.summary_csv, "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for r in rows:
@@ -154,8 +155,8 @@ def write_summary(cells: Sequence[Cell], out: Path, *, plots: bool = True,
     for c, r in zip(cells, rows):
         groups.setdefault((c.strategy, c.scene, c.events_label), []).append(r)
     table = _markdown(groups, recovery_keys, rows)
-    (out / "summary.md").write_text(table, encoding="utf-8")
-    paths = [out / "summary.csv", out / "summary.md"]
+    sweep.summary_md.write_text(table, encoding="utf-8")
+    paths = [sweep.summary_csv, sweep.summary_md]
     if plots and runs:
         paths += plot_sweep(cells, runs, out)
     summary = {"rows": rows, "groups": {" / ".join(k): v for k, v in groups.items()},
@@ -221,7 +222,7 @@ def plot_sweep(cells: Sequence[Cell], runs: dict[str, list[TrialRecord]], out: P
                 ax.set_ylabel(f"approach motions ({CURVE_WINDOW}-trial mean)")
             ax.legend(fontsize=7)
     fig.tight_layout()
-    paths = [out / "learning_curves.png"]
+    paths = [SweepDir(out).learning_curves]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
     events = list(dict.fromkeys(ev for c in cells for ev in c.events))
@@ -250,7 +251,7 @@ def plot_sweep(cells: Sequence[Cell], runs: dict[str, list[TrialRecord]], out: P
             ax.grid(alpha=0.3, axis="y")
             ax.legend(fontsize=7)
         fig.tight_layout()
-        paths.append(out / "recovery.png")
+        paths.append(SweepDir(out).recovery)
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths

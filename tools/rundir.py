@@ -1,0 +1,123 @@
+"""The folders runs write, and every file name in them: the one place that spells them.
+
+:class:`RunDir` is one campaign's folder (``rvm2 campaign --out``, a sweep's cell, or
+``--kb-dir``, which holds the memories only):
+
+* ``campaign.jsonl``: the journal, every trial as it ends (``tools.campaign_journal``);
+* ``campaign.json`` and ``campaign.csv``: the result, written atomically when it is done;
+* ``learning_curve.png`` and ``kb_fill.png``: the plots;
+* ``error.json``: why a sweep's cell failed (removed when it succeeds);
+* ``kb-<strategy>.rvm2kb``: each strategy's memory (``kb.memory.MEMORY_SUFFIX``). A
+  folder that holds only the memory's old name (``kb-<strategy>.json``) is read and
+  resumed under that name.
+
+:class:`SweepDir` is a sweep's folder: ``sweep.toml`` (a copy of the sweep file),
+``summary.csv``, ``summary.md``, the plots, and a :class:`RunDir` per cell.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+from kb.atomicfile import atomic_path, write_atomic
+from kb.memory import LEGACY_MEMORY_SUFFIX, MEMORY_SUFFIX
+from kb.records import TrialRecord, read_json, write_csv, write_json
+
+def check_writable(folder: Path, what: str) -> None:
+    """Make sure ``folder`` exists and takes files, before the first grasp; ``ValueError``
+    naming ``what`` (the option that gave it) if not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".rvm2-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"{what} {folder} is not a writable folder: {exc.strerror or exc}") from exc
+
+
+class _File:
+    """A file of a folder by its name: ``RunDir(d).result`` is ``d / "campaign.json"``
+    (``RunDir.result`` is ``Path("campaign.json")``)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, folder: _Folder | None, owner: type | None = None) -> Path:
+        return Path(self.name) if folder is None else folder.path / self.name  # on the class: the bare name
+
+
+class _Folder:
+    """A folder that names its files (:class:`_File` attributes)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r})"
+
+
+class RunDir(_Folder):
+    """One campaign's folder (see the module docstring for its files)."""
+
+    #: Every trial as it ends (:class:`tools.campaign_journal.CampaignJournal`).
+    journal = _File("campaign.jsonl")
+    #: The result: every record and the summary (and the same records as a table).
+    result, table = _File("campaign.json"), _File("campaign.csv")
+    #: Why a sweep's cell failed.
+    error = _File("error.json")
+    #: The plots.
+    learning_curve, kb_fill = _File("learning_curve.png"), _File("kb_fill.png")
+
+    def memory(self, strategy: str) -> Path:
+        """``strategy``'s memory file: ``kb-<strategy>.rvm2kb``, or the old ``.json`` name
+        where only that file is there (it is read and resumed in place)."""
+        current, legacy = self._memory_names(strategy)
+        return legacy if legacy.exists() and not current.exists() else current
+
+    def forget_memories(self, strategies: Iterable[str]) -> None:
+        """Remove the memory files of ``strategies`` (either name): a fresh start."""
+        for s in strategies:
+            for path in self._memory_names(s):
+                path.unlink(missing_ok=True)
+
+    def _memory_names(self, strategy: str) -> tuple[Path, Path]:
+        stem = f"kb-{strategy}"
+        return self.path / f"{stem}{MEMORY_SUFFIX}", self.path / f"{stem}{LEGACY_MEMORY_SUFFIX}"
+
+    def write_result(self, records: Sequence[TrialRecord], meta: dict) -> list[Path]:
+        """``campaign.json`` and ``campaign.csv`` (each atomically); the paths written."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        with atomic_path(self.table) as tmp:
+            write_csv(tmp, records)
+        with atomic_path(self.result) as tmp:
+            write_json(tmp, records, meta)
+        return [self.result, self.table]
+
+    def read_result(self) -> tuple[list[TrialRecord], dict]:
+        """The records and document of ``campaign.json``."""
+        return read_json(self.result)
+
+    def write_error(self, text: str) -> None:
+        """``error.json`` (atomically)."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        write_atomic(self.error, text)
+
+
+class SweepDir(_Folder):
+    """A sweep's folder (see the module docstring for its files)."""
+
+    #: A copy of the sweep file the cells were run from.
+    sweep_file = _File("sweep.toml")
+    #: One row per cell; the mean and interval over seeds (``tools.sweep_report``).
+    summary_csv, summary_md = _File("summary.csv"), _File("summary.md")
+    #: The comparison plots.
+    learning_curves, recovery = _File("learning_curves.png"), _File("recovery.png")
+
+    def cell(self, name: str) -> RunDir:
+        """The folder of the cell ``name``."""
+        return RunDir(self.path / name)
+
+
+__all__ = ["RunDir", "SweepDir", "check_writable"]
