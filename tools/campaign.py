@@ -22,12 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing as mp
-import queue as queue_module
-import signal
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,7 +52,7 @@ from sim_twin.twin.objects import object_for_trial, use_object
 from tools.arms import VIRTUAL_PORT, open_arm
 from tools.campaign_journal import CampaignJournal
 from tools.campaign_report import format_table, plot, write_outputs
-from tools.processes import ProgressBar, die_with_parent
+from tools.processes import Job, JobOutcome, Post, ProcessRunner, ProgressBar
 from tools.rundir import RunDir, check_writable
 from vision.observation import Observer
 from vision.pipeline import VisionObserver
@@ -320,19 +316,11 @@ def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, kb: Knowled
 
 
 # -- worker processes ----------------------------------------------------------------------
-_queue: Any = None
+def _strategy_job(post: Post, cfg: CampaignConfig, strategy: str, start_after: int, kb_path: Path | None) -> StrategyRun:
+    """A worker process's job: one strategy, each finished trial posted to the parent."""
 
-
-def _init_worker(queue: Any) -> None:
-    global _queue
-    _queue = queue
-    die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
-
-
-def _worker(cfg: CampaignConfig, strategy: str, start_after: int, kb_path: Path | None) -> StrategyRun:
     def sink(rec: TrialRecord, stats: dict | None) -> None:
-        _queue.put(("trial", rec, stats))
+        post((rec, stats))
 
     return run_strategy(cfg, strategy, start_after=start_after, sink=sink, kb_path=kb_path)
 
@@ -383,7 +371,15 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
             for s in todo:
                 runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=kb_path(s))
         else:
-            runs, errors = _run_parallel(cfg, todo, start, kb_path, workers, sink)
+            def ended(outcome: JobOutcome) -> None:
+                if outcome.ok:
+                    runs[outcome.key] = outcome.value
+                else:  # one strategy's failure is its result; the others go on
+                    errors[outcome.key] = outcome.error
+                    log.error("strategy %s stopped: %s", outcome.key, outcome.error)
+
+            jobs = [Job(s, _strategy_job, (cfg, s, start[s], kb_path(s))) for s in todo]
+            ProcessRunner(workers, name="campaign").run(jobs, ended, on_post=lambda _, trial: sink(*trial))
     finally:
         if bar:
             bar.close()
@@ -392,50 +388,6 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     for s, run in runs.items():
         image_size = image_size or run.image_size
     return _result(cfg, journal, runs, errors, image_size, t0)
-
-
-def _run_parallel(cfg: CampaignConfig, todo: list[str], start: dict[str, int], kb_path: Callable[[str], Path | None],
-                  workers: int, sink: RecordSink) -> tuple[dict[str, StrategyRun], dict[str, str]]:
-    """Strategies in worker processes that die with this one; records come back through
-    a queue as each trial ends (this process alone writes the journal)."""
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    runs: dict[str, StrategyRun] = {}
-    errors: dict[str, str] = {}
-
-    def drain(timeout: float) -> None:
-        try:
-            kind, rec, stats = queue.get(timeout=timeout)
-        except queue_module.Empty:
-            return
-        sink(rec, stats)
-        while True:
-            try:
-                kind, rec, stats = queue.get_nowait()
-            except queue_module.Empty:
-                return
-            sink(rec, stats)
-
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
-        futures = {pool.submit(_worker, cfg, s, start[s], kb_path(s)): s for s in todo}
-        try:
-            pending = set(futures)
-            while pending:
-                drain(0.2)
-                for f in [f for f in pending if f.done()]:
-                    pending.discard(f)
-                    s = futures[f]
-                    try:
-                        runs[s] = f.result()
-                    except Exception as exc:  # noqa: BLE001 - one strategy's failure is its result
-                        errors[s] = f"{type(exc).__name__}: {exc}"
-                        log.error("strategy %s stopped: %s", s, errors[s])
-            drain(0.0)
-        except BaseException:
-            for p in list(getattr(pool, "_processes", {}).values()):  # an interrupt: stop the workers now
-                p.kill()
-            raise
-    return runs, errors
 
 
 def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str, StrategyRun], errors: dict[str, str],

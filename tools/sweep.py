@@ -20,10 +20,10 @@ campaign (:func:`tools.campaign.run_campaign`) in ``DIR/<cell>``, with its own j
 * a cell that fails is recorded with its error (``DIR/<cell>/error.json`` and the
   summary) and does not stop the others; the next run tries it again.
 
-Cells run in parallel local processes (one per core by default; each dies with the
-sweep), or on a Dask cluster (``engine="dask"``, the optional ``cluster`` extra; ``DIR``
-must then be on a filesystem the workers share, as on most clusters, for journals and
-resumption; the results also come back to this process). The summary
+Cells run in parallel local processes (:class:`tools.processes.ProcessRunner`, one per
+core by default; each dies with the sweep), or on a Dask cluster (``engine="dask"``, the
+optional ``cluster`` extra; ``DIR`` must then be on a filesystem the workers share, as on
+most clusters, for journals and resumption; the results also come back to this process). The summary
 (:mod:`tools.sweep_report`): ``summary.csv`` (one row per cell), ``summary.md`` (the mean
 and a 95 % interval over seeds of each figure) and the comparison plots.
 """
@@ -34,11 +34,8 @@ import dataclasses
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
-import queue as queue_module
 import re
-import signal
 import sys
 import time
 import traceback
@@ -51,7 +48,7 @@ from kb.records import json_default, record_from_dict
 from movemaster.tomlconf import ConfigError, build, load_toml, setting
 from tools.campaign import DEFAULT_SPEED, STRATEGIES, CampaignConfig, run_campaign
 from tools.campaign_journal import RESUMABLE_KEYS
-from tools.processes import die_with_parent
+from tools.processes import Job, JobOutcome, Post, ProcessRunner
 from tools.rundir import SweepDir, check_writable
 
 log = logging.getLogger(__name__)
@@ -246,16 +243,14 @@ def record_failure(out: Path, result: dict) -> None:
 OnResult = Callable[[dict], None]
 
 
-def _local_cell(cell: Cell, out: str, fresh: bool, results: Any) -> None:
-    """A local worker process: one cell, its result on the queue."""
-    die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the sweep decides what an interrupt means
-    results.put(run_cell(cell, out, fresh))
+def _cell_job(post: Post, cell: Cell, out: str, fresh: bool) -> dict:
+    """A local worker process's job: one cell (its result says how it went)."""
+    return run_cell(cell, out, fresh)
 
 
 class LocalEngine:
-    """Cells in local processes, ``workers`` at a time: one process per cell (a crash
-    costs that cell only), each killed with the sweep (``PR_SET_PDEATHSIG``)."""
+    """Cells in local processes (:class:`ProcessRunner`), ``workers`` at a time: one
+    process per cell (a crash costs that cell only), each killed with the sweep."""
 
     name = "local"
 
@@ -263,46 +258,12 @@ class LocalEngine:
         self.workers = max(1, workers or os.cpu_count() or 1)
 
     def run(self, cells: list[Cell], out: Path, fresh: bool, on_result: OnResult, tick: Callable[[], None]) -> None:
-        ctx = mp.get_context("fork")
-        results = ctx.Queue()
-        todo = list(cells)
-        running: dict[str, tuple[Any, Cell]] = {}
-        got: set[str] = set()
-        try:
-            while todo or running:
-                while todo and len(running) < self.workers:
-                    cell = todo.pop(0)
-                    proc = ctx.Process(target=_local_cell, args=(cell, str(out), fresh, results), name=f"sweep-{cell.name}")
-                    proc.start()
-                    running[cell.name] = (proc, cell)
-                try:
-                    res = results.get(timeout=0.3)
-                    got.add(res["cell"])
-                    on_result(res)
-                except queue_module.Empty:
-                    pass
-                for name, (proc, cell) in list(running.items()):
-                    if name in got:
-                        proc.join()
-                        del running[name]
-                    elif not proc.is_alive():
-                        try:  # its result may be on its way still
-                            res = results.get(timeout=1.0)
-                            got.add(res["cell"])
-                            on_result(res)
-                            continue
-                        except queue_module.Empty:
-                            pass
-                        del running[name]
-                        on_result({"cell": name, "ok": False, "error": f"the worker process died (exit code {proc.exitcode})",
-                                   "traceback": "", "wall_s": None})
-                tick()
-        finally:
-            for proc, _ in running.values():
-                if proc.is_alive():
-                    proc.kill()
-            for proc, _ in running.values():
-                proc.join(timeout=5)
+        def ended(outcome: JobOutcome) -> None:
+            on_result(outcome.value if outcome.ok else
+                      {"cell": outcome.key, "ok": False, "error": outcome.error, "traceback": outcome.traceback, "wall_s": None})
+
+        jobs = [Job(cell.name, _cell_job, (cell, str(out), fresh)) for cell in cells]
+        ProcessRunner(self.workers, name="sweep").run(jobs, ended, tick=tick)
 
 
 def _import_distributed() -> Any:
