@@ -19,7 +19,8 @@ from kb.records import read_json
 from movemaster.tomlconf import ConfigError
 from tools import sweep
 from tools.cli import main as rvm2
-from tools.sweep import cell_name, cells_of, load_sweep, make_engine, run_sweep
+from tools.sweep import make_engine, run_sweep
+from tools.sweep_spec import MAX_NAME, cell_name, cells_of, load_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 MINI = """
@@ -63,7 +64,7 @@ def test_the_sweep_file_names_the_matrix_and_bad_ones_are_refused(tmp_path: Path
         with pytest.raises(ConfigError) as err:
             cells_of(load_sweep(path), tmp_path)
         assert all(w in str(err.value) for w in words), str(err.value)
-    assert len(cell_name("paper", "default", [f"camera1.yaw+{i}@{i + 2}" for i in range(20)], 1)) <= sweep.MAX_NAME
+    assert len(cell_name("paper", "default", [f"camera1.yaw+{i}@{i + 2}" for i in range(20)], 1)) <= MAX_NAME
 
 
 def test_a_local_sweep_runs_every_cell_skips_them_after_and_summarises(tmp_path: Path) -> None:

@@ -97,7 +97,7 @@ class CampaignConfig:
 
     def validate(self) -> None:
         """:class:`ValueError` for a config that cannot run (before any grasp); a logged
-        warning for each scene event that no trial of the campaign reaches."""
+        warning for each scene event that no trial of the campaign reaches (:meth:`check_events`)."""
         if not self.strategies:
             raise ValueError(f"no strategy given; choose from {', '.join(STRATEGIES)}")
         bad = [s for s in self.strategies if s not in STRATEGIES]
@@ -126,6 +126,11 @@ class CampaignConfig:
         if self.cameras not in ("geometric", "rendered"):
             raise ValueError(f"camera mode {self.cameras!r} is not 'geometric' or 'rendered'")
         check_speed_level(self.speed)
+        self.check_events()
+
+    def check_events(self) -> None:
+        """:class:`ValueError` for an event that names no trial; a logged warning for each
+        scene event that no trial of the campaign reaches."""
         for ev in self.scene_events():
             if ev.trial is None or not 1 <= ev.trial <= self.trials:
                 when = "names no trial" if ev.trial is None else f"comes before trial {ev.trial}"

@@ -28,8 +28,9 @@ import numpy as np
 from kb import strategies
 from kb.strategies import _shift
 from tools.rundir import SweepDir
-from tools.sweep import cells_of, events_label, load_sweep, run_sweep
+from tools.sweep import run_sweep
 from tools.sweep_report import write_summary
+from tools.sweep_spec import cells_of, events_label, load_sweep
 
 log = logging.getLogger(__name__)
 

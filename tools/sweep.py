@@ -1,6 +1,7 @@
 """Sweeps: one campaign per cell of a matrix of strategies, scenes, events and seeds.
 
-A sweep file (TOML, read with :mod:`movemaster.tomlconf`) names the matrix::
+A sweep file (TOML, read with :mod:`movemaster.tomlconf`; its cells: :mod:`tools.sweep_spec`)
+names the matrix::
 
     trials = 200
     cameras = "geometric"            # or "rendered"
@@ -31,132 +32,28 @@ and a 95 % interval over seeds of each figure) and the comparison plots.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import os
-import re
 import sys
 import time
 import traceback
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from kb.records import json_default, record_from_dict
-from movemaster.tomlconf import ConfigError, build, load_toml, setting
-from tools.campaign import DEFAULT_SPEED, STRATEGIES, CampaignConfig, run_campaign
+from tools.campaign import CampaignConfig, run_campaign
 from tools.campaign_journal import RESUMABLE_KEYS
 from tools.processes import Job, JobOutcome, Post, ProcessRunner
 from tools.rundir import SweepDir, check_writable
+from tools.sweep_report import write_summary
+from tools.sweep_spec import Cell, cells_of, load_sweep
 
 log = logging.getLogger(__name__)
 
-#: The scenes shipped with the twin (a sweep file may name them without a path).
-SCENE_DIR = Path(__file__).resolve().parent.parent / "sim_twin" / "scenes"
 #: What ``pip install`` brings the Dask engine with.
 CLUSTER_EXTRA = "cluster"
-#: Longest cell name before it is shortened with a hash.
-MAX_NAME = 80
-
-
-@dataclass(frozen=True)
-class SweepSpec:
-    """A sweep file's content (every key optional)."""
-
-    strategies: tuple[str, ...] = setting(("paper", "trial-and-error"), doc="strategies (rvm2 campaign --strategies names)")
-    scenes: tuple[str, ...] = setting(("default",), doc='scene files ("default": the built-in scene)')
-    events: tuple[tuple[str, ...] | str, ...] = setting(((),), doc="each entry the events of one cell (a list, [] for none)")
-    seeds: tuple[int, ...] = setting((1,), ge=0, doc="seeds: each gives its placements and noise")
-    trials: int = setting(200, ge=1, doc="grasps per cell")
-    cameras: Literal["geometric", "rendered"] = setting("geometric", doc="camera mode")
-    model: str | None = setting(None, doc="robot model name or TOML file (default RV-M2)")
-    speed: int = setting(DEFAULT_SPEED, ge=0, le=9, doc="SP level of the motions")
-    backend: Literal["serial", "inprocess"] = setting("serial", doc="rvm2sim:// or the in-process arm")
-    wire: bool = setting(True, doc="count the 9600-baud wire time")
-    update_rule: Literal["paper", "always"] = setting("paper", doc="when eq. 6 relearns")
-    faults: str = setting("", doc='line faults, e.g. "drop=0.005" (rvm2sim:// option names)')
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One campaign of the sweep."""
-
-    name: str
-    strategy: str
-    scene: str  # its label: "default" or the file's stem
-    events: tuple[str, ...]
-    seed: int
-    config: CampaignConfig
-
-    @property
-    def events_label(self) -> str:
-        return events_label(self.events)
-
-
-def events_label(events: Sequence[str]) -> str:
-    return "+".join(events) if events else "none"
-
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._+-]+", "_", text.replace("@", "at")).strip("_") or "x"
-
-
-def cell_name(strategy: str, scene: str, events: Sequence[str], seed: int) -> str:
-    """A folder name for the cell: readable, unique within the sweep."""
-    name = f"{_slug(strategy)}__{_slug(scene)}__{_slug(events_label(events))}__seed{seed}"
-    if len(name) > MAX_NAME:
-        digest = hashlib.sha1(name.encode()).hexdigest()[:10]
-        name = f"{name[:MAX_NAME - 12]}_{digest}"
-    return name
-
-
-def load_sweep(path: str | Path) -> SweepSpec:
-    """The sweep file's spec; :class:`ConfigError` naming the file and key for a bad one."""
-    p = Path(path)
-    return build(SweepSpec, load_toml(p), origin=str(p))
-
-
-def resolve_scene(name: str, base: Path) -> tuple[str, str | None]:
-    """(label, path or None for the built-in scene) of a sweep's scene entry."""
-    if name in ("default", ""):
-        return "default", None
-    for candidate in (base / name, Path(name), SCENE_DIR / name, SCENE_DIR / f"{name}.toml"):
-        if candidate.is_file():
-            return candidate.stem, str(candidate.resolve())
-    raise ConfigError(f"scene {name!r}: no such file beside the sweep file, here or in {SCENE_DIR}")
-
-
-def cells_of(spec: SweepSpec, base: Path = Path(".")) -> list[Cell]:
-    """Every cell of the matrix, each with its checked campaign configuration."""
-    bad = [s for s in spec.strategies if s not in STRATEGIES]
-    if bad:
-        raise ConfigError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES)}")
-    for key in ("strategies", "scenes", "events", "seeds"):
-        values = getattr(spec, key)
-        if not values:
-            raise ConfigError(f"{key}: give at least one")
-        if len(set(values)) != len(values):
-            raise ConfigError(f"{key}: an entry is given twice")
-    scenes = [resolve_scene(s, base) for s in spec.scenes]
-    cells = []
-    for label, path in scenes:
-        for entry in spec.events:
-            events = (entry,) if isinstance(entry, str) and entry else (() if isinstance(entry, str) else tuple(entry))
-            for strategy in spec.strategies:
-                for seed in spec.seeds:
-                    cfg = CampaignConfig(trials=spec.trials, strategies=(strategy,), seed=seed, scene=path, model=spec.model,
-                                         backend=spec.backend, cameras=spec.cameras, events=events, speed=spec.speed,
-                                         wire=spec.wire, update_rule=spec.update_rule, faults=spec.faults, workers=1)
-                    try:
-                        cfg.validate()
-                    except ValueError as exc:
-                        raise ConfigError(f"cell {strategy} / {label} / {events_label(events)} / seed {seed}: {exc}") from exc
-                    cells.append(Cell(cell_name(strategy, label, events, seed), strategy, label, events, seed, cfg))
-    if len({c.name for c in cells}) != len(cells):
-        raise ConfigError("two cells would share a folder: give the scenes distinct file names")
-    return cells
 
 
 # -- one cell ------------------------------------------------------------------------------------
@@ -367,10 +264,8 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
               scheduler: str | None = None, fresh: bool = False, plots: bool = True, show_progress: bool = True,
               stream: Any = sys.stderr) -> dict:
     """Run every cell of the sweep file ``path`` that is not done in ``out``; then the
-    summary (:func:`tools.sweep_report.summarize`). Returns ``{"cells", "ran", "skipped",
+    summary (:func:`tools.sweep_report.write_summary`). Returns ``{"cells", "ran", "skipped",
     "failed": {cell: error}, "summary", "paths"}``."""
-    from tools.sweep_report import write_summary
-
     path = Path(path)
     spec = load_sweep(path)
     cells = cells_of(spec, path.parent)
@@ -421,5 +316,4 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
             "failed": failed, "summary": summary, "paths": paths}
 
 
-__all__ = ["Cell", "DaskEngine", "JournalCounter", "LocalEngine", "SweepSpec", "cell_done", "cell_name", "cells_of", "load_sweep",
-           "make_engine", "run_cell", "run_sweep"]
+__all__ = ["DaskEngine", "JournalCounter", "LocalEngine", "cell_done", "make_engine", "run_cell", "run_sweep"]
