@@ -14,8 +14,7 @@ from spy_sessions import start_spy
 from tools.campaign import CampaignConfig, run_campaign
 from tools.cli import main
 from tools.exchanges import Session
-from tools.fit_timing import probe_plan, run_probe
-from tools.timing_fit import fit_session
+from tools.timing_fit import fit_session, probe_plan, run_probe
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 
