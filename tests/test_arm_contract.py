@@ -120,6 +120,10 @@ def test_a_vanishing_port_is_not_connected() -> None:
     assert not arm.connected
 
 
+#: Homing attempts through the lossy line before the test fails (each seed homes at the first).
+HOME_TRIES = 10
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_a_lossy_line_never_makes_the_arm_move_twice(seed: int, caplog: pytest.LogCaptureFixture) -> None:
     """Replies lost or garbled at random: read-outs are asked again (or errors raised), no
@@ -131,14 +135,13 @@ def test_a_lossy_line_never_makes_the_arm_move_twice(seed: int, caplog: pytest.L
     try:
         arm = MovemasterArm(f"rvm2sim://?session={name}", reply_timeout=0.05, probe=False)
         arm.connect()
-        for _ in range(10):  # home through the noise
+        for _ in range(HOME_TRIES):  # home through the noise (the seeds home at the first try; the noise is seeded)
             try:
                 arm.home()
                 break
             except MovemasterError:
                 continue
-        if not arm.homed:
-            pytest.skip(f"could not home through the noise with seed {seed}")
+        assert arm.homed, f"could not home through the noise with seed {seed} in {HOME_TRIES} tries"
         waist0 = controller.joints[0]
         calls = errors = 0
         for _ in range(25):
