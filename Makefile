@@ -29,14 +29,14 @@ demo: $(STAMP)
 test: $(CLUSTER_STAMP)
 	$(BIN)/python -m pytest -q
 
-## Benchmarks (print figures; no pass/fail). tools.bench: campaign grasps/s (geometric and
-## rendered, fast path on and off, before), the profile split and the KB save time.
+## Benchmarks (print figures; no pass/fail). tools.bench.speed: campaign grasps/s (geometric
+## and rendered, fast path on and off, before), the profile split and the KB save time.
 bench: $(STAMP)
-	$(BIN)/python -m tools.bench
-	$(BIN)/python -m tools.bench_driver
-	$(BIN)/python -m tools.bench_twin
-	$(BIN)/python -m tools.bench_vision
-	$(BIN)/python -m tools.bench_kb
+	$(BIN)/python -m tools.bench.speed
+	$(BIN)/python -m tools.bench.driver
+	$(BIN)/python -m tools.bench.twin
+	$(BIN)/python -m tools.bench.vision
+	$(BIN)/python -m tools.bench.kb
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

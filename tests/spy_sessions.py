@@ -3,7 +3,7 @@
 :func:`record_host_programs` runs the usage patterns of ``test_host_programs`` (plain
 pyserial at 9600 7E2 with RTS/CTS opened twice in a row, LF-only and CR-LF lines, fixed
 sleeps, DJ/DS/CR/DR, a client that ends in error mode II and then another) through a
-:class:`tools.spy.Spy` in front of a virtual controller, and returns the log's path.
+:class:`tools.realarm.spy.Spy` in front of a virtual controller, and returns the log's path.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from movemaster.model import RV_M2
 from movemaster.serialport import open_serial
 from movemaster.sessionlog import SessionLog
 from test_host_programs import FIXED_SLEEP_S, ask, plain_client, status_after, wait_for
-from tools.spy import Spy
+from tools.realarm.spy import Spy
 
 import sim_twin  # noqa: F401  (registers rvm2sim://)
 

@@ -8,8 +8,8 @@ import json
 import pytest
 
 from kb.knowledge_base import KnowledgeBase, KnowledgeBaseFileError
-from tools import campaign
-from tools.campaign import CampaignConfig, format_table, run_campaign, write_outputs
+from tools.campaign import run as campaign
+from tools.campaign.run import CampaignConfig, format_table, run_campaign, write_outputs
 from tools.cli import main as rvm2
 
 REQUIRED = {"strategy", "index", "success", "approach_motions", "test_motions", "used_kb", "first_error_px", "approach_error_px", "approach_error_mm", "grasp_error_mm", "sim_seconds"}
@@ -135,7 +135,7 @@ def test_an_event_past_the_last_trial_is_warned_about_before_the_first_grasp(mon
 
     monkeypatch.setattr(campaign, "run_strategy", recording)
     cfg = CampaignConfig(trials=2, strategies=("oracle",), backend="inprocess", events=("camera1.yaw+2@2", "joint.elbow+1@9"), workers=1)
-    with caplog.at_level("WARNING", logger="tools.campaign"):
+    with caplog.at_level("WARNING", logger="tools.campaign.run"):
         res = run_campaign(cfg, show_progress=False)
     assert warned_before == [True]
     assert [m for m in caplog.messages if "will not apply" in m] == [

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from tools.campaign import CampaignConfig, run_campaign
-from tools.campaign_journal import CampaignJournal, JournalError
+from tools.campaign.run import CampaignConfig, run_campaign
+from tools.campaign.journal import CampaignJournal, JournalError
 from tools.rundir import RunDir
 from tools.cli import main as rvm2
 

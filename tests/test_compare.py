@@ -1,4 +1,4 @@
-"""python -m tools.compare: the strategies report from a sweep, and issue 9's goals read
+"""python -m tools.sweep.compare: the strategies report from a sweep, and issue 9's goals read
 from its rows."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from kb.strategies import memory_names
-from tools import compare
+from tools.sweep import compare
 
 
 def _row(strategy: str, events: str = "none", **figures: float | None) -> dict:

@@ -436,7 +436,7 @@ def test_cli_jog_without_home_is_refused(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_cli_action_parser() -> None:
-    from tools.cmd_arm import parse_actions
+    from tools.cli.arm import parse_actions
 
     assert parse_actions(["home", "jog", "elbow", "-5", "speed", "2"]) == [
         ("home", ()), ("jog", ("elbow", "-5")), ("speed", ("2",))]

@@ -11,10 +11,10 @@ from movemaster.driver import MovemasterArm
 from movemaster.model import RV_M2, get_model, load_model
 from movemaster.sessionlog import read_log
 from spy_sessions import start_spy
-from tools.campaign import CampaignConfig, run_campaign
+from tools.campaign.run import CampaignConfig, run_campaign
 from tools.cli import main
-from tools.exchanges import Session
-from tools.timing_fit import fit_session, probe_plan, run_probe
+from tools.realarm.exchanges import Session
+from tools.realarm.timing import fit_session, probe_plan, run_probe
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 

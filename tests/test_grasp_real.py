@@ -16,7 +16,7 @@ from sim_twin.twin import Twin
 from sim_twin.twin.arm import TwinBackend
 from sim_twin.twin.observer import TwinCameraSource
 from tools.cli import main as rvm2
-from tools.grasp import run_grasps
+from tools.realarm.grasp import run_grasps
 from vision import synthetic
 from vision.pipeline import VisionObserver
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import cv2
 import pytest
 
-from tools.campaign import CampaignConfig, run_campaign
-from tools.recording import parse_keep
+from tools.campaign.run import CampaignConfig, run_campaign
+from tools.campaign.recording import parse_keep
 from vision.record import load_session, session_sources
 
 
 def test_keep_modes_parse_and_choose() -> None:
-    from tools.recording import GraspRecorder
+    from tools.campaign.recording import GraspRecorder
 
     assert parse_keep("failures") == ("failures", 0) and parse_keep("every:5") == ("every", 5)
     for bad in ("some", "every:0", "every:x"):
@@ -20,7 +20,7 @@ def test_keep_modes_parse_and_choose() -> None:
 
 
 def test_wanted_grasps(tmp_path) -> None:
-    from tools.recording import GraspRecorder
+    from tools.campaign.recording import GraspRecorder
 
     every = GraspRecorder(tmp_path / "a", "every:3")
     assert [every.wanted(i, True) for i in range(1, 7)] == [False, False, True, False, False, True]

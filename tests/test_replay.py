@@ -18,9 +18,9 @@ from sim_twin.unit import DriveUnit
 from spy_sessions import RECORDED_ON, record_host_programs, start_spy
 from test_host_programs import plain_client, status_after
 from tools.cli import main
-from tools.exchanges import Session
-from tools.replay import run_replay
-from tools.replay_diff import compare, format_comparison, shape
+from tools.realarm.exchanges import Session
+from tools.realarm.replay import run_replay
+from tools.realarm.replay_diff import compare, format_comparison, shape
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 

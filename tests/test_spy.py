@@ -19,7 +19,7 @@ from movemaster.sessionlog import read_log
 from spy_sessions import closed, record_host_programs, start_spy
 from test_host_programs import ask, plain_client, status_after, wait_for
 from test_pty import stop_virtual_port
-from tools.spy import split_pieces
+from tools.realarm.spy import split_pieces
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 

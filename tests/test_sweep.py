@@ -17,10 +17,10 @@ import pytest
 
 from kb.records import read_json
 from movemaster.tomlconf import ConfigError
-from tools import sweep
+from tools.sweep import run as sweep
 from tools.cli import main as rvm2
-from tools.sweep import make_engine, run_sweep
-from tools.sweep_spec import MAX_NAME, cell_name, cells_of, load_sweep
+from tools.sweep.run import make_engine, run_sweep
+from tools.sweep.spec import MAX_NAME, cell_name, cells_of, load_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 MINI = """
@@ -122,7 +122,7 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
 def test_a_killed_sweep_loses_no_finished_trial_and_resumes(tmp_path: Path) -> None:
     path, out = _sweep_file(tmp_path, 'trials = 40\nstrategies = ["trial-and-error", "oracle"]\n'), tmp_path / "out"
-    code = f"from tools.sweep import run_sweep; run_sweep({str(path)!r}, {str(out)!r}, workers=2, show_progress=False)"
+    code = f"from tools.sweep.run import run_sweep; run_sweep({str(path)!r}, {str(out)!r}, workers=2, show_progress=False)"
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = out / cell_name("trial-and-error", "default", [], 1) / "campaign.jsonl"
     deadline = time.monotonic() + 120

@@ -247,7 +247,7 @@ def test_a_seeded_campaign_comes_out_the_same_with_and_without_the_fast_path(mon
     the physics of closing on an object is chaotic, and the servo's stops and the
     knowledge base carry small differences on, so after the first trials the figures are
     compared as a whole.)"""
-    from tools.campaign import CampaignConfig, run_campaign
+    from tools.campaign.run import CampaignConfig, run_campaign
 
     runs = {}
     for fast in (True, False):

@@ -13,7 +13,7 @@ from sim_twin.twin.evaluation import intended_grasp_point
 from sim_twin.twin.objects import object_for_trial, use_object
 from sim_twin.twin.scene import load_scene, scene_from_mapping
 from tests.test_twin_scene import _two_cameras
-from tools.campaign import CampaignConfig, run_campaign
+from tools.campaign.run import CampaignConfig, run_campaign
 
 SMALL = "sim_twin/scenes/small-objects.toml"
 

@@ -1,10 +1,10 @@
 """The partly hidden marker on the twin's rendered frames, against its ground truth, and
 the detection's robustness to what real cameras do (sim_twin.twin.effects).
 
-A fixed seeded set of twin views (tools.bench_occlusion.render_views) is rendered once;
+A fixed seeded set of twin views (tools.bench.occlusion.render_views) is rendered once;
 painted occluders (the arm's greys) hide 0-60 % of the marker's pixels, counted with the
 segmentation mask. Truth: the twin's image-of-sphere centre. The full figures, over
-thousands of cases, are ``python -m tools.bench_occlusion``.
+thousands of cases, are ``python -m tools.bench.occlusion``.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from tools import bench_occlusion as B  # noqa: E402
+from tools.bench import occlusion as B  # noqa: E402
 from vision.config import VisionConfig  # noqa: E402
 from vision.track import Tracker  # noqa: E402
 

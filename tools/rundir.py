@@ -3,7 +3,7 @@
 :class:`RunDir` is one campaign's folder (``rvm2 campaign --out``, a sweep's cell, or
 ``--kb-dir``, which holds the memories only):
 
-* ``campaign.jsonl``: the journal, every trial as it ends (``tools.campaign_journal``);
+* ``campaign.jsonl``: the journal, every trial as it ends (``tools.campaign.journal``);
 * ``campaign.json`` and ``campaign.csv``: the result, written atomically when it is done;
 * ``learning_curve.png`` and ``kb_fill.png``: the plots;
 * ``error.json``: why a sweep's cell failed (removed when it succeeds);
@@ -61,7 +61,7 @@ class _Folder:
 class RunDir(_Folder):
     """One campaign's folder (see the module docstring for its files)."""
 
-    #: Every trial as it ends (:class:`tools.campaign_journal.CampaignJournal`).
+    #: Every trial as it ends (:class:`tools.campaign.journal.CampaignJournal`).
     journal = _File("campaign.jsonl")
     #: The result: every record and the summary (and the same records as a table).
     result, table = _File("campaign.json"), _File("campaign.csv")
@@ -110,7 +110,7 @@ class SweepDir(_Folder):
 
     #: A copy of the sweep file the cells were run from.
     sweep_file = _File("sweep.toml")
-    #: One row per cell; the mean and interval over seeds (``tools.sweep_report``).
+    #: One row per cell; the mean and interval over seeds (``tools.sweep.report``).
     summary_csv, summary_md = _File("summary.csv"), _File("summary.md")
     #: The comparison plots.
     learning_curves, recovery = _File("learning_curves.png"), _File("recovery.png")

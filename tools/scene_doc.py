@@ -20,8 +20,9 @@ from pathlib import Path
 from movemaster.tomlconf import describe
 from sim_twin.twin.events import CAMERA_FIELDS, JOINT_FIELDS, LIGHT_FIELDS, OBJECT_FIELDS, RENDER_FIELDS, TIMING_FIELDS, Event
 from sim_twin.twin.scene import SECTIONS, CameraShorthands, CameraSpec
+from tools import ROOT
 
-PAGE = Path(__file__).resolve().parent.parent / "docs" / "scene.md"
+PAGE = ROOT / "docs" / "scene.md"
 MARKER = "<!-- Generated below this line by `python -m tools.scene_doc` from sim_twin/twin/scene.py and events.py: edit those, not this. -->"
 COLUMNS = ("key", "type", "unit", "range", "default", "doc")
 #: Defaults that a file gets although the dataclass has none.

@@ -1,6 +1,6 @@
 """Issue 5's acceptance figures: default scene, 200 trials, the mean over 3 seeds.
 
-    python -m tools.acceptance [--trials 200] [--seeds 1,2,3] [--out results/acceptance]
+    python -m tools.bench.acceptance [--trials 200] [--seeds 1,2,3] [--out results/acceptance]
 
 Runs ``paper``, ``trial-and-error`` and ``oracle`` side by side for each seed, then the
 relearning campaign (camera 1 rotated by 5 degrees at trial 100) for each seed, and
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.campaign import CampaignConfig, format_table, run_campaign, write_outputs
+from tools.campaign.run import CampaignConfig, format_table, run_campaign, write_outputs
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,6 @@
 """Benchmark: the marker's and the object's detection accuracy on the twin's rendered
 frames, against its ground truth, with parts of the marker hidden and what real cameras
-do to images (run: ``python -m tools.bench_occlusion``; prints figures, no pass/fail).
+do to images (run: ``python -m tools.bench.occlusion``; prints figures, no pass/fail).
 About 550 lines: one program printing one report (its views, occluders, camera effects
 and tables are used nowhere else).
 

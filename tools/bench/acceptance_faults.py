@@ -1,6 +1,6 @@
 """Issue 11's acceptance on this machine: a campaign through a noisy line, and kills.
 
-    python -m tools.acceptance_faults [--trials 100] [--kills 10] [--out results/faults]
+    python -m tools.bench.acceptance_faults [--trials 100] [--kills 10] [--out results/faults]
 
 1. A geometric campaign of ``paper`` through ``rvm2sim://`` with 0.5 % of the reply
    bytes dropped and 0.5 % garbled: success, and re-sent motions counted on the
@@ -27,10 +27,10 @@ from pathlib import Path
 
 from movemaster.commands import COMMANDS
 from movemaster.driver import MovemasterArm
-from tools.campaign import CampaignConfig, run_campaign
+from tools import ROOT
+from tools.campaign.run import CampaignConfig, run_campaign
 from tools.rundir import RunDir
 
-ROOT = Path(__file__).resolve().parent.parent
 #: The issue's targets.
 SUCCESS_TARGET = 0.95
 

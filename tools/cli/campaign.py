@@ -11,7 +11,7 @@ from types import FrameType
 
 
 def _strategy_names() -> tuple[str, ...]:
-    from tools.campaign import STRATEGIES
+    from tools.campaign.run import STRATEGIES
 
     return STRATEGIES
 
@@ -67,7 +67,7 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.campaign import DEFAULT_SPEED, CampaignConfig, format_table, run_campaign, write_outputs
+    from tools.campaign.run import DEFAULT_SPEED, CampaignConfig, format_table, run_campaign, write_outputs
     from tools.rundir import RunDir
 
     cfg = CampaignConfig(
@@ -119,7 +119,7 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
 
 def register_grasp(sub: argparse._SubParsersAction) -> None:
     """Add ``rvm2 grasp`` (a real arm with two real cameras)."""
-    from tools.cmd_arm import add_log_option
+    from tools.cli.arm import add_log_option
 
     p = sub.add_parser(
         "grasp",
@@ -142,7 +142,7 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
 
 def _run_grasp(args: argparse.Namespace) -> int:
     from kb.session import GRASP_SPEED_LEVEL
-    from tools.grasp import main_grasp
+    from tools.realarm.grasp import main_grasp
 
     if args.speed is None:
         args.speed = GRASP_SPEED_LEVEL

@@ -1,4 +1,4 @@
-"""Benchmark of the vision pipeline (run: ``python -m tools.bench_vision``).
+"""Benchmark of the vision pipeline (run: ``python -m tools.bench.vision``).
 
 Prints, with the issue's targets:
 

@@ -1,6 +1,6 @@
 """Benchmark of the PyBullet twin: rendered pairs/s, geometric observations/s, real-time factor.
 
-Run: ``python -m tools.bench_twin`` (prints figures; no pass/fail). Targets on a 2-core
+Run: ``python -m tools.bench.twin`` (prints figures; no pass/fail). Targets on a 2-core
 machine (issue 3): at least 15 rendered stereo pairs/s at 512x512 and 5,000 geometric
 stereo observations/s. ``--lab`` adds the cost of each lab option (``docs/scene.md``)
 and of ``sim_twin/scenes/realistic.toml``, in ms per image over the default scene.

@@ -4,7 +4,7 @@
 SP level, accelerations and gripper time to the barrier times of a recorded session and
 writes a TOML file that :func:`movemaster.model.load_model` loads (``--model our-rvm2.toml``
 everywhere, ``rvm2sim://?model=our-rvm2.toml`` for the twin), with the fit's residuals in
-comments. The fit, the probe and the file: :mod:`tools.timing_fit`.
+comments. The fit, the probe and the file: :mod:`tools.realarm.timing`.
 
 ``rvm2 fit-timing --probe PORT --model RV-M2 --out our-rvm2.toml`` first records such a
 session: it homes the arm and runs :func:`probe_plan` -- single-joint MJ moves out and back
@@ -21,13 +21,13 @@ import sys
 from pathlib import Path
 
 from movemaster.model import RobotModel
-from tools.timing_fit import PROBE_MAX_DEG, base_spec, override_text, probe_plan, report, run_probe
+from tools.realarm.timing import PROBE_MAX_DEG, base_spec, override_text, probe_plan, report, run_probe
 
 
 # -- the command ------------------------------------------------------------------------------
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``fit-timing`` to ``rvm2``."""
-    from tools.cmd_arm import _add_line_options
+    from tools.cli.arm import _add_line_options
 
     p = sub.add_parser(
         "fit-timing", help="fit the model's speeds, accelerations and gripper time to a recorded session",
@@ -50,9 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_fit_timing(args: argparse.Namespace) -> int:
     from movemaster.model import get_model
-    from tools.exchanges import Session
-    from tools.replay import is_virtual
-    from tools.timing_fit import fit_session
+    from tools.realarm.exchanges import Session
+    from tools.realarm.replay import is_virtual
+    from tools.realarm.timing import fit_session
 
     if (args.session is None) == (args.probe is None):
         raise ValueError("give either a session LOG or --probe PORT")
@@ -77,7 +77,7 @@ def cmd_fit_timing(args: argparse.Namespace) -> int:
 
 def _record_probe(args: argparse.Namespace, model: RobotModel, log_path: str) -> None:
     from tools.arms import open_arm
-    from tools.cmd_arm import _transport_options
+    from tools.cli.arm import _transport_options
 
     opts = _transport_options(args)
     opts["log"] = log_path

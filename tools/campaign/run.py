@@ -50,8 +50,8 @@ from sim_twin.twin import Event, Twin, events_through, get_scene
 from sim_twin.twin.evaluation import Evaluator, OracleController
 from sim_twin.twin.objects import object_for_trial, use_object
 from tools.arms import VIRTUAL_PORT, open_arm
-from tools.campaign_journal import CampaignJournal
-from tools.campaign_report import format_table, plot, write_outputs
+from tools.campaign.journal import CampaignJournal
+from tools.campaign.report import format_table, plot, write_outputs
 from tools.processes import Job, JobOutcome, Post, ProcessRunner, ProgressBar
 from tools.rundir import RunDir, check_writable
 from vision.observation import Observer
@@ -89,7 +89,7 @@ class CampaignConfig:
     #: names): ``"drop=0.005,garble=0.005"`` (seeded from ``seed`` unless ``seed=`` is given).
     faults: str = ""
     #: Rendered mode: keep the frames of chosen grasps here as sessions and videos
-    #: (``tools.recording``); ``keep``: ``failures``, ``all`` or ``every:N``.
+    #: (``tools.campaign.recording``); ``keep``: ``failures``, ``all`` or ``every:N``.
     record: str | None = None
     keep: str = "failures"
     #: Session log of each strategy's line: ``lines.jsonl`` -> ``lines-paper.jsonl`` (serial only).
@@ -118,7 +118,7 @@ class CampaignConfig:
         if self.record is not None:
             if self.cameras != "rendered":
                 raise ValueError("--record keeps camera frames: it needs --cameras rendered")
-            from tools.recording import parse_keep
+            from tools.campaign.recording import parse_keep
 
             parse_keep(self.keep)
         if self.backend not in ("serial", "inprocess"):
@@ -235,7 +235,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     observer = _make_observer(cfg, twin, seed=cfg.seed * 1000 + 7)
     recorder = None
     if cfg.record is not None and isinstance(observer, VisionObserver):
-        from tools.recording import GraspRecorder, RecordingObserver
+        from tools.campaign.recording import GraspRecorder, RecordingObserver
 
         recorder = GraspRecorder(cfg.record, cfg.keep)
         observer = RecordingObserver(observer, recorder)

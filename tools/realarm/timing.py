@@ -1,9 +1,9 @@
 """The robot model's timing fitted to the barrier times of a recorded session; the probe
 that records such a session; the override file the fit is written as.
 
-``rvm2 fit-timing`` (``tools.fit_timing``) is the command over this module.
+``rvm2 fit-timing`` (``tools.cli.fit_timing``) is the command over this module.
 
-A motion that was sent to an idle unit and followed by ``ER`` (:class:`tools.exchanges.Barrier`
+A motion that was sent to an idle unit and followed by ``ER`` (:class:`tools.realarm.exchanges.Barrier`
 with ``alone``) took, from sending it until the ``ER`` answered::
 
     barrier = motion time (the model) + wire time of the command and the reply + c

@@ -1,6 +1,6 @@
 """Benchmark of the knowledge base and the campaign (prints figures; no pass/fail).
 
-    python -m tools.bench_kb [--campaign-trials 60] [--saves 600]
+    python -m tools.bench.kb [--campaign-trials 60] [--saves 600]
 
 * recall (eq. 5) and directed recall of one query, median over many queries (target: under 30 us);
 * update (eq. 6 + 4.3 initialisation) of one grasp, median (target: under 50 us);
@@ -112,7 +112,7 @@ def _save_v1(kb: KnowledgeBase, path: Path) -> None:
 
 
 def bench_campaign(trials: int) -> dict:
-    from tools.campaign import CampaignConfig, run_campaign
+    from tools.campaign.run import CampaignConfig, run_campaign
 
     res = run_campaign(CampaignConfig(trials=trials, strategies=("paper", "trial-and-error"), seed=9, workers=2), show_progress=False)
     single = run_campaign(CampaignConfig(trials=trials, strategies=("paper",), seed=9, workers=1), show_progress=False)

@@ -17,16 +17,16 @@ from vision.errors import VisionError
 
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 COMMAND_MODULES: tuple[str, ...] = (
-    "tools.cmd_arm",  # ports, term, arm
-    "tools.cmd_sim",  # virtual-port
-    "tools.cmd_spy",  # spy
-    "tools.replay",  # replay
-    "tools.fit_timing",  # fit-timing
-    "tools.cmd_twin",  # snapshot
-    "tools.cmd_vision",  # cameras, vision view/tune
-    "tools.cmd_campaign",  # campaign, grasp
-    "tools.cmd_sweep",  # sweep
-    "tools.cmd_kb",  # kb
+    "tools.cli.arm",  # ports, term, arm
+    "tools.cli.sim",  # virtual-port
+    "tools.cli.spy",  # spy
+    "tools.realarm.replay",  # replay
+    "tools.cli.fit_timing",  # fit-timing
+    "tools.cli.twin",  # snapshot
+    "tools.cli.vision",  # cameras, vision view/tune
+    "tools.cli.campaign",  # campaign, grasp
+    "tools.cli.sweep",  # sweep
+    "tools.cli.kb",  # kb
 )
 
 

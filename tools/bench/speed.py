@@ -1,6 +1,6 @@
 """Campaign speed: grasps per second of wall time and where the time goes.
 
-    python -m tools.bench [--trials 60] [--rendered-trials 8] [--repeat 3]
+    python -m tools.bench.speed [--trials 60] [--rendered-trials 8] [--repeat 3]
 
 One process, the ``paper`` strategy, the arm through ``rvm2sim://`` with the 9600-baud
 wire time counted on the simulated clock (the campaign's default path), geometric and
@@ -11,7 +11,7 @@ figures measured before the change (:data:`BEFORE`). Then one run under cProfile
 split by what the time was spent on: physics (stepping, set-points, free-space checks),
 rendering, vision, knowledge base, protocol (driver, line, drive unit) and the rest
 (campaign, evaluation); a C function's time goes to the part that called it. Then the
-knowledge base's save time (:mod:`tools.bench_kb`).
+knowledge base's save time (:mod:`tools.bench.kb`).
 
 The machine is shared: the load average is printed with the figures, and CPU seconds
 beside wall seconds (CPU time is what a busy machine does not inflate).
@@ -27,8 +27,9 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
+
+from tools import ROOT
 
 #: Grasps/s of wall time before the fast path and the blended straight lines (commit
 #: d9b6f16; medians of 3 runs of this bench's campaign alternating with the new code,
@@ -50,7 +51,6 @@ PARTS: tuple[tuple[str, tuple[tuple[str, tuple[str, ...] | None], ...]], ...] = 
     ("protocol", (("movemaster/", None), ("sim_twin/", None))),
 )
 OTHER = "campaign and the rest"
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def _own_part(filename: str, func: str) -> str | None:
@@ -100,7 +100,7 @@ def profile_split(stats: pstats.Stats) -> dict[str, float]:
 def campaign(trials: int, cameras: str, *, fast: bool, seed: int = 3) -> dict:
     """One single-strategy campaign in this process; grasps/s of wall and CPU time."""
     from sim_twin.twin import twin as twin_module
-    from tools.campaign import CampaignConfig, run_campaign
+    from tools.campaign.run import CampaignConfig, run_campaign
 
     saved = twin_module.FAST_PATH
     twin_module.FAST_PATH = fast
@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
             sec = split.get(name, 0.0)
             print(f"  {name:<22} {sec:6.2f} s  {100 * sec / total:5.1f} %  {1e3 * sec / trials:6.1f} ms/grasp")
     if not args.no_kb:
-        from tools.bench_kb import bench_kb
+        from tools.bench.kb import bench_kb
 
         k = bench_kb(saves=300)
         print(f"knowledge base save after a grasp: {k['save_ms']:.2f} ms median (append), p99 {k['save_p99_ms']:.2f} ms,"

@@ -11,7 +11,7 @@ host programs come and go, and so does the port here). Pacing:
   first (a host that sleeps a fixed time instead of waiting sleeps the same here).
 
 The replies, the error latches and every motion's barrier time are compared with the
-recording (:mod:`tools.replay_diff`). PORT may be the virtual controller (``rvm2sim://``)
+recording (:mod:`tools.realarm.replay_diff`). PORT may be the virtual controller (``rvm2sim://``)
 or a real arm, which moves: then ``--yes-move-the-arm`` is required. Exit status 0 when
 nothing differs, 1 when something does.
 """
@@ -142,7 +142,7 @@ def run_replay(recorded: Session, ser: Any, *, pace: str = "fast", reply_timeout
 # -- the command ------------------------------------------------------------------------------
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``replay`` to ``rvm2``."""
-    from tools.cmd_arm import _add_line_options
+    from tools.cli.arm import _add_line_options
 
     p = sub.add_parser(
         "replay", help="send a recorded session's host side to a port and diff the replies and timing",
@@ -172,7 +172,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from movemaster.model import get_model
     from movemaster.serialport import framing_text, open_serial
     from tools.arms import enable_virtual_ports
-    from tools.cmd_arm import framing_overrides
+    from tools.cli.arm import framing_overrides
 
     recorded = Session.load(args.session)
     if not recorded.exchanges:

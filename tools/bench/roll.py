@@ -1,5 +1,5 @@
 """Benchmark: how often the arm hides the marker from a camera, per wrist roll, at hover
-poses on the twin's rendered frames (run: ``python -m tools.bench_roll [--scene FILE]``;
+poses on the twin's rendered frames (run: ``python -m tools.bench.roll [--scene FILE]``;
 prints figures, no pass/fail).
 
 The marker sits on the roll axis at the tool point, so the roll moves only the fingers
@@ -19,7 +19,7 @@ import argparse
 import numpy as np
 
 from sim_twin.twin import Twin
-from tools.bench_occlusion import outline_mask
+from tools.bench.occlusion import outline_mask
 
 ROLLS = (-90, -60, -30, 0, 30, 60, 90)
 #: A whole marker's segmentation pixels per pixel of its analytic outline (renderer).

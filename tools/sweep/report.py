@@ -33,7 +33,7 @@ import numpy as np
 from kb.records import TrialRecord, moving_average, recovery, window
 from sim_twin.twin.events import Event
 from tools.rundir import SweepDir
-from tools.sweep_spec import Cell
+from tools.sweep.spec import Cell
 
 #: Student's t at 97.5 % for 1..30 degrees of freedom (beyond: the normal's 1.96).
 T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,

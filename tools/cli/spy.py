@@ -17,7 +17,7 @@ import threading
 import time
 from types import FrameType
 
-from tools.cmd_arm import _add_line_options, line_settings
+from tools.cli.arm import _add_line_options, line_settings
 
 #: Wall seconds between checks of the stop flag in the main loop.
 _POLL_S = 0.2
@@ -45,7 +45,7 @@ def run_spy(args: argparse.Namespace) -> int:
     from movemaster.serialport import framing_text, open_serial
     from movemaster.sessionlog import SessionLog
     from tools.arms import enable_virtual_ports
-    from tools.spy import Spy
+    from tools.realarm.spy import Spy
 
     enable_virtual_ports(args.port)
     settings = line_settings(args)

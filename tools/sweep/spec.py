@@ -1,7 +1,7 @@
 """A sweep file and its cells: the matrix of strategies, scenes, events and seeds.
 
 A sweep file (TOML, read with :mod:`movemaster.tomlconf`) names the matrix and the
-settings every cell shares (see :class:`SweepSpec`; ``tools.sweep`` runs it). Each cell
+settings every cell shares (see :class:`SweepSpec`; ``tools.sweep.run`` runs it). Each cell
 is one campaign: the shared settings (:meth:`SweepSpec.campaign`, checked once) with the
 cell's strategy, scene, events and seed.
 """
@@ -17,10 +17,11 @@ from pathlib import Path
 from typing import Literal
 
 from movemaster.tomlconf import ConfigError, build, load_toml, setting
-from tools.campaign import DEFAULT_SPEED, CampaignConfig
+from sim_twin.twin.scene import DEFAULT_SCENE_PATH
+from tools.campaign.run import DEFAULT_SPEED, CampaignConfig
 
 #: The scenes shipped with the twin (a sweep file may name them without a path).
-SCENE_DIR = Path(__file__).resolve().parent.parent / "sim_twin" / "scenes"
+SCENE_DIR = DEFAULT_SCENE_PATH.parent
 #: Longest cell name before it is shortened with a hash.
 MAX_NAME = 80
 #: The keys of a sweep file that make its matrix (each cell takes one entry of each).

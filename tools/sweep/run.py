@@ -1,6 +1,6 @@
 """Sweeps: one campaign per cell of a matrix of strategies, scenes, events and seeds.
 
-A sweep file (TOML, read with :mod:`movemaster.tomlconf`; its cells: :mod:`tools.sweep_spec`)
+A sweep file (TOML, read with :mod:`movemaster.tomlconf`; its cells: :mod:`tools.sweep.spec`)
 names the matrix::
 
     trials = 200
@@ -11,7 +11,7 @@ names the matrix::
     seeds = [1, 2, 3]
 
 Every cell (one strategy, one scene, one list of events, one seed) runs as its own
-campaign (:func:`tools.campaign.run_campaign`) in ``DIR/<cell>``, with its own journal:
+campaign (:func:`tools.campaign.run.run_campaign`) in ``DIR/<cell>``, with its own journal:
 
 * each cell's ``campaign.json`` is written (atomically) as the cell finishes; a cell
   whose ``campaign.json`` holds its configuration and every trial is done and skipped
@@ -25,7 +25,7 @@ Cells run in parallel local processes (:class:`tools.processes.ProcessRunner`, o
 core by default; each dies with the sweep), or on a Dask cluster (``engine="dask"``, the
 optional ``cluster`` extra; ``DIR`` must then be on a filesystem the workers share, as on
 most clusters, for journals and resumption; the results also come back to this process). The summary
-(:mod:`tools.sweep_report`): ``summary.csv`` (one row per cell), ``summary.md`` (the mean
+(:mod:`tools.sweep.report`): ``summary.csv`` (one row per cell), ``summary.md`` (the mean
 and a 95 % interval over seeds of each figure) and the comparison plots.
 """
 
@@ -43,12 +43,12 @@ from pathlib import Path
 from typing import Any
 
 from kb.records import json_default, record_from_dict
-from tools.campaign import CampaignConfig, run_campaign
-from tools.campaign_journal import RESUMABLE_KEYS
+from tools.campaign.run import CampaignConfig, run_campaign
+from tools.campaign.journal import RESUMABLE_KEYS
 from tools.processes import Job, JobOutcome, Post, ProcessRunner
 from tools.rundir import SweepDir, check_writable
-from tools.sweep_report import write_summary
-from tools.sweep_spec import Cell, cells_of, load_sweep
+from tools.sweep.report import write_summary
+from tools.sweep.spec import Cell, cells_of, load_sweep
 
 log = logging.getLogger(__name__)
 
@@ -264,7 +264,7 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
               scheduler: str | None = None, fresh: bool = False, plots: bool = True, show_progress: bool = True,
               stream: Any = sys.stderr) -> dict:
     """Run every cell of the sweep file ``path`` that is not done in ``out``; then the
-    summary (:func:`tools.sweep_report.write_summary`). Returns ``{"cells", "ran", "skipped",
+    summary (:func:`tools.sweep.report.write_summary`). Returns ``{"cells", "ran", "skipped",
     "failed": {cell: error}, "summary", "paths"}``."""
     path = Path(path)
     spec = load_sweep(path)

@@ -1,4 +1,4 @@
-"""Benchmark of the driver's per-command cost: ``python -m tools.bench_driver``.
+"""Benchmark of the driver's per-command cost: ``python -m tools.bench.driver``.
 
 Rows (targets from issue 2):
 
@@ -16,7 +16,6 @@ barrier, WH cross-check) on the simulated clock.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from dataclasses import dataclass
 
 from movemaster.driver import MovemasterArm
 from movemaster.model import RV_M2
+from tools import ROOT
 
 #: Targets of issue 2.
 TARGET_URL_US = 100.0
@@ -103,7 +103,7 @@ def _pty_in_process() -> Iterator[str]:
 def _pty_other_process() -> Iterator[str]:
     cmd = [sys.executable, "-m", "tools.cli", "virtual-port"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                            cwd=ROOT)
     try:
         assert proc.stdout is not None
         path = proc.stdout.readline().strip()
@@ -153,7 +153,7 @@ def bench_wire(n: int) -> list[Row]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tools.bench_driver", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m tools.bench.driver", description=__doc__.splitlines()[0])
     parser.add_argument("-n", type=int, default=2000, help="round trips per fast row (default 2000)")
     parser.add_argument("--wire-n", type=int, default=40, help="round trips with wire emulation (default 40)")
     parser.add_argument("--strict", action="store_true", help="exit 1 if a target is missed")
