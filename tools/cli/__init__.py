@@ -20,7 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tools.cli.arm",  # ports, term, arm
     "tools.cli.sim",  # virtual-port
     "tools.cli.spy",  # spy
-    "tools.realarm.replay",  # replay
+    "tools.cli.replay",  # replay
     "tools.cli.fit_timing",  # fit-timing
     "tools.cli.twin",  # snapshot
     "tools.cli.vision",  # cameras, vision view/tune
