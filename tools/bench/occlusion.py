@@ -1,8 +1,10 @@
 """Benchmark: the marker's and the object's detection accuracy on the twin's rendered
 frames, against its ground truth, with parts of the marker hidden and what real cameras
 do to images (run: ``python -m tools.bench.occlusion``; prints figures, no pass/fail).
-About 550 lines: one program printing one report (its views, occluders, camera effects
-and tables are used nowhere else).
+About 600 lines, and kept whole: one program printing one report; its occluders, camera
+effects and tables are used nowhere else, and its views (:func:`render_views`, with
+:func:`outline_mask`, which :mod:`tools.bench.roll` borrows) stay beside the cases they
+are rendered for.
 
 Cases, all from frames the twin renders with the arm placed at poses near the object
 (:meth:`Twin.set_joints`: vertical gripper, random wrist roll and finger gap):
@@ -39,7 +41,7 @@ the mean reported sigma and the real rms error per coordinate (an honest sigma h
 two alike). ``--quick`` runs a smaller set; ``--fit`` also fits the marker's
 uncertainty model (:mod:`vision.calibrate`) to every valid estimate up to ESTIMATED
 hidden and prints the constants for :class:`~vision.config.SphereFitConfig` with the
-honesty they give per effect. Over 500 lines: one benchmark, its cases and its report.
+honesty they give per effect.
 """
 
 from __future__ import annotations
