@@ -114,9 +114,11 @@ class ProcessRunner:
     def run(self, jobs: Iterable[Job], on_outcome: Callable[[JobOutcome], None], *,
             on_post: Callable[[str, Any], None] | None = None, tick: Callable[[], None] | None = None) -> None:
         """Run ``jobs`` (see the class docstring); ``tick()`` is called between looks."""
+        todo = list(jobs)
+        if len({job.key for job in todo}) != len(todo):
+            raise ValueError(f"jobs need distinct keys, got {[job.key for job in todo]}")
         ctx = mp.get_context("fork")  # the children share this process's modules and arguments
         messages = ctx.Queue()
-        todo = list(jobs)
         running: dict[str, Any] = {}
         ended: set[str] = set()
 

@@ -1,0 +1,44 @@
+"""The tools' process runner: posts and outcomes come back, a failing or dying child
+fails its job only, and jobs need distinct keys."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+
+from tools.processes import Job, JobOutcome, ProcessRunner
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the runner forks")
+
+
+def _count(post, n: int, end: str) -> int:
+    for i in range(n):
+        post(i)
+    if end == "die":
+        os._exit(3)
+    if end == "raise":
+        raise RuntimeError("no")
+    return 10 * n
+
+
+def test_posts_and_outcomes_come_back_and_a_dead_child_fails_its_job_only() -> None:
+    posts: list[tuple[str, int]] = []
+    outcomes: dict[str, JobOutcome] = {}
+    jobs = [Job("ok", _count, (3, "return")), Job("raise", _count, (1, "raise")), Job("die", _count, (0, "die")),
+            Job("ok-too", _count, (2, "return"))]
+    ProcessRunner(2, name="test").run(jobs, lambda o: outcomes.__setitem__(o.key, o),
+                                      on_post=lambda key, message: posts.append((key, message)))
+    assert [m for k, m in posts if k == "ok"] == [0, 1, 2] and [m for k, m in posts if k == "ok-too"] == [0, 1]
+    assert outcomes["ok"] == JobOutcome("ok", True, value=30) and outcomes["ok-too"].value == 20
+    assert not outcomes["raise"].ok and outcomes["raise"].error == "RuntimeError: no"
+    assert "RuntimeError" in outcomes["raise"].traceback
+    assert not outcomes["die"].ok and "died (exit code 3)" in outcomes["die"].error
+
+
+def test_jobs_need_distinct_keys_and_a_runner_a_worker() -> None:
+    with pytest.raises(ValueError, match="distinct"):
+        ProcessRunner(1).run([Job("a", _count, (0, "return"))] * 2, lambda o: None)
+    with pytest.raises(ValueError, match="at least 1"):
+        ProcessRunner(0)
