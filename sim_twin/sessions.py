@@ -1,10 +1,13 @@
 """Named virtual controllers that ``rvm2sim://?session=NAME`` opens, and backend factories.
 
-A URL cannot carry Python objects, so an in-process program (the grasp campaign) that
-wants the emulator to drive *its* twin on *its* clock registers them first::
+A URL cannot carry Python objects. A program that builds its own controller hands its
+ports to the driver directly (``urlhandler.protocol_rvm2sim.port_opener``; the campaign
+does so through ``tools.arms.open_arm``). For code that only takes a port name (a third
+party's, a test of the URL path), the program registers the controller's parts under a
+name first::
 
-    ctl = sessions.register("campaign", backend=twin, clock=clock)
-    port = serial.serial_for_url("rvm2sim://?session=campaign")
+    ctl = sessions.register("lab", backend=twin, clock=clock)
+    port = serial.serial_for_url("rvm2sim://?session=lab")
 
 Closing the port leaves the session's controller running (the program owns it);
 :func:`unregister` closes it.
