@@ -56,6 +56,26 @@ def test_contract_over_a_session_and_connect_does_not_move() -> None:
         sim_twin.sessions.unregister(name)
 
 
+def test_contract_over_the_virtual_controller_a_program_builds_on_its_twin() -> None:
+    from sim_twin.twin import Twin
+    from tools.arms import open_arm
+
+    twin = Twin(RV_M2, seed=1)
+    try:
+        arm = open_arm("rvm2sim://", twin.model, twin=twin, wire=True, name="contract")
+        assert arm.transport.port == "rvm2sim://#contract"  # a label: no URL carries the controller
+        check_arm(arm)
+        assert not arm.connected
+        with pytest.raises(NotConnectedError, match="closed"):  # closing the arm closed its controller
+            arm.connect()
+        for port, options in (("rvm2sim://?wire=1", {"twin": twin}), ("inprocess", {"wire": True}),
+                              ("rvm2sim://", {"faults": sim_twin.FaultPlan(drop=0.1)})):
+            with pytest.raises(ValueError):
+                open_arm(port, twin.model, **options)
+    finally:
+        twin.close()
+
+
 @pytest.fixture(params=["sim", "real-x50"])
 def pty_path(request: pytest.FixtureRequest) -> Iterator[str]:
     pty_port = pytest.importorskip("sim_twin.pty_port", reason="sim_twin.pty_port is not there yet")
@@ -100,6 +120,10 @@ def test_a_vanishing_port_is_not_connected() -> None:
     assert not arm.connected
 
 
+#: Homing attempts through the lossy line before the test fails (each seed homes at the first).
+HOME_TRIES = 10
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_a_lossy_line_never_makes_the_arm_move_twice(seed: int, caplog: pytest.LogCaptureFixture) -> None:
     """Replies lost or garbled at random: read-outs are asked again (or errors raised), no
@@ -111,14 +135,13 @@ def test_a_lossy_line_never_makes_the_arm_move_twice(seed: int, caplog: pytest.L
     try:
         arm = MovemasterArm(f"rvm2sim://?session={name}", reply_timeout=0.05, probe=False)
         arm.connect()
-        for _ in range(10):  # home through the noise
+        for _ in range(HOME_TRIES):  # home through the noise (the seeds home at the first try; the noise is seeded)
             try:
                 arm.home()
                 break
             except MovemasterError:
                 continue
-        if not arm.homed:
-            pytest.skip(f"could not home through the noise with seed {seed}")
+        assert arm.homed, f"could not home through the noise with seed {seed} in {HOME_TRIES} tries"
         waist0 = controller.joints[0]
         calls = errors = 0
         for _ in range(25):

@@ -17,7 +17,7 @@ from sim_twin.twin.arm import TwinBackend
 from sim_twin.twin.observer import TwinCameraSource
 from sim_twin.twin.placement import random_object_position
 from tools.cli import main as rvm2
-from tools.grasp import run_grasps
+from tools.realarm.grasp import run_grasps
 from vision import synthetic
 from vision.pipeline import VisionObserver
 

@@ -235,8 +235,8 @@ def test_strategy_of_is_none_for_what_is_not_a_memory_file(tmp_path) -> None:
 
 def test_the_former_name_llm_is_taken_for_local_linear_with_a_note(caplog) -> None:
     from kb.strategies import strategy_name
-    from tools.campaign import CampaignConfig
-    from tools.sweep import SweepSpec, cells_of
+    from tools.campaign.run import CampaignConfig
+    from tools.sweep.spec import SweepSpec, cells_of
 
     with caplog.at_level("WARNING", logger="kb.strategies"):
         assert make_memory("llm", image_size=(512, 512)).name == "local-linear"

@@ -22,13 +22,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing as mp
-import os
-import queue as queue_module
-import signal
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,15 +45,16 @@ from movemaster.errors import (
 )
 from movemaster.model import check_speed_level
 from movemaster.sessionlog import SessionLog
-from sim_twin.controller import FaultPlan
+from sim_twin.line import FaultPlan
 from sim_twin.twin import Event, Twin, events_through, get_scene
 from sim_twin.twin.evaluation import Evaluator, OracleController
 from sim_twin.twin.objects import object_for_trial, use_object
 from sim_twin.twin.placement import random_object_position
-from tools.arms import open_arm
-from tools.campaign_journal import CampaignJournal
-from tools.campaign_report import format_table, plot, write_outputs
-from tools.processes import ProgressBar, die_with_parent
+from tools.arms import VIRTUAL_PORT, open_arm
+from tools.campaign.journal import CampaignJournal
+from tools.campaign.report import format_table, plot, write_outputs
+from tools.processes import Job, JobOutcome, Post, ProcessRunner, ProgressBar
+from tools.rundir import RunDir, check_writable
 from vision.observation import Observer
 from vision.pipeline import VisionObserver
 
@@ -90,11 +86,11 @@ class CampaignConfig:
     kb_dir: str | None = None  # where each strategy's base is saved (and resumed from)
     workers: int = 2
     grasp: dict = field(default_factory=dict)  # GraspConfig overrides
-    #: Line faults of the virtual port, in the ``rvm2sim://`` option names:
-    #: ``"drop=0.005,garble=0.005"`` (seeded from ``seed`` unless ``seed=`` is given).
+    #: Line faults of the virtual port (:meth:`FaultPlan.parse`, the ``rvm2sim://`` option
+    #: names): ``"drop=0.005,garble=0.005"`` (seeded from ``seed`` unless ``seed=`` is given).
     faults: str = ""
     #: Rendered mode: keep the frames of chosen grasps here as sessions and videos
-    #: (``tools.recording``); ``keep``: ``failures``, ``all`` or ``every:N``.
+    #: (``tools.campaign.recording``); ``keep``: ``failures``, ``all`` or ``every:N``.
     record: str | None = None
     keep: str = "failures"
     #: Session log of each strategy's line: ``lines.jsonl`` -> ``lines-paper.jsonl`` (serial only).
@@ -105,7 +101,7 @@ class CampaignConfig:
 
     def validate(self) -> None:
         """:class:`ValueError` for a config that cannot run (before any grasp); a logged
-        warning for each scene event that no trial of the campaign reaches."""
+        warning for each scene event that no trial of the campaign reaches (:meth:`check_events`)."""
         if not self.strategies:
             raise ValueError(f"no strategy given; choose from {', '.join(STRATEGIES)}")
         bad = [s for s in self.strategies if s not in STRATEGIES]
@@ -126,7 +122,7 @@ class CampaignConfig:
         if self.record is not None:
             if self.cameras != "rendered":
                 raise ValueError("--record keeps camera frames: it needs --cameras rendered")
-            from tools.recording import parse_keep
+            from tools.campaign.recording import parse_keep
 
             parse_keep(self.keep)
         if self.backend not in ("serial", "inprocess"):
@@ -134,6 +130,11 @@ class CampaignConfig:
         if self.cameras not in ("geometric", "rendered"):
             raise ValueError(f"camera mode {self.cameras!r} is not 'geometric' or 'rendered'")
         check_speed_level(self.speed)
+        self.check_events()
+
+    def check_events(self) -> None:
+        """:class:`ValueError` for an event that names no trial; a logged warning for each
+        scene event that no trial of the campaign reaches."""
         for ev in self.scene_events():
             if ev.trial is None or not 1 <= ev.trial <= self.trials:
                 when = "names no trial" if ev.trial is None else f"comes before trial {ev.trial}"
@@ -147,13 +148,14 @@ class CampaignConfig:
         return {}
 
     def fault_plan(self) -> FaultPlan | None:
-        """The line faults as a :class:`FaultPlan` (``ValueError`` for an unknown or bad option)."""
+        """The line faults as a :class:`FaultPlan`, None for none; ``ValueError`` naming
+        ``--faults`` and the unknown or bad option."""
         if not self.faults.strip():
             return None
-        from sim_twin.urlhandler.protocol_rvm2sim import parse_url
-
-        query = "&".join(part.strip() for part in self.faults.split(",") if part.strip())
-        plan = parse_url(f"rvm2sim://?{query}").faults
+        try:
+            plan = FaultPlan.parse(self.faults)
+        except ValueError as exc:
+            raise ValueError(f"--faults {self.faults!r}: {exc}") from exc
         return plan if plan.seed is not None else dataclasses.replace(plan, seed=self.seed)
 
     def scene_events(self) -> list[Event]:
@@ -174,18 +176,13 @@ TRANSIENT = (CommunicationTimeout, ProtocolError, SyncError, NotHomedError)
 RECOVERY_ATTEMPTS = 3
 
 
-def _make_arm(cfg: CampaignConfig, twin: Twin, clock: SimulatedClock, name: str,
-              line_log: SessionLog | None = None) -> tuple[Arm, Callable[[], None]]:
-    """The strategy's arm (through ``tools.arms``) and what releases its virtual port."""
+def _make_arm(cfg: CampaignConfig, twin: Twin, name: str, line_log: SessionLog | None = None) -> Arm:
+    """The strategy's arm (through ``tools.arms``): the in-process twin, or the driver
+    through a virtual controller on the twin (closing the arm closes it)."""
     if cfg.backend == "inprocess":
-        return open_arm("inprocess", twin.model, twin=twin), lambda: None
-    from sim_twin import sessions
-    from sim_twin.twin.arm import TwinBackend
-
-    sessions.register(name, backend=TwinBackend(twin), clock=clock, model=twin.model, wire=cfg.wire,
-                      faults=cfg.fault_plan(), replace=True)
+        return open_arm("inprocess", twin.model, twin=twin)
     options = {"log": line_log} if line_log is not None else {}
-    return open_arm(f"rvm2sim://?session={name}", twin.model, **options), lambda: sessions.unregister(name)
+    return open_arm(VIRTUAL_PORT, twin.model, twin=twin, faults=cfg.fault_plan(), wire=cfg.wire, name=name, **options)
 
 
 def _make_observer(cfg: CampaignConfig, twin: Twin, seed: int) -> Observer:
@@ -238,11 +235,11 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     log_file = Path(cfg.log) if cfg.log else None
     line_log = (SessionLog(log_file.with_name(f"{log_file.stem}-{strategy}{log_file.suffix}"), append=start_after > 0)
                 if log_file else None)
-    arm, release = _make_arm(cfg, twin, clock, f"campaign-{strategy}-{cfg.seed}-{os.getpid()}", line_log)
+    arm = _make_arm(cfg, twin, f"campaign-{strategy}-{cfg.seed}", line_log)
     observer = _make_observer(cfg, twin, seed=cfg.seed * 1000 + 7)
     recorder = None
     if cfg.record is not None and isinstance(observer, VisionObserver):
-        from tools.recording import GraspRecorder, RecordingObserver
+        from tools.campaign.recording import GraspRecorder, RecordingObserver
 
         recorder = GraspRecorder(cfg.record, cfg.keep)
         observer = RecordingObserver(observer, recorder)
@@ -300,7 +297,6 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 progress(strategy, i)
     finally:
         arm.close()
-        release()
         observer.close()
         twin.close()
         if line_log is not None:
@@ -332,19 +328,11 @@ def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, filled: int
 
 
 # -- worker processes ----------------------------------------------------------------------
-_queue: Any = None
+def _strategy_job(post: Post, cfg: CampaignConfig, strategy: str, start_after: int, kb_path: Path | None) -> StrategyRun:
+    """A worker process's job: one strategy, each finished trial posted to the parent."""
 
-
-def _init_worker(queue: Any) -> None:
-    global _queue
-    _queue = queue
-    die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
-
-
-def _worker(cfg: CampaignConfig, strategy: str, start_after: int, kb_path: Path | None) -> StrategyRun:
     def sink(rec: TrialRecord, stats: dict | None) -> None:
-        _queue.put(("trial", rec, stats))
+        post((rec, stats))
 
     return run_strategy(cfg, strategy, start_after=start_after, sink=sink, kb_path=kb_path)
 
@@ -354,25 +342,24 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     """All strategies (in parallel processes where ``workers`` > 1); the result document.
 
     With ``out``, every finished trial is journaled there at once (``campaign.jsonl``)
-    and the paper's base is kept there (unless ``kb_dir`` says elsewhere), so a re-run
+    and the memories are kept there (unless ``kb_dir`` says elsewhere), so a re-run
     with the same ``out`` resumes where the last one stopped (``fresh``: start anew).
     A strategy whose run fails is reported with its error; the others go on.
     """
     cfg.validate()
     t0 = time.perf_counter()
     journal = None
-    kb_dir = Path(cfg.kb_dir) if cfg.kb_dir else None
-    if kb_dir is not None:
-        check_writable(kb_dir, "--kb-dir")
+    memories = RunDir(cfg.kb_dir) if cfg.kb_dir else None
+    if memories is not None:
+        check_writable(memories.path, "--kb-dir")
     if out is not None:
-        out = Path(out)
-        check_writable(out, "--out")
-        journal = CampaignJournal(out, {k: v for k, v in dataclasses.asdict(cfg).items() if k != "log"}, fresh=fresh)
-        if kb_dir is None:  # the base beside the journal, so that a re-run resumes it too
-            kb_dir = out
+        folder = RunDir(out)
+        check_writable(folder.path, "--out")
+        journal = CampaignJournal(folder.path, {k: v for k, v in dataclasses.asdict(cfg).items() if k != "log"}, fresh=fresh)
+        if memories is None:  # the memories beside the journal, so that a re-run resumes them too
+            memories = folder
             if fresh:
-                for s in cfg.strategies:
-                    (out / f"kb-{s}.json").unlink(missing_ok=True)
+                folder.forget_memories(cfg.strategies)
     start = {s: journal.finished(s) if journal else 0 for s in cfg.strategies}
     total = sum(cfg.trials - start[s] for s in cfg.strategies)
     bar = ProgressBar(total) if show_progress and total else None
@@ -385,15 +372,26 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
         if bar:
             bar.update(1, rec.strategy)
 
+    def kb_path(strategy: str) -> Path | None:
+        return memories.memory(strategy) if memories is not None and strategy in memory_names() else None
+
     todo = [s for s in cfg.strategies if start[s] < cfg.trials]
     runs: dict[str, StrategyRun] = {}
     try:
         workers = max(1, min(cfg.workers, len(todo)))
         if workers == 1:
             for s in todo:
-                runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=_kb_path(kb_dir, s))
+                runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=kb_path(s))
         else:
-            runs, errors = _run_parallel(cfg, todo, start, kb_dir, workers, sink)
+            def ended(outcome: JobOutcome) -> None:
+                if outcome.ok:
+                    runs[outcome.key] = outcome.value
+                else:  # one strategy's failure is its result; the others go on
+                    errors[outcome.key] = outcome.error
+                    log.error("strategy %s stopped: %s", outcome.key, outcome.error)
+
+            jobs = [Job(s, _strategy_job, (cfg, s, start[s], kb_path(s))) for s in todo]
+            ProcessRunner(workers, name="campaign").run(jobs, ended, on_post=lambda _, trial: sink(*trial))
     finally:
         if bar:
             bar.close()
@@ -402,54 +400,6 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     for s, run in runs.items():
         image_size = image_size or run.image_size
     return _result(cfg, journal, runs, errors, image_size, t0)
-
-
-def _kb_path(kb_dir: Path | None, strategy: str) -> Path | None:
-    return kb_dir / f"kb-{strategy}.json" if kb_dir is not None and strategy in memory_names() else None
-
-
-def _run_parallel(cfg: CampaignConfig, todo: list[str], start: dict[str, int], kb_dir: Path | None, workers: int,
-                  sink: RecordSink) -> tuple[dict[str, StrategyRun], dict[str, str]]:
-    """Strategies in worker processes that die with this one; records come back through
-    a queue as each trial ends (this process alone writes the journal)."""
-    ctx = mp.get_context("fork")
-    queue = ctx.Queue()
-    runs: dict[str, StrategyRun] = {}
-    errors: dict[str, str] = {}
-
-    def drain(timeout: float) -> None:
-        try:
-            kind, rec, stats = queue.get(timeout=timeout)
-        except queue_module.Empty:
-            return
-        sink(rec, stats)
-        while True:
-            try:
-                kind, rec, stats = queue.get_nowait()
-            except queue_module.Empty:
-                return
-            sink(rec, stats)
-
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
-        futures = {pool.submit(_worker, cfg, s, start[s], _kb_path(kb_dir, s)): s for s in todo}
-        try:
-            pending = set(futures)
-            while pending:
-                drain(0.2)
-                for f in [f for f in pending if f.done()]:
-                    pending.discard(f)
-                    s = futures[f]
-                    try:
-                        runs[s] = f.result()
-                    except Exception as exc:  # noqa: BLE001 - one strategy's failure is its result
-                        errors[s] = f"{type(exc).__name__}: {exc}"
-                        log.error("strategy %s stopped: %s", s, errors[s])
-            drain(0.0)
-        except BaseException:
-            for p in list(getattr(pool, "_processes", {}).values()):  # an interrupt: stop the workers now
-                p.kill()
-            raise
-    return runs, errors
 
 
 def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str, StrategyRun], errors: dict[str, str],
@@ -486,16 +436,5 @@ def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str
     }
 
 
-def check_writable(folder: Path, what: str) -> None:
-    """Make sure ``folder`` exists and takes files, before the first grasp."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".rvm2-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise ValueError(f"{what} {folder} is not a writable folder: {exc.strerror or exc}") from exc
-
-
-__all__ = ["CampaignConfig", "DEFAULT_SPEED", "STRATEGIES", "StrategyRun", "check_writable", "format_table", "plot",
-           "run_campaign", "run_strategy", "write_outputs"]
+__all__ = ["CampaignConfig", "DEFAULT_SPEED", "STRATEGIES", "StrategyRun", "format_table", "plot", "run_campaign",
+           "run_strategy", "write_outputs"]

@@ -1,6 +1,7 @@
 """Sweeps: one campaign per cell of a matrix of strategies, scenes, events and seeds.
 
-A sweep file (TOML, read with :mod:`movemaster.tomlconf`) names the matrix::
+A sweep file (TOML, read with :mod:`movemaster.tomlconf`; its cells: :mod:`tools.sweep.spec`)
+names the matrix::
 
     trials = 200
     cameras = "geometric"            # or "rendered"
@@ -10,7 +11,7 @@ A sweep file (TOML, read with :mod:`movemaster.tomlconf`) names the matrix::
     seeds = [1, 2, 3]
 
 Every cell (one strategy, one scene, one list of events, one seed) runs as its own
-campaign (:func:`tools.campaign.run_campaign`) in ``DIR/<cell>``, with its own journal:
+campaign (:func:`tools.campaign.run.run_campaign`) in ``DIR/<cell>``, with its own journal:
 
 * each cell's ``campaign.json`` is written (atomically) as the cell finishes; a cell
   whose ``campaign.json`` holds its configuration and every trial is done and skipped
@@ -20,148 +21,39 @@ campaign (:func:`tools.campaign.run_campaign`) in ``DIR/<cell>``, with its own j
 * a cell that fails is recorded with its error (``DIR/<cell>/error.json`` and the
   summary) and does not stop the others; the next run tries it again.
 
-Cells run in parallel local processes (one per core by default; each dies with the
-sweep), or on a Dask cluster (``engine="dask"``, the optional ``cluster`` extra; ``DIR``
-must then be on a filesystem the workers share, as on most clusters, for journals and
-resumption; the results also come back to this process). The summary
-(:mod:`tools.sweep_report`): ``summary.csv`` (one row per cell), ``summary.md`` (the mean
+Cells run in parallel local processes (:class:`tools.processes.ProcessRunner`, one per
+core by default; each dies with the sweep), or on a Dask cluster (``engine="dask"``, the
+optional ``cluster`` extra; ``DIR`` must then be on a filesystem the workers share, as on
+most clusters, for journals and resumption; the results also come back to this process). The summary
+(:mod:`tools.sweep.report`): ``summary.csv`` (one row per cell), ``summary.md`` (the mean
 and a 95 % interval over seeds of each figure) and the comparison plots.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
-import queue as queue_module
-import re
-import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-from kb.atomicfile import atomic_path, write_atomic
-from kb.records import json_default, read_json, write_csv, write_json
-from kb.strategies import strategy_name
-from movemaster.tomlconf import ConfigError, build, load_toml, setting
-from tools.campaign import DEFAULT_SPEED, STRATEGIES, CampaignConfig, run_campaign
-from tools.campaign_journal import JOURNAL_NAME, RESUMABLE_KEYS
-from tools.processes import die_with_parent
+from kb.records import json_default, record_from_dict
+from tools.campaign.run import CampaignConfig, run_campaign
+from tools.campaign.journal import RESUMABLE_KEYS
+from tools.processes import Job, JobOutcome, Post, ProcessRunner
+from tools.rundir import SweepDir, check_writable
+from tools.sweep.report import write_summary
+from tools.sweep.spec import Cell, cells_of, load_sweep
 
 log = logging.getLogger(__name__)
 
-#: The scenes shipped with the twin (a sweep file may name them without a path).
-SCENE_DIR = Path(__file__).resolve().parent.parent / "sim_twin" / "scenes"
 #: What ``pip install`` brings the Dask engine with.
 CLUSTER_EXTRA = "cluster"
-#: Longest cell name before it is shortened with a hash.
-MAX_NAME = 80
-
-
-@dataclass(frozen=True)
-class SweepSpec:
-    """A sweep file's content (every key optional)."""
-
-    strategies: tuple[str, ...] = setting(("paper", "trial-and-error"), doc="strategies (rvm2 campaign --strategies names)")
-    scenes: tuple[str, ...] = setting(("default",), doc='scene files ("default": the built-in scene)')
-    events: tuple[tuple[str, ...] | str, ...] = setting(((),), doc="each entry the events of one cell (a list, [] for none)")
-    seeds: tuple[int, ...] = setting((1,), ge=0, doc="seeds: each gives its placements and noise")
-    trials: int = setting(200, ge=1, doc="grasps per cell")
-    cameras: Literal["geometric", "rendered"] = setting("geometric", doc="camera mode")
-    model: str | None = setting(None, doc="robot model name or TOML file (default RV-M2)")
-    speed: int = setting(DEFAULT_SPEED, ge=0, le=9, doc="SP level of the motions")
-    backend: Literal["serial", "inprocess"] = setting("serial", doc="rvm2sim:// or the in-process arm")
-    wire: bool = setting(True, doc="count the 9600-baud wire time")
-    update_rule: Literal["paper", "always"] = setting("paper", doc="when eq. 6 relearns")
-    faults: str = setting("", doc='line faults, e.g. "drop=0.005" (rvm2sim:// option names)')
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One campaign of the sweep."""
-
-    name: str
-    strategy: str
-    scene: str  # its label: "default" or the file's stem
-    events: tuple[str, ...]
-    seed: int
-    config: CampaignConfig
-
-    @property
-    def events_label(self) -> str:
-        return events_label(self.events)
-
-
-def events_label(events: Sequence[str]) -> str:
-    return "+".join(events) if events else "none"
-
-
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._+-]+", "_", text.replace("@", "at")).strip("_") or "x"
-
-
-def cell_name(strategy: str, scene: str, events: Sequence[str], seed: int) -> str:
-    """A folder name for the cell: readable, unique within the sweep."""
-    name = f"{_slug(strategy)}__{_slug(scene)}__{_slug(events_label(events))}__seed{seed}"
-    if len(name) > MAX_NAME:
-        digest = hashlib.sha1(name.encode()).hexdigest()[:10]
-        name = f"{name[:MAX_NAME - 12]}_{digest}"
-    return name
-
-
-def load_sweep(path: str | Path) -> SweepSpec:
-    """The sweep file's spec; :class:`ConfigError` naming the file and key for a bad one."""
-    p = Path(path)
-    return build(SweepSpec, load_toml(p), origin=str(p))
-
-
-def resolve_scene(name: str, base: Path) -> tuple[str, str | None]:
-    """(label, path or None for the built-in scene) of a sweep's scene entry."""
-    if name in ("default", ""):
-        return "default", None
-    for candidate in (base / name, Path(name), SCENE_DIR / name, SCENE_DIR / f"{name}.toml"):
-        if candidate.is_file():
-            return candidate.stem, str(candidate.resolve())
-    raise ConfigError(f"scene {name!r}: no such file beside the sweep file, here or in {SCENE_DIR}")
-
-
-def cells_of(spec: SweepSpec, base: Path = Path(".")) -> list[Cell]:
-    """Every cell of the matrix, each with its checked campaign configuration."""
-    spec = dataclasses.replace(spec, strategies=tuple(strategy_name(s) for s in spec.strategies))  # former names noted
-    bad = [s for s in spec.strategies if s not in STRATEGIES]
-    if bad:
-        raise ConfigError(f"unknown strategies {bad}; choose from {', '.join(STRATEGIES)}")
-    for key in ("strategies", "scenes", "events", "seeds"):
-        values = getattr(spec, key)
-        if not values:
-            raise ConfigError(f"{key}: give at least one")
-        if len(set(values)) != len(values):
-            raise ConfigError(f"{key}: an entry is given twice")
-    scenes = [resolve_scene(s, base) for s in spec.scenes]
-    cells = []
-    for label, path in scenes:
-        for entry in spec.events:
-            events = (entry,) if isinstance(entry, str) and entry else (() if isinstance(entry, str) else tuple(entry))
-            for strategy in spec.strategies:
-                for seed in spec.seeds:
-                    cfg = CampaignConfig(trials=spec.trials, strategies=(strategy,), seed=seed, scene=path, model=spec.model,
-                                         backend=spec.backend, cameras=spec.cameras, events=events, speed=spec.speed,
-                                         wire=spec.wire, update_rule=spec.update_rule, faults=spec.faults, workers=1)
-                    try:
-                        cfg.validate()
-                    except ValueError as exc:
-                        raise ConfigError(f"cell {strategy} / {label} / {events_label(events)} / seed {seed}: {exc}") from exc
-                    cells.append(Cell(cell_name(strategy, label, events, seed), strategy, label, events, seed, cfg))
-    if len({c.name for c in cells}) != len(cells):
-        raise ConfigError("two cells would share a folder: give the scenes distinct file names")
-    return cells
 
 
 # -- one cell ------------------------------------------------------------------------------------
@@ -173,9 +65,8 @@ def _same_config(stored: dict, cfg: CampaignConfig) -> bool:
 
 def cell_done(cell: Cell, out: Path) -> bool:
     """True if ``out/<cell>/campaign.json`` holds this cell's configuration and all its trials."""
-    path = out / cell.name / "campaign.json"
     try:
-        records, doc = read_json(path)
+        records, doc = SweepDir(out).cell(cell.name).read_result()
     except (OSError, ValueError, KeyError, TypeError):
         return False
     return _same_config(doc.get("config", {}), cell.config) and len(records) == cell.config.trials and not doc.get("errors")
@@ -186,11 +77,11 @@ class JournalCounter:
     was appended since the last look."""
 
     def __init__(self, out: Path) -> None:
-        self.out = out
+        self.out = SweepDir(out)
         self.seen: dict[str, tuple[int, int]] = {}  # cell -> (bytes read, lines)
 
     def trials(self, cell: str) -> int:
-        path = self.out / cell / JOURNAL_NAME
+        path = self.out.cell(cell).journal
         read, lines = self.seen.get(cell, (0, 0))
         try:
             size = path.stat().st_size
@@ -210,30 +101,23 @@ class JournalCounter:
 
 def write_cell(out: Path, cell_name_: str, doc: dict) -> Path:
     """The cell's ``campaign.json`` and ``campaign.csv`` from its result document (atomic)."""
-    from kb.records import record_from_dict
-
-    folder = out / cell_name_
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = SweepDir(out).cell(cell_name_)
     records = [record_from_dict(t) for t in doc["trials"]]
-    meta = {k: v for k, v in doc.items() if k != "trials"}
-    with atomic_path(folder / "campaign.csv") as tmp:
-        write_csv(tmp, records)
-    with atomic_path(folder / "campaign.json") as tmp:
-        write_json(tmp, records, meta)
-    (folder / "error.json").unlink(missing_ok=True)
-    return folder / "campaign.json"
+    folder.write_result(records, {k: v for k, v in doc.items() if k != "trials"})
+    folder.error.unlink(missing_ok=True)
+    return folder.result
 
 
 def run_cell(cell: Cell, out: str, fresh: bool = False) -> dict:
     """Run one cell's campaign in ``out/<cell>`` (resuming its journal unless ``fresh``)
     and write its ``campaign.json``; never raises: ``{"cell", "ok", "doc" | "error"}``.
     This is what a worker runs, locally or on a Dask cluster."""
-    folder = Path(out) / cell.name
+    folder = SweepDir(out).cell(cell.name)
     t0 = time.perf_counter()
     try:
         if fresh:
-            (folder / "campaign.json").unlink(missing_ok=True)
-        result = run_campaign(cell.config, out=folder, fresh=fresh, show_progress=False)
+            folder.result.unlink(missing_ok=True)
+        result = run_campaign(cell.config, out=folder.path, fresh=fresh, show_progress=False)
         records = result.pop("records")
         doc = json.loads(json.dumps({**result, "trials": [r.to_dict() for r in records]}, default=json_default))
         if result["errors"]:
@@ -247,25 +131,23 @@ def run_cell(cell: Cell, out: str, fresh: bool = False) -> dict:
 
 
 def record_failure(out: Path, result: dict) -> None:
-    folder = out / result["cell"]
-    folder.mkdir(parents=True, exist_ok=True)
-    write_atomic(folder / "error.json", json.dumps({k: result.get(k) for k in ("cell", "error", "traceback", "wall_s")}, indent=1))
+    """The failed cell's ``error.json``."""
+    fields = {k: result.get(k) for k in ("cell", "error", "traceback", "wall_s")}
+    SweepDir(out).cell(result["cell"]).write_error(json.dumps(fields, indent=1))
 
 
 # -- engines -------------------------------------------------------------------------------------
 OnResult = Callable[[dict], None]
 
 
-def _local_cell(cell: Cell, out: str, fresh: bool, results: Any) -> None:
-    """A local worker process: one cell, its result on the queue."""
-    die_with_parent()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the sweep decides what an interrupt means
-    results.put(run_cell(cell, out, fresh))
+def _cell_job(post: Post, cell: Cell, out: str, fresh: bool) -> dict:
+    """A local worker process's job: one cell (its result says how it went)."""
+    return run_cell(cell, out, fresh)
 
 
 class LocalEngine:
-    """Cells in local processes, ``workers`` at a time: one process per cell (a crash
-    costs that cell only), each killed with the sweep (``PR_SET_PDEATHSIG``)."""
+    """Cells in local processes (:class:`ProcessRunner`), ``workers`` at a time: one
+    process per cell (a crash costs that cell only), each killed with the sweep."""
 
     name = "local"
 
@@ -273,46 +155,12 @@ class LocalEngine:
         self.workers = max(1, workers or os.cpu_count() or 1)
 
     def run(self, cells: list[Cell], out: Path, fresh: bool, on_result: OnResult, tick: Callable[[], None]) -> None:
-        ctx = mp.get_context("fork")
-        results = ctx.Queue()
-        todo = list(cells)
-        running: dict[str, tuple[Any, Cell]] = {}
-        got: set[str] = set()
-        try:
-            while todo or running:
-                while todo and len(running) < self.workers:
-                    cell = todo.pop(0)
-                    proc = ctx.Process(target=_local_cell, args=(cell, str(out), fresh, results), name=f"sweep-{cell.name}")
-                    proc.start()
-                    running[cell.name] = (proc, cell)
-                try:
-                    res = results.get(timeout=0.3)
-                    got.add(res["cell"])
-                    on_result(res)
-                except queue_module.Empty:
-                    pass
-                for name, (proc, cell) in list(running.items()):
-                    if name in got:
-                        proc.join()
-                        del running[name]
-                    elif not proc.is_alive():
-                        try:  # its result may be on its way still
-                            res = results.get(timeout=1.0)
-                            got.add(res["cell"])
-                            on_result(res)
-                            continue
-                        except queue_module.Empty:
-                            pass
-                        del running[name]
-                        on_result({"cell": name, "ok": False, "error": f"the worker process died (exit code {proc.exitcode})",
-                                   "traceback": "", "wall_s": None})
-                tick()
-        finally:
-            for proc, _ in running.values():
-                if proc.is_alive():
-                    proc.kill()
-            for proc, _ in running.values():
-                proc.join(timeout=5)
+        def ended(outcome: JobOutcome) -> None:
+            on_result(outcome.value if outcome.ok else
+                      {"cell": outcome.key, "ok": False, "error": outcome.error, "traceback": outcome.traceback, "wall_s": None})
+
+        jobs = [Job(cell.name, _cell_job, (cell, str(out), fresh)) for cell in cells]
+        ProcessRunner(self.workers, name="sweep").run(jobs, ended, tick=tick)
 
 
 def _import_distributed() -> Any:
@@ -416,18 +264,15 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
               scheduler: str | None = None, fresh: bool = False, plots: bool = True, show_progress: bool = True,
               stream: Any = sys.stderr) -> dict:
     """Run every cell of the sweep file ``path`` that is not done in ``out``; then the
-    summary (:func:`tools.sweep_report.summarize`). Returns ``{"cells", "ran", "skipped",
+    summary (:func:`tools.sweep.report.write_summary`). Returns ``{"cells", "ran", "skipped",
     "failed": {cell: error}, "summary", "paths"}``."""
-    from tools.campaign import check_writable
-    from tools.sweep_report import write_summary
-
     path = Path(path)
     spec = load_sweep(path)
     cells = cells_of(spec, path.parent)
     out = Path(out)
     check_writable(out, "--out")
     runner = make_engine(engine, workers, scheduler)
-    (out / "sweep.toml").write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
+    SweepDir(out).sweep_file.write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
     done = set() if fresh else {c.name for c in cells if cell_done(c, out)}
     todo = [c for c in cells if c.name not in done]
     log.info("sweep %s: %d cells, %d done, %d to run (%s engine)", path, len(cells), len(done), len(todo), runner.name)
@@ -448,7 +293,7 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
     def on_result(res: dict) -> None:
         name = res["cell"]
         if res["ok"]:
-            if not (out / name / "campaign.json").exists():  # a cluster worker without our filesystem
+            if not SweepDir(out).cell(name).result.exists():  # a cluster worker without our filesystem
                 write_cell(out, name, res["doc"])
             finished.add(name)
             failed.pop(name, None)
@@ -471,5 +316,4 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
             "failed": failed, "summary": summary, "paths": paths}
 
 
-__all__ = ["Cell", "DaskEngine", "JournalCounter", "LocalEngine", "SweepSpec", "cell_done", "cell_name", "cells_of", "load_sweep",
-           "make_engine", "run_cell", "run_sweep"]
+__all__ = ["DaskEngine", "JournalCounter", "LocalEngine", "cell_done", "make_engine", "run_cell", "run_sweep"]
