@@ -49,14 +49,11 @@ from .goals import HoverGoal
 from .grasp_descent import Descent, Misaligned
 from .knowledge_base import KnowledgeBase
 from .memory import Memory, Recalled
+from .servo import ServoResult, TrialAndError
+from .servo_config import ServoConfig
+from .servo_maths import max_camera_error
 from .strategies.paper import PaperMemory
-from .trial_error import (
-    ServoConfig,
-    ServoResult,
-    TrialAndError,
-    TurretObserver,
-    max_camera_error,
-)
+from .turret import TurretObserver
 
 log = logging.getLogger(__name__)
 

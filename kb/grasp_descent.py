@@ -29,7 +29,8 @@ from vision.observation import Observation, Observer
 
 from .descent import GraspPoint, grasp_point
 from .goals import height_above
-from .trial_error import FixedGoal, ServoResult, TrialAndError, hidden_not_ambiguous, untrusted
+from .servo import FixedGoal, ServoResult, TrialAndError
+from .servo_maths import hidden_not_ambiguous, untrusted
 
 if TYPE_CHECKING:
     from .controller import GraspCheck, GraspConfig, GraspOutcome

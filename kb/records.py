@@ -47,7 +47,7 @@ class TrialRecord:
     grasp_error_mm: float | None = None
     grasp_error_px: float | None = None  # in the images, when the gripper closed (the larger camera)
     #: The part of the approach's last error no motion could change (px, the larger
-    #: camera's; kb.trial_error.reachable_part), set aside: approach_error_px is the rest.
+    #: camera's; kb.servo_maths.reachable_part), set aside: approach_error_px is the rest.
     approach_unreachable_px: float | None = None
     object: str = ""  # the object grasped (scene name), where the scene has several
     reason: str = ""

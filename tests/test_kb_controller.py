@@ -10,17 +10,9 @@ from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 from kb.controller import GraspConfig, GraspController
 from kb.goals import vertical_joint_direction
 from kb.knowledge_base import KnowledgeBase
-from kb.trial_error import (
-    ServoConfig,
-    ServoResult,
-    TrialAndError,
-    broyden_update,
-    cap_step,
-    difference,
-    dls_step,
-    max_camera_error,
-    reachable_part,
-)
+from kb.servo import ServoResult, TrialAndError
+from kb.servo_config import ServoConfig
+from kb.servo_maths import broyden_update, cap_step, difference, dls_step, max_camera_error, reachable_part
 from movemaster.model import RV_M2
 
 READY = tuple(round(x, 1) for x in RV_M2.inverse_vertical(0, 400, 150))

@@ -12,15 +12,10 @@ from kb_fakes import FakeArm, PinholeTurretCameras
 
 from kb.controller import GraspConfig
 from kb.goals import HoverGoal
-from kb.trial_error import (
-    FixedGoal,
-    ServoConfig,
-    ServoResult,
-    TrialAndError,
-    camera_weights,
-    dls_step,
-    untrusted,
-)
+from kb.object_memory import ObjectMemory
+from kb.servo import FixedGoal, ServoResult, TrialAndError
+from kb.servo_config import ServoConfig
+from kb.servo_maths import camera_weights, dls_step, untrusted
 from movemaster.model import RV_M2
 from vision.observation import Observation, Observer, TargetPoint
 
@@ -175,8 +170,6 @@ def test_an_uncertain_camera_counts_less() -> None:
 
 
 def test_a_step_past_a_joint_limit_is_made_with_that_joint_held() -> None:
-    from kb.trial_error import ServoResult
-
     cfg = ServoConfig(limit_margin_deg=2.0, damping=0.01)
     arm, obs, servo, goal = rig(lambda n, o: o, cfg)
     lo, _ = arm.model.joint_limits_deg[0]
@@ -244,8 +237,6 @@ def test_right_in_the_images_wrong_in_3d_is_approached_again() -> None:
 
 
 def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(monkeypatch) -> None:
-    from kb.trial_error import ServoResult
-
     arm, obs, ctl, over = grasp_rig(lambda n, o: o)
     real = ctl.servo.run
     calls = []
@@ -323,8 +314,6 @@ def test_a_stall_on_an_object_hidden_in_a_camera_is_resolved_by_looking_from_abo
 
 
 def test_a_hidden_object_is_carried_from_its_last_sighting_in_that_camera() -> None:
-    from kb.trial_error import ObjectMemory
-
     mem = ObjectMemory()
     jac = np.zeros((4, 3))
     jac[:, 0] = (2.0, 0.5, -1.0, 0.25)  # d = G - O: the object moves by -J[:, 0] per degree
@@ -346,8 +335,6 @@ def test_an_object_seen_again_off_its_carried_point_at_the_same_waist_stays_carr
     centroid pulled toward its visible part: at (nearly) the same waist, where the carry
     is exact, such a sighting off the carried point is not taken; one on it is, and so is
     any after a waist turn of REJOIN_WAIST_DEG or more (the carry is less sure there)."""
-    from kb.trial_error import ObjectMemory
-
     mem = ObjectMemory()
     jac = np.zeros((4, 3))
     jac[:, 0] = (2.0, 0.5, -1.0, 0.25)

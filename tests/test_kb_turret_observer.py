@@ -6,7 +6,7 @@ from __future__ import annotations
 from vision.contract import check_observer
 from vision.observation import Observation, Observer, TargetPoint
 
-from kb.trial_error import TurretObserver
+from kb.turret import TurretObserver
 from movemaster.model import RV_M2
 
 SEEN = TargetPoint(((100.0, 200.0), (300.0, 210.0)))

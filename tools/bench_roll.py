@@ -9,7 +9,7 @@ object sideways and up to 60 mm above its grasp height, fingers fully open, each
 of ROLLS is rendered in both cameras and the marker's hidden fraction measured against
 its rasterised image-of-sphere outline (its segmentation pixels, the renderer's 0.93 of
 the outline's count for a whole marker). This is what chose the servo's
-``roll_turns_deg`` (kb.trial_error.ServoConfig) and the ready pose's roll.
+``roll_turns_deg`` (kb.servo_config.ServoConfig) and the ready pose's roll.
 """
 
 from __future__ import annotations
