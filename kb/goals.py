@@ -13,7 +13,6 @@ from __future__ import annotations
 import numpy as np
 
 from movemaster.arm import Arm, JointVector
-from movemaster.errors import LimitError
 from vision.observation import Observation
 
 
@@ -67,7 +66,7 @@ class HoverGoal:
         self.recalled = vertical is not None
         self.max_probes = max_probes
         self.probes = 0  # measurements made; the goal uses their mean
-        self.attempts = 0  # probe motions made (one whose end was not seen measures nothing)
+        self.attempts = 0  # probe motions made and looked at (one whose end was not seen measures nothing)
         self._sum = np.zeros(4)
         self._stalls = 0
         self._last_err = float("inf")
@@ -103,26 +102,21 @@ class HoverGoal:
             return self.vertical
         return None if jacobian is None else vertical_image_velocity(jacobian, arm)
 
-    def probe_motion(self, arm: Arm) -> float:
-        """Make one vertical probe motion; its length (mm, up positive).
+    def probe_lengths(self) -> tuple[float, ...]:
+        """The vertical probe motion's lengths to try, in order (mm, up positive): up by
+        ``probe_mm`` (away from the object); where that leaves the joint limits, down by
+        half of it (the fingers still clear the object's top from the hover). The servo
+        makes the first the joint limits allow and looks (:meth:`record_probe`)."""
+        return (self.probe_mm, -0.5 * self.probe_mm)
 
-        Up by ``probe_mm`` (away from the object); where that leaves the joint limits,
-        down by half of it (the fingers still clear the object's top from the hover).
-        The caller looks (:meth:`record_probe`); a probe whose end was not seen is not
-        measured, and at most ``2 * max_probes`` are tried.
-        """
+    def record_probe(self, moved_px: np.ndarray | None, dz: float) -> None:
+        """A probe motion of ``dz`` mm was made. ``moved_px`` (4,): the gripper's image
+        displacement over it, None if its end was not seen (it measures nothing; at most
+        ``2 * max_probes`` are tried). v is the mean over the probes measured (a
+        recalled v is replaced)."""
         self.attempts += 1
-        for dz in (self.probe_mm, -0.5 * self.probe_mm):
-            try:
-                arm.move_straight(0.0, 0.0, dz)
-            except LimitError:
-                continue
-            return dz
-        raise LimitError("no room for a vertical probe motion within the joint limits")
-
-    def record_probe(self, moved_px: np.ndarray, dz: float) -> None:
-        """The gripper's image displacement ``moved_px`` (4,) over a probe of ``dz`` mm:
-        v is its mean over the probes measured (a recalled v is replaced)."""
+        if moved_px is None:
+            return
         self._sum += np.asarray(moved_px, dtype=float) / dz
         self.probes += 1
         self.vertical = self._sum / self.probes

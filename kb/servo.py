@@ -84,18 +84,19 @@ class ServoGoal(Protocol):
 @runtime_checkable
 class ProbingGoal(ServoGoal, Protocol):
     """A goal that measures part of itself: when ``wants_probe(error_px)`` says so, the
-    servo lets it make one measuring motion of the gripper (``probe_motion``, counted as
-    a test motion), looks as after any motion (looks again, returns, the hint of where
-    the gripper should appear from ``velocity``) and hands it the gripper's image
-    displacement (``record_probe``) if its end was seen."""
+    servo makes one vertical motion of the tool (the first of ``probe_lengths()``, mm up,
+    the joint limits allow; counted as a test motion), looks as after any motion (looks
+    again, returns, the hint of where the gripper should appear from ``velocity``) and
+    hands it the gripper's image displacement (``record_probe``; None if its end was not
+    seen). The goal never moves the arm itself."""
 
     def wants_probe(self, error_px: float) -> bool: ...
 
     def velocity(self, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray | None: ...
 
-    def probe_motion(self, arm: Arm, /) -> float: ...
+    def probe_lengths(self) -> tuple[float, ...]: ...
 
-    def record_probe(self, moved_px: np.ndarray, dz: float, /) -> None: ...
+    def record_probe(self, moved_px: np.ndarray | None, dz: float, /) -> None: ...
 
 
 class FixedGoal:
@@ -186,6 +187,17 @@ class TrialAndError:
         o = None if self.memory.point is None else self.memory.point - j[:, 0] * dq[0]
         self._hint = [self._uv(g), self._uv(o)]
         self._hint_again()
+
+    def _probe_motion(self, lengths: tuple[float, ...]) -> float:
+        """A goal's vertical probe motion: the first of ``lengths`` (mm, up positive) the
+        joint limits allow; its length."""
+        for dz in lengths:
+            try:
+                self.arm.move_straight(0.0, 0.0, dz)
+            except LimitError:
+                continue
+            return dz
+        raise LimitError("no room for a vertical probe motion within the joint limits")
 
     def _shrink_to_limits(self, dq: np.ndarray) -> np.ndarray | None:
         for _ in range(8):
@@ -453,7 +465,7 @@ class TrialAndError:
                     q0 = np.array(self.arm.joints[:3])
                     g0 = obs.gripper.point("gripper")
                     v = goal.velocity(jac, self.arm)
-                    dz = goal.probe_motion(self.arm)
+                    dz = self._probe_motion(goal.probe_lengths())
                     result.motions += 1
                     result.test_motions += 1
                     if v is not None:
@@ -465,6 +477,8 @@ class TrialAndError:
                         goal.record_probe(obs.gripper.point("gripper") - g0, dz)
                         jac = broyden_update(jac, np.array(self.arm.joints[:3]) - q0, d_new - d)
                         self._jac = jac
+                    else:
+                        goal.record_probe(None, dz)
                     d = d_new
                     target = goal(obs, jac, self.arm)
                     stalls = 0

@@ -444,16 +444,16 @@ def test_the_hint_is_given_again_before_each_look_at_the_same_pose() -> None:
 
 
 class _CountingProbes(HoverGoal):
-    """The hover goal, noting the observation count at each probe motion."""
+    """The hover goal, noting the observation count when the servo asks for a probe motion."""
 
     def __init__(self, observer: Tampering) -> None:
         cfg = GraspConfig()
         super().__init__(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
         self.observer, self.at = observer, []
 
-    def probe_motion(self, arm):
+    def probe_lengths(self):
         self.at.append(self.observer.n)
-        return super().probe_motion(arm)
+        return super().probe_lengths()
 
 
 def _probe_rig(hidden_after_probe: int):
