@@ -49,6 +49,7 @@ from .goals import HoverGoal
 from .grasp_descent import Descent, Misaligned
 from .knowledge_base import KnowledgeBase
 from .memory import Memory, Recalled
+from .object_memory import ObjectMemory
 from .servo import ServoResult, TrialAndError
 from .servo_config import ServoConfig
 from .servo_maths import max_camera_error
@@ -206,8 +207,8 @@ class GraspController:
         #: Called with "approached", "at_grasp" and "lifted": where evaluation code (the
         #: campaign on the twin) may look at ground truth. The controller learns nothing back.
         self.on_phase = on_phase
-        self.servo = TrialAndError(arm, self.observer, self.config.servo)
-        self.servo.lookout = self.config.ready_joints
+        self.servo = TrialAndError(arm, self.observer, self.config.servo, lookout=self.config.ready_joints)
+        self.track = ObjectMemory()  # the object's track in the grasp in progress
         self._first_waist = 0.0  # waist angle of the observation after the recall motion
         self._t0 = 0.0  # clock time at the start of the grasp in progress
 
@@ -243,7 +244,7 @@ class GraspController:
             self.arm.move_to_joints(cfg.ready_joints)
         self.arm.open_gripper()
         self.observer.reset()  # a new grasp, a new object: trackers start with a full search
-        self.servo.memory.forget()
+        self.track.forget()
         obs = self.observer.observe()
         for _ in range(self.servo.config.relooks):  # a dropped or glitched frame is not the end
             if obs.gripper.valid and obs.object.valid:
@@ -257,7 +258,7 @@ class GraspController:
             obs = self.observer.observe()
         o = obs.object.point("object")
         obs.gripper.point("gripper")
-        self.servo.memory.object_point(obs, self.arm.joints[0], None)  # the first sighting
+        self.track.object_point(obs, self.arm.joints[0], None)  # the first sighting
         p0 = self.key_point(obs)
         out.object_px, out.target_px = o.tolist(), p0.tolist()
         w0 = self.arm.joints[0]
@@ -266,6 +267,7 @@ class GraspController:
         jac0 = None
         vertical0 = None
         first_obs: Observation | None = None
+        base = None
         recall = None
         if self.memory is not None:
             recall = self.memory.recall(p0)
@@ -281,9 +283,10 @@ class GraspController:
                 # above: at this waist it does not move in the images, so the bridge is exact.
                 # With a recalled vertical the goal needs no arm pose, so the arm stays up
                 # there and the first step goes from it (one motion fewer).
-                obs = self.servo.look_from_above(result, cfg.look_again_mm, before=obs if vertical0 is not None else None)
+                obs, base = self.servo.look_from_above(result, cfg.look_again_mm, self.track,
+                                                       before=obs if vertical0 is not None else None)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical0)
-        result = self.servo.run(goal, obs, jac0, result)
+        result = self.servo.run(goal, obs, jac0, result, track=self.track, base=base)
         reapproaches = cfg.reapproaches
         if not result.success and reapproaches > 0 and result.reason and "joint limit" in result.reason:
             log.info("approach ran into the joint limits (%s): again from the ready pose", result.reason)
@@ -291,7 +294,7 @@ class GraspController:
             obs = self._look_again_from_ready(result)
             goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
             result.success, result.reason = False, ""
-            result = self.servo.run(goal, obs, None, result)
+            result = self.servo.run(goal, obs, None, result, track=self.track)
         self._report_approach(out, result, first_obs)
         if not result.success:
             out.reason = f"approach failed: {result.reason}"
@@ -305,7 +308,7 @@ class GraspController:
             if result.observation is None or result.jacobian is None:  # a successful servo always has both
                 raise RuntimeError("the servo reported success without an observation and a Jacobian")
             try:
-                secant = Descent(self.arm, self.observer, cfg, self.servo, self._phase).run(out, result.observation, result.jacobian, check)
+                secant = Descent(self.arm, self.observer, cfg, self.track, self._phase).run(out, result.observation, result.jacobian, check)
                 break
             except Misaligned as off:
                 if reapproaches <= 0:
@@ -332,15 +335,15 @@ class GraspController:
         """The approach's figures into the outcome (reporting only: nothing is learned here)."""
         out.approach_motions, out.test_motions = result.motions, result.test_motions
         out.errors_px = result.errors
-        if result.goal is not None and self.servo.memory.point is not None:
+        if result.goal is not None and self.track.point is not None:
             # The object where the servo last had it (bridged if a finger hid it).
-            out.approach_goal_px = (self.servo.memory.point + result.goal).tolist()
+            out.approach_goal_px = (self.track.point + result.goal).tolist()
             if first_obs is None and result.errors:  # after the first servo step
                 out.first_error_px = result.errors[min(1, len(result.errors) - 1)]
             elif first_obs is not None and result.jacobian is not None and first_obs.gripper.valid:
                 # The memory keeps the servo's latest sighting: do not update it here.
                 try:
-                    d_first = first_obs.gripper.point("gripper") - self.servo.memory.object_point(
+                    d_first = first_obs.gripper.point("gripper") - self.track.object_point(
                         first_obs, self._first_waist, result.jacobian, update=False)
                     out.first_error_px = max_camera_error(d_first - result.goal)
                 except NotVisibleError:
@@ -354,7 +357,7 @@ class GraspController:
             self.arm.move_to_joints(self.config.ready_joints)
             result.motions += 1
         self.observer.reset()
-        self.servo.memory.forget()
+        self.track.forget()
         return self.observer.observe()
 
     def _reapproach_from_above(self, out: GraspOutcome, off: Misaligned, result: ServoResult) -> ServoResult:
@@ -363,11 +366,11 @@ class GraspController:
         self.arm.move_straight(0.0, 0.0, off.depth_mm)
         out.grasp_motions += 1
         self.observer.reset()
-        self.servo.memory.forget()
+        self.track.forget()
         obs = self.observer.observe()
         goal = HoverGoal(self.config.hover_mm, self.config.probe_mm, self.config.probe_below_px, off.secant)
         motions = result.motions
-        again = self.servo.run(goal, obs, result.jacobian, ServoResult(success=False, motions=motions))
+        again = self.servo.run(goal, obs, result.jacobian, ServoResult(success=False, motions=motions), track=self.track)
         out.approach_motions = again.motions
         out.test_motions += again.test_motions
         out.final_error_px = again.error_px if again.errors else out.final_error_px

@@ -1,6 +1,8 @@
-"""The approach goal: "hover_mm above the object", in the images, without calibration.
+"""The servo's goals: what it drives ``d = G - O`` to (:class:`ServoGoal`), a fixed one
+(the grasp point's), and the approach's, "hover_mm above the object", in the images,
+without calibration (:class:`HoverGoal`).
 
-The servo's goal is the point ``hover_mm`` above the object, expressed in the images as
+The approach's goal is the point ``hover_mm`` above the object, expressed in the images as
 ``G - O = hover_mm * v``, where ``v`` (px per mm, both cameras) is the image velocity of
 the gripper for a vertical tool motion. A fixed pixel offset in each image would name a
 4-D point that is generally the image of *no* 3-D point (in the default scene 2.5 px
@@ -10,10 +12,46 @@ vertical motion, or recalled from the knowledge base, names a consistent one.
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numpy as np
 
 from movemaster.arm import Arm, JointVector
 from vision.observation import Observation
+
+
+class ServoGoal(Protocol):
+    """What the servo drives d = G - O to: ``goal(observation, jacobian, arm)``."""
+
+    def __call__(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray: ...
+
+
+@runtime_checkable
+class ProbingGoal(ServoGoal, Protocol):
+    """A goal that measures part of itself: when ``wants_probe(error_px)`` says so, the
+    servo makes one vertical motion of the tool (the first of ``probe_lengths()``, mm up,
+    the joint limits allow; counted as a test motion), looks as after any motion (looks
+    again, returns, the hint of where the gripper should appear from ``velocity``) and
+    hands it the gripper's image displacement (``record_probe``; None if its end was not
+    seen). The goal never moves the arm itself."""
+
+    def wants_probe(self, error_px: float) -> bool: ...
+
+    def velocity(self, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray | None: ...
+
+    def probe_lengths(self) -> tuple[float, ...]: ...
+
+    def record_probe(self, moved_px: np.ndarray | None, dz: float, /) -> None: ...
+
+
+class FixedGoal:
+    """A goal that is one fixed value of d = G - O."""
+
+    def __init__(self, value: np.ndarray) -> None:
+        self.value = np.asarray(value, dtype=float)
+
+    def __call__(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray:
+        return self.value
 
 
 def vertical_joint_direction(arm: Arm, joints: JointVector | None = None) -> np.ndarray:

@@ -28,8 +28,9 @@ from vision.errors import NotVisibleError
 from vision.observation import Observation, Observer
 
 from .descent import GraspPoint, grasp_point
-from .goals import height_above
-from .servo import FixedGoal, ServoResult, TrialAndError
+from .goals import FixedGoal, height_above
+from .object_memory import ObjectMemory
+from .servo import TrialAndError, turn_roll
 from .servo_maths import hidden_not_ambiguous, untrusted
 
 if TYPE_CHECKING:
@@ -51,9 +52,9 @@ class Misaligned(Exception):
 class Descent:
     """The descent, grasp, lift and check of one grasp (see the module docstring)."""
 
-    def __init__(self, arm: Arm, observer: Observer, config: GraspConfig, servo: TrialAndError,
+    def __init__(self, arm: Arm, observer: Observer, config: GraspConfig, track: ObjectMemory,
                  phase: Callable[[str, GraspOutcome], None]) -> None:
-        self.arm, self.observer, self.config, self.servo, self.phase = arm, observer, config, servo, phase
+        self.arm, self.observer, self.config, self.track, self.phase = arm, observer, config, track, phase
 
     def run(self, out: GraspOutcome, obs: Observation, jac: np.ndarray, check: GraspCheck | None) -> np.ndarray | None:
         """Descend with the arm's straight tool motion, measuring the vertical in the
@@ -133,8 +134,8 @@ class Descent:
         if abs(h1 - h2) > cfg.height_agreement_mm:
             out.reason = f"cameras disagree on the object's depth below the hover: {-h1:.1f} / {-h2:.1f} mm"
             return secant
-        servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo, memory=self.servo.memory)
-        res = servo.run(FixedGoal(gp.goal), obs_last, jac)
+        servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo)
+        res = servo.run(FixedGoal(gp.goal), obs_last, jac, track=self.track)
         out.grasp_motions += res.motions
         out.grasp_error_px = res.error_px
         if not res.success:
@@ -200,7 +201,7 @@ class Descent:
         g = self._mean_gripper(obs)
         roll0, done = float(self.arm.joints[4]), 0
         while g is None and hidden_not_ambiguous(obs):
-            tried = self.servo.turn_roll(ServoResult(success=False), roll0, done)
+            tried = turn_roll(self.arm, self.config.servo, roll0, done)
             if tried is None:
                 break
             done = tried
@@ -215,7 +216,7 @@ class Descent:
 
     def _object_now(self, obs: Observation, jac: np.ndarray) -> np.ndarray:
         """The object's image point, bridged where the gripper hides it (ObjectMemory)."""
-        return self.servo.memory.object_point(obs, self.arm.joints[0], jac)
+        return self.track.object_point(obs, self.arm.joints[0], jac)
 
     def _held_in_images(self, before: Observation, after: Observation) -> bool | None:
         """True if the object moved up with the gripper in every camera that can tell.
@@ -226,7 +227,7 @@ class Descent:
         the object, the lifted object out of the marker). None: no camera can tell.
         """
         verdicts = []
-        o_before = self.servo.memory.point
+        o_before = self.track.point
         for cam in (0, 1):
             g0, g1 = before.gripper.uv[cam], after.gripper.seen_at(cam)
             o0 = before.object.uv[cam] if before.object.valid_in(cam) else (None if o_before is None else tuple(o_before[2 * cam : 2 * cam + 2]))

@@ -7,9 +7,17 @@ object's image points; J is its 4x3 Jacobian with respect to the control words.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
+
 import numpy as np
 
+from movemaster.model import RESOLUTION
 from vision.observation import Observation
+
+#: A full step shrunk below this fraction by the joint limits is compared with the
+#: steps that hold one or two joints instead (a sliver of the full step barely helps).
+SHRUNK_FRACTION = 0.25
 
 
 def camera_errors(e: np.ndarray) -> tuple[float, float]:
@@ -107,3 +115,53 @@ def cap_step(dq: np.ndarray, caps: tuple[float, ...]) -> np.ndarray:
     """Scale ``dq`` uniformly so that no joint exceeds its cap (the direction is kept)."""
     ratio = np.max(np.abs(dq) / np.asarray(caps, dtype=float))
     return dq / ratio if ratio > 1.0 else dq
+
+
+def shrink_to_limits(dq: np.ndarray, feasible: Callable[[np.ndarray], bool]) -> np.ndarray | None:
+    """``dq`` halved until ``feasible`` takes it (at most eight times); None if it never does."""
+    for _ in range(8):
+        if feasible(dq):
+            return dq
+        dq = dq * 0.5
+    return None
+
+
+def limited_step(jacobian: np.ndarray, error: np.ndarray, weights: np.ndarray, damping: float,
+                 caps: tuple[float, ...], feasible: Callable[[np.ndarray], bool]) -> tuple[np.ndarray | None, bool]:
+    """The next step toward the goal within the joint limits (``feasible``: a step stays
+    inside them), and whether it holds joints: the full damped least-squares step, capped
+    per joint (``caps``) and shrunk if it must be, or else the best step with one or two
+    joints held where the full one would leave the limits. (None, False) if there is none."""
+    jac, e = jacobian, error
+    dq = cap_step(dls_step(jac, e, damping, weights), caps)
+    if np.all(np.abs(dq) < RESOLUTION / 2):  # rounds to no motion: one step of the largest
+        k = int(np.argmax(np.abs(dq)))
+        dq = np.where(np.arange(3) == k, np.copysign(RESOLUTION, dq[k]), 0.0)
+    full = shrink_to_limits(dq, feasible)
+    if full is not None and np.max(np.abs(full)) >= SHRUNK_FRACTION * np.max(np.abs(dq)):
+        return full, False
+    best: tuple[float, np.ndarray] | None = None
+    if full is not None and not np.all(np.abs(full) < RESOLUTION / 2):
+        best = (max_camera_error(e + jac @ full), full)
+    for held in ((0,), (1,), (2,), (0, 1), (0, 2), (1, 2)):
+        free = [i for i in range(3) if i not in held]
+        sub = np.zeros(3)
+        sub[free] = dls_step(jac[:, free], e, damping, weights)
+        sub = shrink_to_limits(cap_step(sub, caps), feasible)
+        if sub is None or np.all(np.abs(sub) < RESOLUTION / 2):
+            continue
+        predicted = max_camera_error(e + jac @ sub)
+        if predicted < max_camera_error(e) and (best is None or predicted < best[0] - 1e-9):
+            best = (predicted, sub)
+    if best is None:
+        return None, False
+    return best[1], full is None or best[1] is not full
+
+
+def split_uv(p: Sequence[float] | np.ndarray | None) -> list[tuple[float, float] | None] | None:
+    """(u1, v1, u2, v2) as one (u, v) per camera, None where unknown (NaN)."""
+    if p is None:
+        return None
+    q = [float(x) for x in p]
+    return [None if math.isnan(q[2 * c]) else (q[2 * c], q[2 * c + 1]) for c in (0, 1)]
+

@@ -10,9 +10,17 @@ from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 from kb.controller import GraspConfig, GraspController
 from kb.goals import vertical_joint_direction
 from kb.knowledge_base import KnowledgeBase
+from kb.object_memory import ObjectMemory
 from kb.servo import ServoResult, TrialAndError
 from kb.servo_config import ServoConfig
-from kb.servo_maths import broyden_update, cap_step, difference, dls_step, max_camera_error, reachable_part
+from kb.servo_maths import (
+    broyden_update,
+    cap_step,
+    difference,
+    dls_step,
+    max_camera_error,
+    reachable_part,
+)
 from movemaster.model import RV_M2
 
 READY = tuple(round(x, 1) for x in RV_M2.inverse_vertical(0, 400, 150))
@@ -149,15 +157,16 @@ def _hidden_under_the_hand(before: bool):
     result = ServoResult(success=False)
     obs = cams.observe()
     assert not obs.object.valid_in(0)
-    servo.memory.forget()
-    obs = servo.look_from_above(result, 80.0, before=obs if before else None)
-    return arm, cams, servo, servo.run(lambda *_: goal, obs, servo._jac, result), goal
+    track = ObjectMemory()  # a fresh look: nothing known of the object yet
+    look = servo.look_from_above(result, 80.0, track, before=obs if before else None)
+    assert (look.base is not None) == before  # with ``before`` the arm stayed up there
+    return arm, cams, servo, servo.run(lambda *_: goal, look.observation, servo.jacobian, result, track=track, base=look.base), goal
 
 
 def test_after_a_look_from_above_the_first_step_goes_from_up_there():
     arm, cams, servo, res, goal = _hidden_under_the_hand(before=True)
     assert res.success, res.reason
-    assert res.error_px <= 1.5 and servo.pose == tuple(arm.joints)  # nothing left pending
+    assert res.error_px <= 1.5
     _, cams_back, _, back, _ = _hidden_under_the_hand(before=False)
     assert back.success, back.reason
     looks = [r.motions - (len(r.errors) - 1) for r in (res, back)]  # motions that were not steps

@@ -11,11 +11,17 @@ import pytest
 from kb_fakes import FakeArm, PinholeTurretCameras
 
 from kb.controller import GraspConfig
-from kb.goals import HoverGoal
+from kb.goals import FixedGoal, HoverGoal
 from kb.object_memory import ObjectMemory
-from kb.servo import FixedGoal, ServoResult, TrialAndError
+from kb.servo import ServoResult, TrialAndError, step_within_limits
 from kb.servo_config import ServoConfig
-from kb.servo_maths import camera_weights, dls_step, untrusted
+from kb.servo_maths import (
+    camera_weights,
+    dls_step,
+    limited_step,
+    shrink_to_limits,
+    untrusted,
+)
 from movemaster.model import RV_M2
 from vision.observation import Observation, Observer, TargetPoint
 
@@ -171,17 +177,19 @@ def test_an_uncertain_camera_counts_less() -> None:
 
 def test_a_step_past_a_joint_limit_is_made_with_that_joint_held() -> None:
     cfg = ServoConfig(limit_margin_deg=2.0, damping=0.01)
-    arm, obs, servo, goal = rig(lambda n, o: o, cfg)
+    arm, _, _, _ = rig(lambda n, o: o, cfg)
     lo, _ = arm.model.joint_limits_deg[0]
     edge = lo + arm.model.limit_margin_deg + cfg.limit_margin_deg  # the waist exactly at the servo's limit
     arm.move_to_joints((-90.0, *READY[1:]))
     arm.move_to_joints((edge, *READY[1:]))
     jac = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [1.0, 0.0, 0.0], [0.0, 1.0, -0.5]])
     e = np.array([10.0, 10.0, 10.0, 10.0])  # the full step: waist -10 (past the limit), shoulder -10
-    assert servo._shrink_to_limits(dls_step(jac, e, cfg.damping)) is None
-    res = ServoResult(success=False)
-    step = servo._step(jac, e, np.ones(4), res)
-    assert step is not None and res.locked_steps == 1
+    def feasible(dq):
+        return step_within_limits(arm, tuple(arm.joints), dq, cfg.limit_margin_deg)
+
+    assert shrink_to_limits(dls_step(jac, e, cfg.damping), feasible) is None
+    step, held = limited_step(jac, e, np.ones(4), cfg.damping, cfg.max_step_deg, feasible)
+    assert step is not None and held
     assert step[0] == 0.0 and step[1] < -5.0  # the waist held, the shoulder moves toward the goal
     assert max(abs(x) for x in (e + jac @ step)[[1, 3]]) < 5.0
 
@@ -241,14 +249,14 @@ def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(mon
     real = ctl.servo.run
     calls = []
 
-    def first_fails(goal, obs_, jac, result=None):
+    def first_fails(goal, obs_, jac, result=None, **kw):
         calls.append(jac)
         if len(calls) == 1:
             r = result or ServoResult(success=False)
             r.motions += 5
             r.reason = "every step toward the goal would leave the joint limits"
             return r
-        return real(goal, obs_, jac, result)
+        return real(goal, obs_, jac, result, **kw)
 
     monkeypatch.setattr(ctl.servo, "run", first_fails)
     out = ctl.grasp(check=over)
@@ -302,9 +310,10 @@ def test_a_stall_on_an_object_hidden_in_a_camera_is_resolved_by_looking_from_abo
         holder: dict = {}
         arm, obs, servo, goal = rig(_finger_hides_the_object_near_it(holder), ServoConfig(resight_mm=resight_mm))
         holder["servo"] = servo
-        jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe())
+        track = ObjectMemory()
+        jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe(), track=track)
         jac[0:2, 0] *= factor
-        return servo.run(goal, None, jac)
+        return servo.run(goal, None, jac, track=track)
 
     blind = servo_with_wrong_waist_column(0.0)
     assert not blind.success and "no convergence" in blind.reason and blind.resights == 0
@@ -370,9 +379,10 @@ def test_where_a_lift_does_not_clear_the_view_the_object_is_looked_at_from_the_l
     arm, obs, servo, goal = rig(plan, ServoConfig(resight_mm=80.0))
     holder["servo"] = servo
     servo.lookout = READY
-    jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe())
+    track = ObjectMemory()
+    jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe(), track=track)
     jac[0:2, 0] *= 2.0
-    res = servo.run(goal, None, jac)
+    res = servo.run(goal, None, jac, track=track)
     assert res.success, res.reason
     assert res.resights >= 1 and len(lookouts) > 1  # beyond the start: the lift showed nothing, the lookout did
 
