@@ -1,10 +1,11 @@
 """The end of a grasp: the descent onto the object, the grasp, the lift and the check.
 
-The approach (``kb.controller``) leaves the gripper ``hover_mm`` above the object, seen
+The approach (``kb.approach``) leaves the gripper ``hover_mm`` above the object, seen
 in both images. From there, without calibration:
 
 * a short lift and a first step down measure the vertical in the images; the gripper
-  must be over the object (else :class:`Misaligned`: the controller approaches again);
+  must be over the object (else the result says it is misaligned: the controller
+  approaches again);
 * steps down, each to the grasp height estimated from every point seen so far with the
   descent line's own perspective (``kb.descent``), heights in mm from the arm's DW
   lengths, never below the fingertips' clearance above the table;
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,40 +30,82 @@ from vision.observation import Observation, Observer
 
 from .descent import GraspPoint, grasp_point
 from .goals import FixedGoal, height_above
+from .grasp_types import GraspCheck, GraspConfig, GraspContext
 from .object_memory import ObjectMemory
 from .servo import TrialAndError, turn_roll
 from .servo_maths import hidden_not_ambiguous, untrusted
 
-if TYPE_CHECKING:
-    from .controller import GraspCheck, GraspConfig, GraspOutcome
-
 log = logging.getLogger(__name__)
 
 
-class Misaligned(Exception):
-    """The first descent step shows the gripper is not over the object: ``secant`` is the
-    vertical it measured, ``depth_mm`` how far below the hover the gripper now is."""
+@dataclass
+class DescentResult:
+    """What one descent did. Filled as it goes: what it did before an error stopped it
+    (the gripper lost, the arm refusing a motion) still counts."""
 
-    def __init__(self, reason: str, secant: np.ndarray, depth_mm: float) -> None:
-        super().__init__(reason)
-        self.reason, self.secant, self.depth_mm = reason, secant, depth_mm
+    #: Motions made: the descent's, the grasp servo's, the lift's and the put-down's.
+    motions: int = 0
+    #: After the first step down: the gripper's distance from the object's vertical (px).
+    hover_lateral_px: float | None = None
+    #: The grasp servo's last error (px).
+    grasp_error_px: float | None = None
+    held_in_images: bool | None = None
+    success: bool = False
+    reason: str = ""
+    #: The vertical image velocity the descent measured (px per mm up, both cameras):
+    #: what the memory learns; None if the descent did not get that far.
+    secant: np.ndarray | None = None
+    #: The first step showed the gripper is not over the object (``reason`` says how);
+    #: it is ``depth_mm`` below the hover now, where an approach again would start.
+    misaligned: bool = False
+    depth_mm: float = 0.0
 
+
+@dataclass
+class _Line:
+    """The descent line so far: tool heights (mm, the hover at 0), the gripper's and the
+    object's image points there, the height the tool is at and the last observation."""
+
+    heights_mm: list[float]
+    gripper: list[np.ndarray]
+    objects: list[np.ndarray]
+    t: float
+    obs_last: Observation
 
 
 class Descent:
     """The descent, grasp, lift and check of one grasp (see the module docstring)."""
 
-    def __init__(self, arm: Arm, observer: Observer, config: GraspConfig, track: ObjectMemory,
-                 phase: Callable[[str, GraspOutcome], None]) -> None:
-        self.arm, self.observer, self.config, self.track, self.phase = arm, observer, config, track, phase
+    def __init__(self, arm: Arm, observer: Observer, config: GraspConfig) -> None:
+        self.arm, self.observer, self.config = arm, observer, config
 
-    def run(self, out: GraspOutcome, obs: Observation, jac: np.ndarray, check: GraspCheck | None) -> np.ndarray | None:
+    def run(self, result: DescentResult, ctx: GraspContext, obs: Observation, jac: np.ndarray,
+            check: GraspCheck | None = None, phase: Callable[[str], None] = lambda name: None) -> DescentResult:
         """Descend with the arm's straight tool motion, measuring the vertical in the
-        images, servo onto the grasp point, close, lift and check. Returns the measured
-        vertical image velocity (None if the descent did not get that far)."""
+        images, servo onto the grasp point, close, lift and check; ``result`` is filled
+        (and returned). ``phase`` is called with "at_grasp" and "lifted"."""
+        line = self._measure_vertical(result, ctx.track, obs, jac)
+        if line is None:
+            return result
+        gp = self._down_to_grasp_point(result, ctx.track, line, jac)
+        if gp is None:
+            return result
+        obs_at = self._onto_grasp_point(result, ctx.track, gp, line.obs_last, jac)
+        if obs_at is None:
+            return result
+        phase("at_grasp")
+        self._close_lift_and_check(result, ctx.track, obs_at, check, phase)
+        return result
+
+    # -- the steps ------------------------------------------------------------------------
+    def _measure_vertical(self, result: DescentResult, track: ObjectMemory, obs: Observation,
+                          jac: np.ndarray) -> _Line | None:
+        """A lift and back (a longer stretch of the line), then the first step down: the
+        vertical's image velocity, and the check that the gripper is over the object.
+        The line so far, or None if it is not (``result.misaligned``)."""
         cfg = self.config
-        g0 = self._seen_gripper(obs, "at the hover", out)
-        o0 = self._object_now(obs, jac)
+        g0 = self._seen_gripper(obs, "at the hover", result)
+        o0 = track.object_point(obs, self.arm.joints[0], jac)
         pre: list[tuple[float, np.ndarray, np.ndarray]] = []
         for up in (cfg.descent_lift_mm, cfg.descent_lift_mm / 2):  # half, or none, near a joint limit
             if up <= 0:
@@ -71,98 +114,114 @@ class Descent:
                 self.arm.move_straight(0.0, 0.0, up)
             except LimitError:
                 continue
-            out.grasp_motions += 1
+            result.motions += 1
             obs_up = self.observer.observe()
             g_up = self._mean_gripper(obs_up)
             if g_up is not None:  # not seen up there: the descent does without this point
-                pre.append((up, g_up, self._object_now(obs_up, jac)))
+                pre.append((up, g_up, track.object_point(obs_up, self.arm.joints[0], jac)))
             # Back to the hover and look again: no step changes the marker's depth by more
             # than the lift (its image radius by a few per cent, which the vision's check
             # of a partly hidden marker's radius against the last whole view allows).
             self.arm.move_straight(0.0, 0.0, -up)
-            out.grasp_motions += 1
+            result.motions += 1
             g_back = self._mean_gripper(self.observer.observe())
             if g_back is not None:
                 g0 = (g0 + g_back) / 2.0
             break
         drop = cfg.first_descent_mm
         self.arm.move_straight(0.0, 0.0, -drop)
-        out.grasp_motions += 1
+        result.motions += 1
         obs1 = self.observer.observe()
-        g1 = self._seen_gripper(obs1, f"{drop:g} mm below the hover", out)
-        secant = (g0 - g1) / drop  # measured px per mm up, both cameras
-        d1 = g1 - self._object_now(obs1, jac)
+        g1 = self._seen_gripper(obs1, f"{drop:g} mm below the hover", result)
+        secant = result.secant = (g0 - g1) / drop  # measured px per mm up, both cameras
+        d1 = g1 - track.object_point(obs1, self.arm.joints[0], jac)
         heights, laterals = zip(*(height_above(d1[2 * c : 2 * c + 2], secant[2 * c : 2 * c + 2]) for c in (0, 1)))
-        out.hover_lateral_px = float(max(laterals))
+        result.hover_lateral_px = float(max(laterals))
+        misaligned = ""
         if max(laterals) > cfg.align_tolerance_px:
-            raise Misaligned(f"descent not over the object: {max(laterals):.1f} px beside its vertical", secant, drop)
-        if not np.all(np.isfinite(heights)) or abs(heights[0] - heights[1]) > cfg.height_agreement_mm:
-            raise Misaligned(f"cameras disagree on the height above the object: {heights[0]:.1f} / {heights[1]:.1f} mm",
-                              secant, drop)
-        # Down the line in steps, each to the grasp height estimated from every point seen
-        # so far (kb.descent: the line's own perspective, heights in mm from the arm's DW
-        # lengths), so the last estimate rests on points near the grasp.
+            misaligned = f"descent not over the object: {max(laterals):.1f} px beside its vertical"
+        elif not np.all(np.isfinite(heights)) or abs(heights[0] - heights[1]) > cfg.height_agreement_mm:
+            misaligned = f"cameras disagree on the height above the object: {heights[0]:.1f} / {heights[1]:.1f} mm"
+        if misaligned:
+            result.reason, result.misaligned, result.depth_mm = misaligned, True, drop
+            return None
         t = -drop
-        heights_mm = [h for h, _, _ in pre] + [0.0, t]
-        gripper = [g for _, g, _ in pre] + [g0, g1]
-        objects = [o for _, _, o in pre] + [o0, self._object_now(obs1, jac)]
-        obs_last = obs1
+        return _Line([h for h, _, _ in pre] + [0.0, t], [g for _, g, _ in pre] + [g0, g1],
+                     [o for _, _, o in pre] + [o0, track.object_point(obs1, self.arm.joints[0], jac)], t, obs1)
+
+    def _down_to_grasp_point(self, result: DescentResult, track: ObjectMemory, line: _Line,
+                             jac: np.ndarray) -> GraspPoint | None:
+        """Down the line in steps, each to the grasp height estimated from every point seen
+        so far (``kb.descent``: the line's own perspective, heights in mm from the arm's DW
+        lengths), so the last estimate rests on points near the grasp. The grasp point, or
+        None (``result.reason``) if the line cannot be measured or the cameras disagree."""
+        cfg = self.config
         # The lowest the tool may go, in the descent's heights: the fingertips above the table.
-        floor_t = t + (cfg.table_z_mm + cfg.finger_reach_mm + cfg.table_clearance_mm - self.arm.model.forward(self.arm.joints)[2])
+        floor_t = line.t + (cfg.table_z_mm + cfg.finger_reach_mm + cfg.table_clearance_mm - self.arm.model.forward(self.arm.joints)[2])
         try:
             for _ in range(cfg.descent_steps):
-                step = max(self._grasp_point(heights_mm, gripper, objects).object_height_mm + cfg.grasp_mm, floor_t) - t
+                step = max(self._grasp_point(line.heights_mm, line.gripper, line.objects).object_height_mm + cfg.grasp_mm, floor_t) - line.t
                 if step > -cfg.descent_done_mm:
                     break
                 step = round(max(step, -cfg.descent_max_step_mm) / RESOLUTION) * RESOLUTION  # what DW sends
                 self.arm.move_straight(0.0, 0.0, step)
-                out.grasp_motions += 1
-                t += step
-                obs_last = self.observer.observe()
-                g = self._mean_gripper(obs_last)
+                result.motions += 1
+                line.t += step
+                line.obs_last = self.observer.observe()
+                g = self._mean_gripper(line.obs_last)
                 if g is not None:  # a point not seen is left out of the line's fit
-                    heights_mm.append(t)
-                    gripper.append(g)
-                    objects.append(self._object_now(obs_last, jac))
-            gp = self._grasp_point(heights_mm, gripper, objects)
+                    line.heights_mm.append(line.t)
+                    line.gripper.append(g)
+                    line.objects.append(track.object_point(line.obs_last, self.arm.joints[0], jac))
+            gp = self._grasp_point(line.heights_mm, line.gripper, line.objects)
             if gp.object_height_mm + cfg.grasp_mm < floor_t:  # a flat object: grip it as low as the table allows
-                gp = self._grasp_point(heights_mm, gripper, objects, floor_t - gp.object_height_mm)
+                gp = self._grasp_point(line.heights_mm, line.gripper, line.objects, floor_t - gp.object_height_mm)
         except ValueError as exc:
-            out.reason = f"descent line not measurable: {exc}"
-            return secant
+            result.reason = f"descent line not measurable: {exc}"
+            return None
         h1, h2 = gp.object_heights_mm
         if abs(h1 - h2) > cfg.height_agreement_mm:
-            out.reason = f"cameras disagree on the object's depth below the hover: {-h1:.1f} / {-h2:.1f} mm"
-            return secant
-        servo = TrialAndError(self.arm, self.observer, cfg.grasp_servo)
-        res = servo.run(FixedGoal(gp.goal), obs_last, jac, track=self.track)
-        out.grasp_motions += res.motions
-        out.grasp_error_px = res.error_px
+            result.reason = f"cameras disagree on the object's depth below the hover: {-h1:.1f} / {-h2:.1f} mm"
+            return None
+        return gp
+
+    def _onto_grasp_point(self, result: DescentResult, track: ObjectMemory, gp: GraspPoint, obs: Observation,
+                          jac: np.ndarray) -> Observation | None:
+        """The grasp servo (its own settings, a servo of its own, the grasp's object track)
+        onto the grasp point's image; its last observation, or None (``result.reason``)."""
+        servo = TrialAndError(self.arm, self.observer, self.config.grasp_servo)
+        res = servo.run(FixedGoal(gp.goal), obs, jac, track=track)
+        result.motions += res.motions
+        result.grasp_error_px = res.error_px
         if not res.success:
-            out.reason = f"gripper not brought onto the grasp point: {res.reason or f'{res.error_px:.1f} px off'}"
-            return secant
-        obs_at = res.observation
-        if obs_at is None:  # a successful servo always has its last observation
+            result.reason = f"gripper not brought onto the grasp point: {res.reason or f'{res.error_px:.1f} px off'}"
+            return None
+        if res.observation is None:  # a successful servo always has its last observation
             raise RuntimeError("the grasp servo reported success without an observation")
-        self.phase("at_grasp", out)
+        return res.observation
+
+    def _close_lift_and_check(self, result: DescentResult, track: ObjectMemory, obs_at: Observation,
+                              check: GraspCheck | None, phase: Callable[[str], None]) -> None:
+        """Close the gripper, lift, check that the object came up, and put it down again."""
+        cfg = self.config
         self.arm.close_gripper()
         self.arm.move_straight(0.0, 0.0, cfg.lift_mm)
-        out.grasp_motions += 1
+        result.motions += 1
         obs3 = self.observer.observe()
-        self.phase("lifted", out)
-        out.held_in_images = self._held_in_images(obs_at, obs3)
-        out.success = check() if check is not None else bool(out.held_in_images)
-        if not out.success:
-            out.reason = "the object did not come up with the gripper"
+        phase("lifted")
+        result.held_in_images = self._held_in_images(obs_at, obs3, track.point)
+        result.success = check() if check is not None else bool(result.held_in_images)
+        if not result.success:
+            result.reason = "the object did not come up with the gripper"
         if cfg.put_down:
             self.arm.move_straight(0.0, 0.0, -cfg.lift_mm)
             self.arm.open_gripper()
             self.arm.move_straight(0.0, 0.0, cfg.hover_mm - cfg.grasp_mm)
-            out.grasp_motions += 2
+            result.motions += 2
         else:
             self.arm.open_gripper()
-        return secant
 
+    # -- looking at the line ---------------------------------------------------------------
     def _grasp_point(self, heights_mm: list[float], gripper: list[np.ndarray], objects: list[np.ndarray],
                      grasp_mm: float | None = None) -> GraspPoint:
         """The grasp point (``grasp_mm`` above the object's point; default the config's)
@@ -194,7 +253,7 @@ class Descent:
                 pts.append(obs.gripper.point("gripper"))
         return np.mean(pts, axis=0) if pts else None
 
-    def _seen_gripper(self, obs: Observation, where: str, out: GraspOutcome) -> np.ndarray:
+    def _seen_gripper(self, obs: Observation, where: str, result: DescentResult) -> np.ndarray:
         """:meth:`_mean_gripper` where the descent cannot do without the point; a marker
         hidden there is looked for with the wrist roll turned (the servo's
         ``roll_turns_deg``: the marker, on the roll axis, stays where it is)."""
@@ -205,7 +264,7 @@ class Descent:
             if tried is None:
                 break
             done = tried
-            out.grasp_motions += 1
+            result.motions += 1
             obs = self.observer.observe()
             g = self._mean_gripper(obs)
         if g is None:
@@ -214,20 +273,16 @@ class Descent:
             raise NotVisibleError(f"gripper not seen {where}: {why}")
         return g
 
-    def _object_now(self, obs: Observation, jac: np.ndarray) -> np.ndarray:
-        """The object's image point, bridged where the gripper hides it (ObjectMemory)."""
-        return self.track.object_point(obs, self.arm.joints[0], jac)
-
-    def _held_in_images(self, before: Observation, after: Observation) -> bool | None:
+    def _held_in_images(self, before: Observation, after: Observation, o_before: np.ndarray | None) -> bool | None:
         """True if the object moved up with the gripper in every camera that can tell.
 
         The object's position before the lift is its last sighting (bridged if a finger
         hid it); after the lift a partly hidden blob, the object's or the marker's, still
         counts as evidence of where it is (the closed fingers usually take a bite out of
         the object, the lifted object out of the marker). None: no camera can tell.
+        ``o_before``: the object's last point in the track (where a finger hid it).
         """
         verdicts = []
-        o_before = self.track.point
         for cam in (0, 1):
             g0, g1 = before.gripper.uv[cam], after.gripper.seen_at(cam)
             o0 = before.object.uv[cam] if before.object.valid_in(cam) else (None if o_before is None else tuple(o_before[2 * cam : 2 * cam + 2]))

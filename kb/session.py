@@ -27,7 +27,8 @@ from movemaster.errors import LimitError
 from movemaster.model import RESOLUTION, check_speed_level
 from vision.observation import Observer
 
-from .controller import GraspCheck, GraspConfig, GraspController, GraspOutcome, ready_joints
+from .controller import GraspController, GraspOutcome, ready_joints
+from .grasp_types import GraspCheck, GraspConfig
 from .knowledge_base import PAPER_GRID_CONSTANT_PX, Grid, KnowledgeBase
 from .memory import Memory
 from .strategies import NO_MEMORY, make_memory

@@ -7,8 +7,9 @@ import math
 import numpy as np
 from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 
-from kb.controller import GraspConfig, GraspController
+from kb.controller import GraspController
 from kb.goals import vertical_joint_direction
+from kb.grasp_types import GraspConfig
 from kb.knowledge_base import KnowledgeBase
 from kb.object_memory import ObjectMemory
 from kb.servo import ServoResult, TrialAndError

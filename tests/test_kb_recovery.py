@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from kb_fakes import FakeArm, PinholeTurretCameras
 
-from kb.controller import GraspConfig
 from kb.goals import FixedGoal, HoverGoal
+from kb.grasp_types import GraspConfig
 from kb.object_memory import ObjectMemory
 from kb.servo import ServoResult, TrialAndError, step_within_limits
 from kb.servo_config import ServoConfig
@@ -209,7 +209,7 @@ def misjudged(cams: PinholeTurretCameras, obs: Observation, offset_mm) -> Observ
 
 
 def grasp_rig(plan, **cfg):
-    from kb.controller import GraspConfig, GraspController
+    from kb.controller import GraspController
 
     arm = FakeArm()
     arm.connect()
@@ -246,7 +246,7 @@ def test_right_in_the_images_wrong_in_3d_is_approached_again() -> None:
 
 def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(monkeypatch) -> None:
     arm, obs, ctl, over = grasp_rig(lambda n, o: o)
-    real = ctl.servo.run
+    real = ctl.approach.servo.run
     calls = []
 
     def first_fails(goal, obs_, jac, result=None, **kw):
@@ -258,7 +258,7 @@ def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(mon
             return r
         return real(goal, obs_, jac, result, **kw)
 
-    monkeypatch.setattr(ctl.servo, "run", first_fails)
+    monkeypatch.setattr(ctl.approach.servo, "run", first_fails)
     out = ctl.grasp(check=over)
     assert out.success, out.reason
     assert len(calls) == 2 and calls[1] is None  # a fresh start: the Jacobian is measured anew

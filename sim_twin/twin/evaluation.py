@@ -9,7 +9,7 @@
   true cameras and moves above it with inverse kinematics in one motion.
 
 The controller under test never sees any of this. Grasp settings and outcomes come from
-the caller (``kb.controller.GraspConfig`` and ``GraspOutcome`` in the campaign); this
+the caller (``kb.grasp_types.GraspConfig`` and ``GraspOutcome`` in the campaign); this
 module needs only the attributes named in :class:`GraspHeights` and :class:`Outcome`.
 """
 
