@@ -105,7 +105,7 @@ class GraspConfig:
         roll_turns_deg=(), set_aside_unreachable=False))
 
 
-@dataclass
+@dataclass(frozen=True)
 class GraspContext:
     """What one grasp knows of its object: made by the controller at the first sighting
     and handed to every step, which is how the steps share it (and the only way).

@@ -287,3 +287,17 @@ def test_error_mode_one_ends_the_session_instead_of_failing_one_grasp():
     assert not out.success and "error mode II" in out.reason
     arm._do_move_joints = lambda delta, target: (_ for _ in ()).throw(LimitError("elbow out of range"))
     assert "elbow out of range" in ctl.grasp(check=over_object(cams)).reason
+
+
+def test_no_step_of_the_grasp_imports_the_controller_not_even_for_annotations():
+    """The steps return results; only the controller knows them all (tests/test_layers.py
+    leaves ``if TYPE_CHECKING:`` imports out: here they count too)."""
+    import ast
+    from pathlib import Path
+
+    kb_dir = Path(__file__).resolve().parent.parent / "kb"
+    steps = ("approach", "grasp_descent", "grasp_types", "servo", "goals", "object_memory", "turret")
+    for name in steps:
+        tree = ast.parse((kb_dir / f"{name}.py").read_text(encoding="utf-8"))
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert not {"controller", "kb.controller"} & imported, f"kb/{name}.py imports the controller"

@@ -496,3 +496,41 @@ def test_a_probe_whose_end_is_not_seen_measures_nothing_and_is_made_again() -> N
     clear = _probe_rig(hidden_after_probe=0)
     clear[2].run(clear[1])
     assert np.allclose(goal.vertical, clear[1].vertical, rtol=0.1, atol=0.05)  # v from the probe seen, not the one back
+
+
+class _ProbeUpTooFar(HoverGoal):
+    """The hover goal, its first probe length far beyond the workspace."""
+
+    def __init__(self) -> None:
+        cfg = GraspConfig()
+        super().__init__(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
+        self.made: list[float] = []
+
+    def probe_lengths(self):
+        return (5000.0, -0.5 * self.probe_mm)
+
+    def record_probe(self, moved_px, dz):
+        self.made.append(dz)
+        super().record_probe(moved_px, dz)
+
+
+def test_the_servo_makes_the_goals_probe_motion_the_first_way_the_limits_allow() -> None:
+    arm, cams = _arm_and_cameras((40.0, 390.0, 20.0))
+    goal = _ProbeUpTooFar()
+    res = TrialAndError(arm, Tampering(cams, lambda n, o: o), ServoConfig()).run(goal)
+    assert res.success, res.reason
+    assert goal.made and all(dz == -0.5 * goal.probe_mm for dz in goal.made)  # down: up leaves the workspace
+    assert goal.probes == len(goal.made)  # each seen, each measured
+
+
+def test_a_descent_stopped_by_a_lost_gripper_still_reports_its_motions() -> None:
+    """The marker hidden in every look after the approach, at every roll: the descent
+    lifts and comes back (the hover's point is the approach's last view), steps down,
+    turns the roll for the marker there, and loses sight; the outcome counts all those
+    motions."""
+    phase = {"descending": False}
+    arm, obs, ctl, over = grasp_rig(lambda n, o: hide_gripper(o) if phase["descending"] else o)
+    ctl.on_phase = lambda name, out: phase.update(descending=True) if name == "approached" else None
+    out = ctl.grasp(check=over)
+    assert not out.success and out.reason.startswith("not visible: gripper not seen 20 mm below the hover")
+    assert out.grasp_motions == 3 + len(ctl.config.servo.roll_turns_deg)  # up, back, down; the roll turns
