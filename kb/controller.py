@@ -159,15 +159,33 @@ class GraspController:
 
     def _grasp(self, out: GraspOutcome, check: GraspCheck | None, t0: float) -> None:
         """The steps of one grasp, their results reported into ``out`` as they come."""
-        cfg = self.config
         ctx, obs, motions = self._first_sighting()
         out.object_px, out.target_px = ctx.object_px.tolist(), ctx.key_px.tolist()
-        result = ServoResult(success=False, motions=motions)
-        jacobian = vertical = None
-        first: FirstView | None = None
         recall = None
         if self.memory is not None:
             recall = self.memory.recall(ctx.key_px)
+        approach, reapproaches = self._approach(out, ctx, obs, motions, recall)
+        if not approach.success:
+            out.reason = f"approach failed: {approach.servo.reason}"
+            return
+        out.recall_close = out.used_kb and approach.servo.motions == 1
+        out.approach_seconds = self.clock.now() - t0
+        self._phase("approached", out)
+        result, control, descent = self._descend_over_the_object(out, ctx, approach.servo, reapproaches, check)
+        # Learned once the descent has measured the vertical at the target (or, if it did
+        # not get that far, with the approach's own measurement).
+        goal = approach.goal
+        vertical = descent.secant if descent.secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
+        self._learn(out, ctx.key_px, control, recall, result.jacobian, vertical)
+
+    def _approach(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, motions: int,
+                  recall: Recalled | None) -> tuple[ApproachResult, int]:
+        """The recall motion (if the memory recalled usable control words), the approach,
+        and once more from the ready pose if it ran into the joint limits; reported into
+        ``out``. The approach and the re-approaches left for the descent."""
+        result = ServoResult(success=False, motions=motions)
+        jacobian = vertical = None
+        first: FirstView | None = None
         if recall is not None and self._recall_motion(recall, ctx.start_waist):
             out.used_kb = True
             result.motions += 1
@@ -175,19 +193,20 @@ class GraspController:
             first = FirstView(obs, self.arm.joints[0])
             jacobian, vertical = recall.jacobian, recall.vertical
         approach = self.approach.run(ctx, obs, result, jacobian=jacobian, vertical=vertical, first=first)
-        reapproaches = cfg.reapproaches
+        reapproaches = self.config.reapproaches
         if reapproaches > 0 and approach.hit_joint_limits:
             log.info("approach ran into the joint limits (%s): again from the ready pose", approach.servo.reason)
             reapproaches -= 1
             approach = self.approach.again_from_ready(ctx, approach.servo, first)
         self._report_approach(out, approach)
-        if not approach.success:
-            out.reason = f"approach failed: {approach.servo.reason}"
-            return
-        out.recall_close = out.used_kb and approach.servo.motions == 1
-        out.approach_seconds = self.clock.now() - t0
-        self._phase("approached", out)
-        result = approach.servo
+        return approach, reapproaches
+
+    def _descend_over_the_object(self, out: GraspOutcome, ctx: GraspContext, result: ServoResult, reapproaches: int,
+                                 check: GraspCheck | None) -> tuple[ServoResult, tuple[float, float, float], DescentResult]:
+        """The descent from the hover ``result`` reached; approached again from above (at
+        most ``reapproaches`` times) while the descent finds the gripper beside the object.
+        The last approach, its control words (the hover, relative to the start waist) and
+        the last descent."""
         while True:
             q = self.arm.joints
             control = (q[0] - ctx.start_waist, q[1], q[2])
@@ -205,11 +224,7 @@ class GraspController:
             if not result.success:
                 out.reason = f"approach failed after {descent.reason}: {result.reason}"
                 break
-        # Learned once the descent has measured the vertical at the target (or, if it did
-        # not get that far, with the approach's own measurement).
-        goal = approach.goal
-        vertical = descent.secant if descent.secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
-        self._learn(out, ctx.key_px, control, recall, result.jacobian, vertical)
+        return result, control, descent
 
     def _first_sighting(self) -> tuple[GraspContext, Observation, int]:
         """From the ready pose, the gripper open, the first look at the object: the

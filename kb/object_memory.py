@@ -1,4 +1,8 @@
-"""Where the object is in the images while the gripper hides it (:class:`ObjectMemory`)."""
+"""Where the object is in the images while the gripper hides it (:class:`ObjectMemory`).
+
+One per grasp: the object's track. Whoever runs the grasp owns it and hands it to
+every servo run and look that needs it; nothing keeps one of its own.
+"""
 
 from __future__ import annotations
 

@@ -382,10 +382,8 @@ class _Run:
                 self.arm.move_straight(0.0, 0.0, up)
             except LimitError:
                 continue
-            result.motions += 1
-            seen = self.observer.observe()
+            seen = self._look_up_there()
             if seen.object.valid:
-                self.track.object_point(seen, self.arm.joints[0], None)
                 if keep is not None:
                     return Look(keep, here)
                 self.arm.move_straight(0.0, 0.0, -up)
@@ -395,12 +393,9 @@ class _Run:
             break
         lookout = self.servo.lookout
         if lookout is not None:
-            high = (here[0], *lookout[1:4], here[4])
-            self.arm.move_to_joints(high)
-            result.motions += 1
-            seen = self.observer.observe()
+            self.arm.move_to_joints((here[0], *lookout[1:4], here[4]))
+            seen = self._look_up_there()
             if seen.object.valid:
-                self.track.object_point(seen, self.arm.joints[0], None)
                 if keep is not None:
                     return Look(keep, here)
             else:
@@ -409,6 +404,15 @@ class _Run:
             self.arm.move_to_joints(here)
             result.motions += 1
         return Look(self.observer.observe())
+
+    def _look_up_there(self) -> Observation:
+        """After a motion up out of the line of sight (counted here): a look, the object's
+        sighting kept in the track if it is seen (at rest, at this waist, it stays put)."""
+        self.result.motions += 1
+        seen = self.observer.observe()
+        if seen.object.valid:
+            self.track.object_point(seen, self.arm.joints[0], None)
+        return seen
 
     # -- the approach -------------------------------------------------------------------
     def approach(self, goal: ServoGoal, obs: Observation | None, jacobian: np.ndarray | None) -> ServoResult:
