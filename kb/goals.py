@@ -1,6 +1,8 @@
-"""The approach goal: "hover_mm above the object", in the images, without calibration.
+"""The servo's goals: what it drives ``d = G - O`` to (:class:`ServoGoal`), a fixed one
+(the grasp point's), and the approach's, "hover_mm above the object", in the images,
+without calibration (:class:`HoverGoal`).
 
-The servo's goal is the point ``hover_mm`` above the object, expressed in the images as
+The approach's goal is the point ``hover_mm`` above the object, expressed in the images as
 ``G - O = hover_mm * v``, where ``v`` (px per mm, both cameras) is the image velocity of
 the gripper for a vertical tool motion. A fixed pixel offset in each image would name a
 4-D point that is generally the image of *no* 3-D point (in the default scene 2.5 px
@@ -10,11 +12,46 @@ vertical motion, or recalled from the knowledge base, names a consistent one.
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numpy as np
 
 from movemaster.arm import Arm, JointVector
-from movemaster.errors import LimitError
 from vision.observation import Observation
+
+
+class ServoGoal(Protocol):
+    """What the servo drives d = G - O to: ``goal(observation, jacobian, arm)``."""
+
+    def __call__(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray: ...
+
+
+@runtime_checkable
+class ProbingGoal(ServoGoal, Protocol):
+    """A goal that measures part of itself: when ``wants_probe(error_px)`` says so, the
+    servo makes one vertical motion of the tool (the first of ``probe_lengths()``, mm up,
+    the joint limits allow; counted as a test motion), looks as after any motion (looks
+    again, returns, the hint of where the gripper should appear from ``velocity``) and
+    hands it the gripper's image displacement (``record_probe``; None if its end was not
+    seen). The goal never moves the arm itself."""
+
+    def wants_probe(self, error_px: float) -> bool: ...
+
+    def velocity(self, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray | None: ...
+
+    def probe_lengths(self) -> tuple[float, ...]: ...
+
+    def record_probe(self, moved_px: np.ndarray | None, dz: float, /) -> None: ...
+
+
+class FixedGoal:
+    """A goal that is one fixed value of d = G - O."""
+
+    def __init__(self, value: np.ndarray) -> None:
+        self.value = np.asarray(value, dtype=float)
+
+    def __call__(self, obs: Observation, jacobian: np.ndarray | None, arm: Arm, /) -> np.ndarray:
+        return self.value
 
 
 def vertical_joint_direction(arm: Arm, joints: JointVector | None = None) -> np.ndarray:
@@ -67,7 +104,7 @@ class HoverGoal:
         self.recalled = vertical is not None
         self.max_probes = max_probes
         self.probes = 0  # measurements made; the goal uses their mean
-        self.attempts = 0  # probe motions made (one whose end was not seen measures nothing)
+        self.attempts = 0  # probe motions made and looked at (one whose end was not seen measures nothing)
         self._sum = np.zeros(4)
         self._stalls = 0
         self._last_err = float("inf")
@@ -103,26 +140,21 @@ class HoverGoal:
             return self.vertical
         return None if jacobian is None else vertical_image_velocity(jacobian, arm)
 
-    def probe_motion(self, arm: Arm) -> float:
-        """Make one vertical probe motion; its length (mm, up positive).
+    def probe_lengths(self) -> tuple[float, ...]:
+        """The vertical probe motion's lengths to try, in order (mm, up positive): up by
+        ``probe_mm`` (away from the object); where that leaves the joint limits, down by
+        half of it (the fingers still clear the object's top from the hover). The servo
+        makes the first the joint limits allow and looks (:meth:`record_probe`)."""
+        return (self.probe_mm, -0.5 * self.probe_mm)
 
-        Up by ``probe_mm`` (away from the object); where that leaves the joint limits,
-        down by half of it (the fingers still clear the object's top from the hover).
-        The caller looks (:meth:`record_probe`); a probe whose end was not seen is not
-        measured, and at most ``2 * max_probes`` are tried.
-        """
+    def record_probe(self, moved_px: np.ndarray | None, dz: float) -> None:
+        """A probe motion of ``dz`` mm was made. ``moved_px`` (4,): the gripper's image
+        displacement over it, None if its end was not seen (it measures nothing; at most
+        ``2 * max_probes`` are tried). v is the mean over the probes measured (a
+        recalled v is replaced)."""
         self.attempts += 1
-        for dz in (self.probe_mm, -0.5 * self.probe_mm):
-            try:
-                arm.move_straight(0.0, 0.0, dz)
-            except LimitError:
-                continue
-            return dz
-        raise LimitError("no room for a vertical probe motion within the joint limits")
-
-    def record_probe(self, moved_px: np.ndarray, dz: float) -> None:
-        """The gripper's image displacement ``moved_px`` (4,) over a probe of ``dz`` mm:
-        v is its mean over the probes measured (a recalled v is replaced)."""
+        if moved_px is None:
+            return
         self._sum += np.asarray(moved_px, dtype=float) / dz
         self.probes += 1
         self.vertical = self._sum / self.probes

@@ -7,14 +7,15 @@ import math
 import numpy as np
 from kb_fakes import FakeArm, PinholeTurretCameras, look_at
 
-from kb.controller import GraspConfig, GraspController
+from kb.controller import GraspController
 from kb.goals import vertical_joint_direction
+from kb.grasp_types import GraspConfig
 from kb.knowledge_base import KnowledgeBase
 from kb.strategies.paper import PaperMemory
-from kb.trial_error import (
-    ServoConfig,
-    ServoResult,
-    TrialAndError,
+from kb.object_memory import ObjectMemory
+from kb.servo import ServoResult, TrialAndError
+from kb.servo_config import ServoConfig
+from kb.servo_maths import (
     broyden_update,
     cap_step,
     difference,
@@ -160,15 +161,16 @@ def _hidden_under_the_hand(before: bool):
     result = ServoResult(success=False)
     obs = cams.observe()
     assert not obs.object.valid_in(0)
-    servo.memory.forget()
-    obs = servo.look_from_above(result, 80.0, before=obs if before else None)
-    return arm, cams, servo, servo.run(lambda *_: goal, obs, servo._jac, result), goal
+    track = ObjectMemory()  # a fresh look: nothing known of the object yet
+    look = servo.look_from_above(result, 80.0, track, before=obs if before else None)
+    assert (look.base is not None) == before  # with ``before`` the arm stayed up there
+    return arm, cams, servo, servo.run(lambda *_: goal, look.observation, servo.jacobian, result, track=track, base=look.base), goal
 
 
 def test_after_a_look_from_above_the_first_step_goes_from_up_there():
     arm, cams, servo, res, goal = _hidden_under_the_hand(before=True)
     assert res.success, res.reason
-    assert res.error_px <= 1.5 and servo.pose == tuple(arm.joints)  # nothing left pending
+    assert res.error_px <= 1.5
     _, cams_back, _, back, _ = _hidden_under_the_hand(before=False)
     assert back.success, back.reason
     looks = [r.motions - (len(r.errors) - 1) for r in (res, back)]  # motions that were not steps
@@ -288,3 +290,17 @@ def test_error_mode_one_ends_the_session_instead_of_failing_one_grasp():
     assert not out.success and "error mode II" in out.reason
     arm._do_move_joints = lambda delta, target: (_ for _ in ()).throw(LimitError("elbow out of range"))
     assert "elbow out of range" in ctl.grasp(check=over_object(cams)).reason
+
+
+def test_no_step_of_the_grasp_imports_the_controller_not_even_for_annotations():
+    """The steps return results; only the controller knows them all (tests/test_layers.py
+    leaves ``if TYPE_CHECKING:`` imports out: here they count too)."""
+    import ast
+    from pathlib import Path
+
+    kb_dir = Path(__file__).resolve().parent.parent / "kb"
+    steps = ("approach", "grasp_descent", "grasp_types", "servo", "goals", "object_memory", "turret")
+    for name in steps:
+        tree = ast.parse((kb_dir / f"{name}.py").read_text(encoding="utf-8"))
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert not {"controller", "kb.controller"} & imported, f"kb/{name}.py imports the controller"

@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 from kb_fakes import FakeArm, PinholeTurretCameras
 
-from kb.controller import GraspConfig
-from kb.goals import HoverGoal
-from kb.trial_error import (
-    FixedGoal,
-    ServoConfig,
-    ServoResult,
-    TrialAndError,
+from kb.goals import FixedGoal, HoverGoal
+from kb.grasp_types import GraspConfig
+from kb.object_memory import ObjectMemory
+from kb.servo import ServoResult, TrialAndError, step_within_limits
+from kb.servo_config import ServoConfig
+from kb.servo_maths import (
     camera_weights,
     dls_step,
+    limited_step,
+    shrink_to_limits,
     untrusted,
 )
 from movemaster.model import RV_M2
@@ -175,20 +176,20 @@ def test_an_uncertain_camera_counts_less() -> None:
 
 
 def test_a_step_past_a_joint_limit_is_made_with_that_joint_held() -> None:
-    from kb.trial_error import ServoResult
-
     cfg = ServoConfig(limit_margin_deg=2.0, damping=0.01)
-    arm, obs, servo, goal = rig(lambda n, o: o, cfg)
+    arm, _, _, _ = rig(lambda n, o: o, cfg)
     lo, _ = arm.model.joint_limits_deg[0]
     edge = lo + arm.model.limit_margin_deg + cfg.limit_margin_deg  # the waist exactly at the servo's limit
     arm.move_to_joints((-90.0, *READY[1:]))
     arm.move_to_joints((edge, *READY[1:]))
     jac = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [1.0, 0.0, 0.0], [0.0, 1.0, -0.5]])
     e = np.array([10.0, 10.0, 10.0, 10.0])  # the full step: waist -10 (past the limit), shoulder -10
-    assert servo._shrink_to_limits(dls_step(jac, e, cfg.damping)) is None
-    res = ServoResult(success=False)
-    step = servo._step(jac, e, np.ones(4), res)
-    assert step is not None and res.locked_steps == 1
+    def feasible(dq):
+        return step_within_limits(arm, tuple(arm.joints), dq, cfg.limit_margin_deg)
+
+    assert shrink_to_limits(dls_step(jac, e, cfg.damping), feasible) is None
+    step, held = limited_step(jac, e, np.ones(4), cfg.damping, cfg.max_step_deg, feasible)
+    assert step is not None and held
     assert step[0] == 0.0 and step[1] < -5.0  # the waist held, the shoulder moves toward the goal
     assert max(abs(x) for x in (e + jac @ step)[[1, 3]]) < 5.0
 
@@ -208,7 +209,7 @@ def misjudged(cams: PinholeTurretCameras, obs: Observation, offset_mm) -> Observ
 
 
 def grasp_rig(plan, **cfg):
-    from kb.controller import GraspConfig, GraspController
+    from kb.controller import GraspController
 
     arm = FakeArm()
     arm.connect()
@@ -244,22 +245,20 @@ def test_right_in_the_images_wrong_in_3d_is_approached_again() -> None:
 
 
 def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(monkeypatch) -> None:
-    from kb.trial_error import ServoResult
-
     arm, obs, ctl, over = grasp_rig(lambda n, o: o)
-    real = ctl.servo.run
+    real = ctl.approach.servo.run
     calls = []
 
-    def first_fails(goal, obs_, jac, result=None):
+    def first_fails(goal, obs_, jac, result=None, **kw):
         calls.append(jac)
         if len(calls) == 1:
             r = result or ServoResult(success=False)
             r.motions += 5
             r.reason = "every step toward the goal would leave the joint limits"
             return r
-        return real(goal, obs_, jac, result)
+        return real(goal, obs_, jac, result, **kw)
 
-    monkeypatch.setattr(ctl.servo, "run", first_fails)
+    monkeypatch.setattr(ctl.approach.servo, "run", first_fails)
     out = ctl.grasp(check=over)
     assert out.success, out.reason
     assert len(calls) == 2 and calls[1] is None  # a fresh start: the Jacobian is measured anew
@@ -311,9 +310,10 @@ def test_a_stall_on_an_object_hidden_in_a_camera_is_resolved_by_looking_from_abo
         holder: dict = {}
         arm, obs, servo, goal = rig(_finger_hides_the_object_near_it(holder), ServoConfig(resight_mm=resight_mm))
         holder["servo"] = servo
-        jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe())
+        track = ObjectMemory()
+        jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe(), track=track)
         jac[0:2, 0] *= factor
-        return servo.run(goal, None, jac)
+        return servo.run(goal, None, jac, track=track)
 
     blind = servo_with_wrong_waist_column(0.0)
     assert not blind.success and "no convergence" in blind.reason and blind.resights == 0
@@ -323,8 +323,6 @@ def test_a_stall_on_an_object_hidden_in_a_camera_is_resolved_by_looking_from_abo
 
 
 def test_a_hidden_object_is_carried_from_its_last_sighting_in_that_camera() -> None:
-    from kb.trial_error import ObjectMemory
-
     mem = ObjectMemory()
     jac = np.zeros((4, 3))
     jac[:, 0] = (2.0, 0.5, -1.0, 0.25)  # d = G - O: the object moves by -J[:, 0] per degree
@@ -346,8 +344,6 @@ def test_an_object_seen_again_off_its_carried_point_at_the_same_waist_stays_carr
     centroid pulled toward its visible part: at (nearly) the same waist, where the carry
     is exact, such a sighting off the carried point is not taken; one on it is, and so is
     any after a waist turn of REJOIN_WAIST_DEG or more (the carry is less sure there)."""
-    from kb.trial_error import ObjectMemory
-
     mem = ObjectMemory()
     jac = np.zeros((4, 3))
     jac[:, 0] = (2.0, 0.5, -1.0, 0.25)
@@ -383,9 +379,10 @@ def test_where_a_lift_does_not_clear_the_view_the_object_is_looked_at_from_the_l
     arm, obs, servo, goal = rig(plan, ServoConfig(resight_mm=80.0))
     holder["servo"] = servo
     servo.lookout = READY
-    jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe())
+    track = ObjectMemory()
+    jac, _ = servo.measure_jacobian(ServoResult(success=False), obs.observe(), track=track)
     jac[0:2, 0] *= 2.0
-    res = servo.run(goal, None, jac)
+    res = servo.run(goal, None, jac, track=track)
     assert res.success, res.reason
     assert res.resights >= 1 and len(lookouts) > 1  # beyond the start: the lift showed nothing, the lookout did
 
@@ -457,16 +454,16 @@ def test_the_hint_is_given_again_before_each_look_at_the_same_pose() -> None:
 
 
 class _CountingProbes(HoverGoal):
-    """The hover goal, noting the observation count at each probe motion."""
+    """The hover goal, noting the observation count when the servo asks for a probe motion."""
 
     def __init__(self, observer: Tampering) -> None:
         cfg = GraspConfig()
         super().__init__(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
         self.observer, self.at = observer, []
 
-    def probe_motion(self, arm):
+    def probe_lengths(self):
         self.at.append(self.observer.n)
-        return super().probe_motion(arm)
+        return super().probe_lengths()
 
 
 def _probe_rig(hidden_after_probe: int):
@@ -499,3 +496,41 @@ def test_a_probe_whose_end_is_not_seen_measures_nothing_and_is_made_again() -> N
     clear = _probe_rig(hidden_after_probe=0)
     clear[2].run(clear[1])
     assert np.allclose(goal.vertical, clear[1].vertical, rtol=0.1, atol=0.05)  # v from the probe seen, not the one back
+
+
+class _ProbeUpTooFar(HoverGoal):
+    """The hover goal, its first probe length far beyond the workspace."""
+
+    def __init__(self) -> None:
+        cfg = GraspConfig()
+        super().__init__(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
+        self.made: list[float] = []
+
+    def probe_lengths(self):
+        return (5000.0, -0.5 * self.probe_mm)
+
+    def record_probe(self, moved_px, dz):
+        self.made.append(dz)
+        super().record_probe(moved_px, dz)
+
+
+def test_the_servo_makes_the_goals_probe_motion_the_first_way_the_limits_allow() -> None:
+    arm, cams = _arm_and_cameras((40.0, 390.0, 20.0))
+    goal = _ProbeUpTooFar()
+    res = TrialAndError(arm, Tampering(cams, lambda n, o: o), ServoConfig()).run(goal)
+    assert res.success, res.reason
+    assert goal.made and all(dz == -0.5 * goal.probe_mm for dz in goal.made)  # down: up leaves the workspace
+    assert goal.probes == len(goal.made)  # each seen, each measured
+
+
+def test_a_descent_stopped_by_a_lost_gripper_still_reports_its_motions() -> None:
+    """The marker hidden in every look after the approach, at every roll: the descent
+    lifts and comes back (the hover's point is the approach's last view), steps down,
+    turns the roll for the marker there, and loses sight; the outcome counts all those
+    motions."""
+    phase = {"descending": False}
+    arm, obs, ctl, over = grasp_rig(lambda n, o: hide_gripper(o) if phase["descending"] else o)
+    ctl.on_phase = lambda name, out: phase.update(descending=True) if name == "approached" else None
+    out = ctl.grasp(check=over)
+    assert not out.success and out.reason.startswith("not visible: gripper not seen 20 mm below the hover")
+    assert out.grasp_motions == 3 + len(ctl.config.servo.roll_turns_deg)  # up, back, down; the roll turns
