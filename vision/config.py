@@ -228,6 +228,10 @@ _ONES = np.array((1, 1, 1), np.uint8)
 _FULL = np.array((255, 255, 255), np.uint8)
 
 
+#: A learned target's HSV range (:meth:`TargetConfig.learned`) spans this many hue units
+#: (degrees / 2) either side of its colour's hue: as wide as the default marker's 45..85.
+LEARNED_HUE_HALF_WIDTH = 20
+
 #: Target shapes the detector knows: a ``sphere`` (or flat disc) is measured by a circle
 #: fitted to the visible part of its outline (:mod:`vision.sphere`), so a partly hidden
 #: one keeps a position with a larger uncertainty; a ``cylinder`` / ``blob`` is checked
@@ -356,6 +360,17 @@ class TargetConfig:
         if self.colour_model == "chroma":
             return self.chroma
         return ChromaRange.from_rgb(self.colour.reference_rgb())
+
+    def learned(self, chroma: ChromaRange, **fields: Any) -> TargetConfig:
+        """This target with a chromaticity range learned from images in force, and other
+        learned ``fields`` (shape, areas, ...): the chroma model, the HSV range's hue
+        re-centred on the learned colour (a file switched to ``colour_model = "hsv"``
+        still looks for it), the expected area left to the tracker."""
+        r, g = chroma.chroma
+        hue = rgb_to_opencv_hsv((r, g, 1.0 - r - g))[0]
+        width = LEARNED_HUE_HALF_WIDTH
+        colour = dataclasses.replace(self.colour, hue=((hue - width) % (HUE_MAX + 1), (hue + width) % (HUE_MAX + 1)))
+        return dataclasses.replace(self, chroma=chroma, colour=colour, colour_model="chroma", expected_area=None, **fields)
 
 
 def default_gripper() -> TargetConfig:
