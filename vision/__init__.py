@@ -11,7 +11,9 @@ target in one image), ``track`` (window tracking with full-frame fallback), ``fr
 replays, synthetic), ``camera`` (live OpenCV cameras), ``stereo`` (the two frame
 grabbers, pairing by timestamp), ``record`` (sessions to files and back), ``opening``
 (a source from a command-line spec), ``pipeline`` (:class:`VisionObserver`),
-``synthetic`` (test images with known ground truth).
+``synthetic`` (test images with known ground truth), ``saturated`` (blobs of any hue),
+``appearance_model`` (a target's learned look, followed through the light) and
+``appearance`` (both targets' looks learned from stereo looks around the arm's motions).
 
 Import arrows (``a <- b``: b imports a); there are no cycles:
 
@@ -20,12 +22,16 @@ Import arrows (``a <- b``: b imports a); there are no cycles:
   ``config`` <- ``synthetic``, ``stereo``;
 * ``errors``, ``frame`` <- ``sources``, ``camera``, ``stereo``;
 * ``sources``, ``stereo`` <- ``record`` <- ``opening`` (with ``sources``, ``camera``);
-* ``stereo`` <- ``pipeline``.
+* ``stereo`` <- ``pipeline``;
+* ``candidates`` <- ``saturated`` <- ``appearance_model`` (with ``detect``) <- ``appearance``.
 
 Of the rest of the project only ``movemaster.tomlconf`` (the settings loader, in
 ``config``) is imported; nothing here imports ``kb`` or ``sim_twin``.
 """
 
+from .appearance import (AmbiguousObjectError, Hint, LearnedAppearance, LearningError, LearnReport, Look, MarkerNotFoundError,
+                         ObjectNotFoundError, learn_appearance, parse_hint)
+from .appearance_model import LossWatch, TargetModel, detection_pixels, follow
 from .camera import CameraInfo, OpenCVCamera, find_cameras
 from .config import ChromaRange, HSVRange, SphereFitConfig, StereoConfig, TargetConfig, TrackerConfig, VisionConfig, load_config
 from .contract import check_observer
@@ -42,10 +48,12 @@ from .stereo import StereoGrabber, StereoPair
 from .track import Tracker
 
 __all__ = [
-    "CameraError", "CameraInfo", "CameraTimeout", "ChromaRange", "Detection", "EndOfStream", "Frame", "FrameSource", "HSVRange",
-    "ImageFolderSource", "ImageView", "NotVisibleError", "Observation", "Observer", "OpenCVCamera", "ReplaySource",
-    "SessionRecorder", "SphereFitConfig", "StereoConfig", "StereoGrabber", "StereoPair", "SyntheticSource", "TargetConfig", "TargetPoint",
-    "Tracker", "TrackerConfig", "VideoFileSource", "VisionConfig", "VisionError", "VisionObserver", "check_observer",
-    "detect", "draw_detections", "find_cameras", "is_session", "load_config", "load_session", "open_source", "record",
-    "session_sources",
+    "AmbiguousObjectError", "CameraError", "CameraInfo", "CameraTimeout", "ChromaRange", "Detection", "EndOfStream", "Frame",
+    "FrameSource", "HSVRange", "Hint", "ImageFolderSource", "ImageView", "LearnReport", "LearnedAppearance", "LearningError",
+    "Look", "LossWatch", "MarkerNotFoundError", "NotVisibleError", "ObjectNotFoundError", "Observation", "Observer",
+    "OpenCVCamera", "ReplaySource", "SessionRecorder", "SphereFitConfig", "StereoConfig", "StereoGrabber", "StereoPair",
+    "SyntheticSource", "TargetConfig", "TargetModel", "TargetPoint", "Tracker", "TrackerConfig", "VideoFileSource",
+    "VisionConfig", "VisionError", "VisionObserver", "check_observer", "detect", "detection_pixels", "draw_detections",
+    "find_cameras", "follow", "is_session", "learn_appearance", "load_config", "load_session", "open_source", "parse_hint",
+    "record", "session_sources",
 ]

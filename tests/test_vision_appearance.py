@@ -1,0 +1,336 @@
+"""The appearance learner (vision.appearance) learns the gripper's marker and the object
+from stereo looks around known motions, of any hue, with look-alikes about; the learned
+configuration finds both at their true centroids on fresh images under another light;
+it refuses with a clear reason; and the learned model follows a drifting light within
+bounds (vision.appearance_model).
+
+The rig is synthetic (vision.synthetic): things drawn at known places in two 512x512
+images, each on the gripper (moved by a gripper look), on the turret (never moved: the
+cameras ride on it) or in the world (shifted by a turret look, a waist turn).
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from vision import synthetic as S
+from vision.appearance import (AmbiguousObjectError, Hint, LearningError, Look, MarkerNotFoundError, ObjectNotFoundError,
+                               learn_appearance, parse_hint)
+from vision.appearance_model import FLOOR_DARK, FOLLOW_DRIFT_MAX, LossWatch, TargetModel, detection_pixels, follow
+from vision.config import GRIPPER_RGB, OBJECT_RGB, VisionConfig, default_gripper, load_config
+from vision.detect import detect
+from vision.errors import VisionError
+from vision.lookalike import Appearance
+from vision.saturated import colour_distance
+
+#: Hues (degrees) of the sweep's markers; each object lies OBJECT_OFFSET further round.
+MARKER_HUES = (0, 60, 120, 180, 240, 300)
+OBJECT_OFFSET = 150
+#: Look-alikes of other colours stand this far round from the target they resemble.
+LOOKALIKE_OFFSET = 50
+#: What the tests require of the learned configuration's detections (px from the drawn
+#: centroid): the sphere's outline fit and the cylinder's mask centroid.
+MARKER_PX = 0.15
+OBJECT_PX = 0.4
+#: ... and within this of the built-in configuration's on the twin's own colours.
+SAME_PX = 0.03
+#: The fresh images' lights: as learned, a 10 % red cast, 30 % dimmer.
+LIGHTS = {"as learned": ((1.0, 1.0, 1.0), 1.0), "red cast": ((1.1, 1.0, 1.0), 1.0), "dimmer": ((1.0, 1.0, 1.0), 0.7)}
+NOISE = 2.0
+#: A lamp dimmed to a quarter: the floor the noise asks for no longer fits below the
+#: marker's darkest pixels.
+DIMMED = 0.25
+
+
+def rgb(hue: float) -> tuple[float, float, float]:
+    """A saturated colour of ``hue`` degrees (HSV saturation and value 0.85)."""
+    return colorsys.hsv_to_rgb((hue % 360) / 360.0, 0.85, 0.85)
+
+
+def chromaticity(colour: tuple[float, float, float]) -> tuple[float, float]:
+    return colour[0] / sum(colour), colour[1] / sum(colour)
+
+
+@dataclass(frozen=True)
+class Thing:
+    """Something drawn in both images: a sphere (u, v, r) or a cylinder (u, v, r, height)
+    per camera, of one colour, on the gripper, on the turret or in the world."""
+
+    name: str
+    kind: str
+    where: tuple[tuple[float, ...], tuple[float, ...]]
+    colour: tuple[float, float, float]
+    on: str = "world"
+
+
+Shift = tuple[tuple[float, float], tuple[float, float]]
+NO_SHIFT: Shift = ((0.0, 0.0), (0.0, 0.0))
+#: The gripper looks' marker motions (px, per camera) and the turret look's shift.
+GRIPPER_MOTIONS: tuple[Shift, ...] = (((4.0, 1.0), (3.0, 2.0)), ((0.0, -5.0), (1.0, -4.0)), ((-3.0, 2.0), (-2.0, 3.0)))
+TURRET_TURN: Shift = ((20.0, 3.0), (18.0, -2.0))
+#: Where each station puts the marker (px, per camera, from its place in Thing) and how
+#: lit it is there: one station in full light, one in shade.
+STATIONS: tuple[tuple[Shift, float], ...] = ((NO_SHIFT, 1.0), (((30.0, 0.0), (25.0, 5.0)), 0.6))
+
+
+def image(things: list[Thing], cam: int, *, grip: Shift = NO_SHIFT, turn: Shift = NO_SHIFT, shade: float = 1.0,
+          light: tuple[tuple[float, float, float], float] = LIGHTS["as learned"], seed: int = 0
+          ) -> tuple[np.ndarray, dict[str, S.Drawn]]:
+    """Camera ``cam``'s image (0 or 1) of ``things`` after the given motions, with noise."""
+    img = S.background()
+    truth = {}
+    for t in things:
+        u, v, *size = t.where[cam]
+        colour = t.colour
+        if t.on == "gripper":
+            u, v, colour = u + grip[cam][0], v + grip[cam][1], tuple(c * shade for c in t.colour)
+        elif t.on == "world":
+            u, v = u + turn[cam][0], v + turn[cam][1]
+        draw = S.draw_sphere if t.kind == "sphere" else S.draw_cylinder
+        truth[t.name] = draw(img, (u, v), *size, colour) if t.kind == "sphere" else draw(img, (u, v), *size, rgb=colour)
+    cast, gain = light
+    lit = img.astype(np.float64) * gain * np.array(cast[::-1])
+    return S.add_noise(np.clip(np.rint(lit), 0, 255).astype(np.uint8), NOISE, np.random.default_rng(seed)), truth
+
+
+def looks(things: list[Thing], *, motions: tuple[Shift, ...] = GRIPPER_MOTIONS, turn: bool = True) -> list[Look]:
+    """A learning session: at each station a reference look, the gripper looks and (at the
+    first) a turret look."""
+    out: list[Look] = []
+    seed = 100
+    for n, (at, shade) in enumerate(STATIONS):
+        def look(moved: str, grip: Shift = NO_SHIFT, shift: Shift = NO_SHIFT, at: Shift = at, shade: float = shade) -> Look:
+            nonlocal seed
+            seed += 1
+            g = tuple((at[c][0] + grip[c][0], at[c][1] + grip[c][1]) for c in (0, 1))
+            return Look(tuple(image(things, c, grip=g, turn=shift, shade=shade, seed=seed)[0] for c in (0, 1)), moved)
+
+        out.append(look("none"))
+        out += [look("gripper", grip=m) for m in motions]
+        if turn and n == 0:
+            out.append(look("turret", shift=TURRET_TURN))
+    return out
+
+
+def marker(hue: float) -> Thing:
+    return Thing("gripper", "sphere", ((200.3, 160.7, 7.0), (260.2, 170.4, 7.5)), rgb(hue), "gripper")
+
+
+def target_object(hue: float, where: tuple[tuple[float, ...], tuple[float, ...]] = ((230.6, 330.2, 14.0, 24.0), (280.1, 320.9, 13.0, 23.0))
+                  ) -> Thing:
+    return Thing("object", "cylinder", where, rgb(hue))
+
+
+def scene(marker_hue: float, object_hue: float) -> list[Thing]:
+    """Marker, object, a look-alike of each in another colour standing in the world
+    further from the marker than the object, and one of the object's colour (smaller)
+    fixed to the turret elsewhere."""
+    return [marker(marker_hue), target_object(object_hue),
+            Thing("marker look-alike", "sphere", ((80.3, 440.7, 7.0), (120.2, 430.4, 7.5)), rgb(marker_hue + LOOKALIKE_OFFSET)),
+            Thing("object look-alike", "cylinder", ((440.5, 420.2, 14.0, 24.0), (470.3, 410.6, 13.0, 23.0)),
+                  rgb(object_hue + LOOKALIKE_OFFSET)),
+            Thing("on the turret", "cylinder", ((420.3, 90.7, 6.0, 8.0), (450.2, 80.4, 6.0, 8.0)), rgb(object_hue), "turret")]
+
+
+def fresh(things: list[Thing]) -> list[Thing]:
+    """The same things with the marker and the object somewhere new (a new pose, a new
+    placement)."""
+    def moved(t: Thing, du: float, dv: float) -> Thing:
+        return replace(t, where=tuple((w[0] + du, w[1] + dv, *w[2:]) for w in t.where))
+    return [moved(t, 40.3, 70.6) if t.name == "gripper" else moved(t, -60.7, 30.2) if t.name == "object" else t for t in things]
+
+
+def errors(cfg: VisionConfig, things: list[Thing], light: tuple[tuple[float, float, float], float]) -> dict[str, float]:
+    """Each target's largest detection error (px) over both cameras' fresh images, both
+    without a prior and with the tracker's first-look prior (which judges each blob's
+    colour); infinite if a detection is not valid."""
+    worst = {"gripper": 0.0, "object": 0.0}
+    for cam in (0, 1):
+        img, truth = image(things, cam, light=light, seed=7 + cam)
+        for name in worst:
+            target = getattr(cfg, name)
+            for prior in (None, Appearance(target, cfg.tracker).prior(first_look=True, last=None)):
+                d = detect(img, target, sphere=cfg.sphere, prior=prior)
+                worst[name] = max(worst[name], math.dist(d.uv, truth[name].centroid) if d.valid else math.inf)
+    return worst
+
+
+@pytest.fixture(scope="module")
+def sweep() -> dict[int, tuple]:
+    """The learned appearance of each hue pair's scene (learned once, checked by several tests)."""
+    out = {}
+    for hue in MARKER_HUES:
+        things = scene(hue, hue + OBJECT_OFFSET)
+        out[hue] = (things, learn_appearance(looks(things)))
+    return out
+
+
+@pytest.mark.parametrize("hue", MARKER_HUES)
+def test_learns_both_targets_of_any_hue_and_finds_them_under_another_light(sweep, hue) -> None:
+    things, learned = sweep[hue]
+    # What was learned is the targets' colour, not a look-alike's.
+    assert colour_distance(learned.gripper.chroma, chromaticity(rgb(hue))) < 0.05
+    assert colour_distance(learned.object.chroma, chromaticity(rgb(hue + OBJECT_OFFSET))) < 0.05
+    assert learned.config.gripper.shape == "sphere" and learned.config.object.shape == "blob"
+    assert learned.report.marker_stations == 2 and learned.report.gripper.views >= 12
+    assert min(learned.report.confidence.values()) > 0.8
+    for name, light in LIGHTS.items():
+        err = errors(learned.config, fresh(things), light)
+        assert err["gripper"] < MARKER_PX and err["object"] < OBJECT_PX, (name, err)
+
+
+def test_on_the_twins_colours_the_learned_ranges_are_as_exact_as_the_built_in_ones() -> None:
+    things = [replace(t, colour=GRIPPER_RGB) if t.name == "gripper" else replace(t, colour=OBJECT_RGB) if t.name == "object" else t
+              for t in scene(0, 180)]
+    learned = learn_appearance(looks(things)).config
+    for name, light in LIGHTS.items():
+        ours, built_in = errors(learned, fresh(things), light), errors(VisionConfig(), fresh(things), light)
+        assert all(ours[k] <= built_in[k] + SAME_PX for k in ours), (name, ours, built_in)
+
+
+def test_the_sweep_covers_the_colour_circle() -> None:
+    hues = {h % 360 for h in MARKER_HUES} | {(h + OBJECT_OFFSET) % 360 for h in MARKER_HUES}
+    assert len({h % 360 for h in MARKER_HUES}) >= 6 and len({(h + OBJECT_OFFSET) % 360 for h in MARKER_HUES}) >= 6
+    assert 60 <= OBJECT_OFFSET <= 300 and len(hues) == 12
+
+
+def test_the_learned_configuration_loads_back_from_its_toml(sweep, tmp_path) -> None:
+    _, learned = sweep[MARKER_HUES[0]]
+    path = tmp_path / "learned.toml"
+    path.write_text(learned.toml())
+    cfg = load_config(path)
+    assert cfg.gripper == learned.config.gripper and cfg.object == learned.config.object
+    assert cfg.gripper.colour_model == "chroma" and cfg.gripper.chroma.chroma == learned.config.gripper.chroma.chroma
+
+
+def test_the_base_configuration_lends_no_colour() -> None:
+    # A base whose colours are wrong (the marker's set to the object's) learns the same.
+    things = scene(120, 20)
+    session = looks(things)
+    default = VisionConfig()
+    wrong = replace(default, gripper=replace(default.gripper, chroma=default.object.chroma, colour=default.object.colour))
+    a, b = learn_appearance(session), learn_appearance(session, base=wrong)
+    assert a.config.gripper.chroma == b.config.gripper.chroma and a.config.object.chroma == b.config.object.chroma
+
+
+def test_a_hint_picks_the_object_among_candidates_of_other_colours() -> None:
+    # Two things stand in the world as near the marker as each other: no rule can choose.
+    other = target_object(300, ((170.5, 330.4, 14.0, 24.0), (230.2, 322.0, 13.0, 23.0)))
+    things = [marker(120), target_object(20, ((230.6, 330.2, 14.0, 24.0), (290.1, 320.9, 13.0, 23.0))), replace(other, name="other")]
+    session = looks(things)
+    with pytest.raises(AmbiguousObjectError) as err:
+        learn_appearance(session)
+    assert len(err.value.candidates) == 2 and "hint" in str(err.value)
+    for hint, hue in ((Hint(1, 170.0, 331.0), 300), (parse_hint("2:290,321"), 20)):
+        learned = learn_appearance(session, hint=hint)
+        assert colour_distance(learned.object.chroma, chromaticity(rgb(hue))) < 0.05, hint
+    with pytest.raises(ObjectNotFoundError, match="no object candidate at the hint"):
+        learn_appearance(session, hint=Hint(1, 400.0, 50.0))
+
+
+def test_the_nearest_rule_is_followed_or_refused() -> None:
+    things = scene(120, 20)
+    session = looks(things)
+    with pytest.raises(AmbiguousObjectError):  # three things stand in the world
+        learn_appearance(session, rule="refuse")
+    assert colour_distance(learn_appearance(session, rule="nearest").object.chroma, chromaticity(rgb(20))) < 0.05
+
+
+def test_refuses_when_no_marker_motion_is_seen() -> None:
+    things = scene(120, 20)
+    still = looks(things, motions=(NO_SHIFT, NO_SHIFT))
+    with pytest.raises(MarkerNotFoundError, match="marker was not found") as err:
+        learn_appearance(still)
+    assert isinstance(err.value, LearningError) and isinstance(err.value, VisionError)
+    with pytest.raises(MarkerNotFoundError, match="no gripper look"):
+        learn_appearance([look for look in looks(things) if look.moved != "gripper"])
+
+
+def test_refuses_without_a_turret_look() -> None:
+    with pytest.raises(ObjectNotFoundError, match="no turret look"):
+        learn_appearance(looks(scene(120, 20), turn=False))
+
+
+def test_bad_input_is_refused_clearly() -> None:
+    img = S.background()
+    with pytest.raises(ValueError, match="moved must be one of"):
+        Look((img, img), "wrist")
+    with pytest.raises(ValueError, match="BGR uint8"):
+        Look((img, img[..., 0]))
+    with pytest.raises(ValueError, match="first look must be a reference"):
+        learn_appearance([Look((img, img), "gripper")])
+    with pytest.raises(ValueError, match="one size"):
+        learn_appearance([Look((img, img)), Look((img, img[:100]), "gripper")])
+    with pytest.raises(ValueError, match="CAM:U,V"):
+        parse_hint("left:3,4")
+    with pytest.raises(ValueError, match="camera is 1 or 2"):
+        parse_hint("3:10,20")
+
+
+# ------------------------------------------------------------------ following the light
+def _model(sweep) -> tuple[TargetModel, list[Thing]]:
+    things, learned = sweep[120]
+    return learned.gripper, things
+
+
+def _marker_pixels(model: TargetModel, things: list[Thing], light) -> np.ndarray:
+    img, _ = image(things, 0, light=light, seed=3)
+    target = model.target_config(default_gripper())
+    d = detect(img, target)
+    assert d.valid, d.reason
+    return detection_pixels(img, d, target)
+
+
+def test_follow_tracks_a_drifting_white_balance_within_its_bound(sweep) -> None:
+    model, things = _model(sweep)
+    learned = model.chroma
+    for step in range(1, 31):  # red up 1 % a detection, to 30 %
+        light = ((1.0 + 0.01 * step, 1.0, 1.0), 1.0)
+        got = follow(model, _marker_pixels(model, things, light))
+        assert got.moved, got.reason
+        model = got.model
+    seen = np.array(_marker_pixels(model, things, ((1.3, 1.0, 1.0), 1.0)), np.float64).sum(axis=0)
+    now = (seen[2] / seen.sum(), seen[1] / seen.sum())
+    # Followed: nearer the colour under the cast than the learned one is, and within bounds.
+    assert colour_distance(model.chroma, now) < 0.5 * colour_distance(learned, now)
+    assert colour_distance(model.chroma, model.learned_chroma) <= FOLLOW_DRIFT_MAX + 1e-9
+
+
+def test_follow_lowers_the_floor_for_a_dimming_lamp(sweep) -> None:
+    model, things = _model(sweep)
+    lit, dim = model, model
+    for _ in range(20):  # each detection valid (_marker_pixels) as the lamp dims to a quarter
+        lit = follow(lit, _marker_pixels(lit, things, LIGHTS["as learned"])).model
+        dim = follow(dim, _marker_pixels(dim, things, ((1.0, 1.0, 1.0), DIMMED))).model
+    assert dim.brightness[0] < 1.25 * DIMMED * lit.brightness[0]
+    assert dim.brightness_floor < lit.brightness_floor and dim.brightness_floor <= FLOOR_DARK * dim.brightness[0]
+
+
+def test_follow_holds_its_bound_and_ignores_look_alikes(sweep) -> None:
+    learned, _ = _model(sweep)
+    # A hue turning 1 degree a detection is followed, but never further than the bound,
+    # where the follower says to relearn.
+    model, held = learned, []
+    for step in range(1, 41):
+        got = follow(model, np.tile(np.array(rgb(120 + step)[::-1]) * 255.0, (50, 1)))
+        model = got.model
+        assert colour_distance(model.chroma, model.learned_chroma) <= FOLLOW_DRIFT_MAX + 1e-9
+        held += [step] if got.at_bound and "relearn" in got.reason else []
+    assert held and colour_distance(model.chroma, chromaticity(rgb(120 + held[0]))) < learned.colour_tolerance
+    # Pixels of a colour far off (a look-alike 40 degrees round) are not followed.
+    refused = follow(learned, np.tile(np.array(rgb(120 + 40)[::-1]) * 255.0, (50, 1)))
+    assert not refused.moved and refused.model == learned and "not followed" in refused.reason
+
+
+def test_losing_both_targets_for_a_few_observations_calls_for_relearning() -> None:
+    watch = LossWatch()
+    for _ in range(watch.after - 1):
+        watch = watch.seen((False, False), (False, False))
+    assert not watch.due
+    assert not watch.seen((True, False), (False, False)).due  # one target still seen: no change of light
+    assert watch.seen((False, False), (False, False)).due
