@@ -6,7 +6,9 @@ bounds (vision.appearance_model).
 
 The rig is synthetic (vision.synthetic): things drawn at known places in two 512x512
 images, each on the gripper (moved by a gripper look), on the turret (never moved: the
-cameras ride on it) or in the world (shifted by a turret look, a waist turn).
+cameras ride on it) or in the world (shifted by a turret look, a waist turn). The slow
+tests learn from the twin's renders (default and realistic scenes) and compare with its
+ground truth and with the built-in ranges, which are the twin's exact colours.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import colorsys
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -121,8 +124,11 @@ def marker(hue: float) -> Thing:
     return Thing("gripper", "sphere", ((200.3, 160.7, 7.0), (260.2, 170.4, 7.5)), rgb(hue), "gripper")
 
 
-def target_object(hue: float, where: tuple[tuple[float, ...], tuple[float, ...]] = ((230.6, 330.2, 14.0, 24.0), (280.1, 320.9, 13.0, 23.0))
-                  ) -> Thing:
+#: Where the object stands in each image (u, v, radius, height).
+OBJECT_AT = ((230.6, 330.2, 14.0, 24.0), (280.1, 320.9, 13.0, 23.0))
+
+
+def target_object(hue: float, where: tuple[tuple[float, ...], tuple[float, ...]] = OBJECT_AT) -> Thing:
     return Thing("object", "cylinder", where, rgb(hue))
 
 
@@ -241,6 +247,24 @@ def test_the_nearest_rule_is_followed_or_refused() -> None:
     assert colour_distance(learn_appearance(session, rule="nearest").object.chroma, chromaticity(rgb(20))) < 0.05
 
 
+def test_a_marker_touching_a_paler_look_alike_of_its_hue_is_still_found() -> None:
+    # At the second station camera 1 sees the marker in front of a paler sphere of its
+    # hue (one saturated blob): found again within the colour the first station saw.
+    paler = Thing("paler", "sphere", ((243.0, 163.0, 9.0), (420.0, 60.0, 9.0)), colorsys.hsv_to_rgb(1 / 3, 0.45, 0.85), "turret")
+    things = [paler, marker(120), target_object(20)]
+    learned = learn_appearance(looks(things))
+    assert learned.report.marker_stations == 2, learned.report.notes
+    assert colour_distance(learned.gripper.chroma, chromaticity(rgb(120))) < 0.05
+    assert learned.config.gripper.shape == "sphere"
+
+
+def test_a_thing_of_the_markers_colour_is_not_taken_for_the_object() -> None:
+    # Nearer the marker than the object, standing in the world, of the marker's colour.
+    twin = Thing("marker look-alike", "sphere", ((215.0, 230.0, 8.0), (275.0, 235.0, 8.5)), rgb(120))
+    learned = learn_appearance(looks([marker(120), target_object(20), twin]))
+    assert colour_distance(learned.object.chroma, chromaticity(rgb(20))) < 0.05
+
+
 def test_refuses_when_no_marker_motion_is_seen() -> None:
     things = scene(120, 20)
     still = looks(things, motions=(NO_SHIFT, NO_SHIFT))
@@ -334,3 +358,124 @@ def test_losing_both_targets_for_a_few_observations_calls_for_relearning() -> No
     assert not watch.due
     assert not watch.seen((True, False), (False, False)).due  # one target still seen: no change of light
     assert watch.seen((False, False), (False, False)).due
+
+
+# ------------------------------------------------------------------ the twin's renders
+#: Learning poses on the twin (tool point x, y, z in mm; the first is the campaign's ready
+#: pose) and the motions made at each: wrist pitch (deg) and tool height (mm) steps, a
+#: waist turn (deg).
+TWIN_STATIONS = ((0.0, 400.0, 150.0), (-50.0, 370.0, 110.0))
+TWIN_PITCH_DEG, TWIN_LIFT_MM, TWIN_TURN_DEG = 4.0, 8.0, 2.0
+#: On the default scene, the learned configuration's detections on fresh renders against
+#: the twin's ground truth (px): the pipeline's own bounds there (tests/test_vision_twin.py).
+TWIN_MEDIAN_PX, TWIN_MAX_PX = 0.3, 1.0
+#: Under the realistic scene's lamp and camera both configurations err ~0.5 px on the
+#: object: the learned one's median may exceed the built-in ranges' (the twin's exact
+#: colours) by this much.
+TWIN_SAME_PX = 0.1
+#: Seeds of the realistic scene: one the learner decides alone, one whose look-alikes
+#: stand as near the marker as the object (it asks for a hint, then learns with it).
+REALISTIC_ALONE, REALISTIC_HINTED = 5, 2
+
+
+@dataclass(frozen=True)
+class Fresh:
+    """A fresh stereo render with the twin's ground truth per camera (None: not seen)."""
+
+    images: tuple[np.ndarray, np.ndarray]
+    gripper: tuple[tuple[float, float] | None, tuple[float, float] | None]
+    object: tuple[tuple[float, float] | None, tuple[float, float] | None]
+
+
+def twin_session(scene: str | None, seed: int) -> tuple[list[Look], tuple[float, float], list[Fresh]]:
+    """The one place that drives the twin (its API is changing: keep it here). A learning
+    session as the campaign would make it (looks labelled with the motions the arm made),
+    where camera 1 sees the object in the first look (an operator's click), and fresh
+    renders of new object placements at the learning poses with ground truth (the
+    marker's image-of-sphere centroid, the object's segmentation centroid)."""
+    pytest.importorskip("pybullet")
+    from sim_twin.twin import Twin
+
+    def render(twin: Twin) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[float, float] | None], list[tuple[float, float] | None]]:
+        renders = [twin.render_with_segmentation(c) for c in (0, 1)]
+        gt = twin.ground_truth()
+        seg = [np.nonzero(s == twin.object_id) for _, s in renders]
+        return (tuple(img for img, _ in renders), [gt.gripper_blob_uv[c] if gt.gripper.valid_in(c) else None for c in (0, 1)],
+                [(float(xs.mean()), float(ys.mean())) if len(xs) else None for ys, xs in seg])
+
+    def look(twin: Twin, joints, moved: str) -> Look:
+        twin.set_joints(joints)
+        return Look((twin.render(0), twin.render(1)), moved)
+
+    path = None if scene is None else str(Path(__file__).resolve().parent.parent / "sim_twin" / "scenes" / f"{scene}.toml")
+    with Twin(scene=path, seed=seed) as twin:
+        rng = np.random.default_rng(seed)
+        twin.place_object_random(rng)
+        session: list[Look] = []
+        clicks = []
+        for x, y, z in TWIN_STATIONS:
+            base = twin.vertical_ik(x, y, z)
+            twin.set_joints(base)
+            images, _, obj = render(twin)
+            clicks.append(obj[0])
+            session.append(Look(images, "none"))
+            for pitch in (TWIN_PITCH_DEG, -TWIN_PITCH_DEG):
+                session.append(look(twin, (*base[:3], base[3] + pitch, base[4]), "gripper"))
+            for lift in (TWIN_LIFT_MM, -TWIN_LIFT_MM):
+                session.append(look(twin, twin.vertical_ik(x, y, z + lift), "gripper"))
+            session.append(look(twin, (base[0] + TWIN_TURN_DEG, *base[1:]), "turret"))
+        fresh_views = []
+        for _ in range(3):
+            twin.place_object_random(rng)
+            for x, y, z in TWIN_STATIONS:
+                twin.set_joints(twin.vertical_ik(x, y, z))
+                images, gripper, obj = render(twin)
+                fresh_views.append(Fresh(images, tuple(gripper), tuple(obj)))
+    assert clicks[0] is not None, "camera 1 does not see the object at the ready pose"
+    return session, clicks[0], fresh_views
+
+
+def _twin_errors(cfg: VisionConfig, views: list[Fresh]) -> dict[str, list[float]]:
+    """Each target's detection errors (px) on the fresh renders where the twin says it is
+    seen, with the tracker's first-look prior; infinite where not validly detected."""
+    out: dict[str, list[float]] = {"gripper": [], "object": []}
+    for view in views:
+        for cam in (0, 1):
+            for name, truth in (("gripper", view.gripper[cam]), ("object", view.object[cam])):
+                if truth is None:
+                    continue
+                target = getattr(cfg, name)
+                prior = Appearance(target, cfg.tracker).prior(first_look=True, last=None)
+                d = detect(view.images[cam], target, sphere=cfg.sphere, prior=prior)
+                out[name].append(math.dist(d.uv, truth) if d.valid else math.inf)
+    return out
+
+
+@pytest.mark.slow
+def test_learns_from_the_twins_renders_and_finds_both_targets_at_their_true_places() -> None:
+    session, _, views = twin_session(None, seed=5)
+    learned = learn_appearance(session)
+    assert learned.config.gripper.shape == "sphere" and learned.report.marker_stations == len(TWIN_STATIONS)
+    ours, built_in = _twin_errors(learned.config, views), _twin_errors(VisionConfig(), views)
+    for name in ours:
+        # Valid wherever the built-in ranges (the twin's exact colours) are, and as exact.
+        seen = [e for e, b in zip(ours[name], built_in[name]) if math.isfinite(b)]
+        assert len(seen) >= len(views) and all(math.isfinite(e) for e in seen), (name, ours[name], built_in[name])
+        assert np.median(seen) <= TWIN_MEDIAN_PX and max(seen) < TWIN_MAX_PX, (name, seen)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [REALISTIC_ALONE, REALISTIC_HINTED])
+def test_learns_on_the_realistic_scene_alone_or_asks_for_a_hint(seed) -> None:
+    session, click, views = twin_session("realistic", seed)
+    if seed == REALISTIC_HINTED:
+        with pytest.raises(AmbiguousObjectError, match="give a hint"):
+            learn_appearance(session)
+        learned = learn_appearance(session, hint=Hint(1, *click))
+    else:
+        learned = learn_appearance(session)
+    ours, built_in = _twin_errors(learned.config, views), _twin_errors(VisionConfig(), views)
+    for name in ours:
+        mine, theirs = [e for e in ours[name] if math.isfinite(e)], [e for e in built_in[name] if math.isfinite(e)]
+        assert len(mine) >= len(theirs) - 1, (name, ours[name], built_in[name])
+        assert np.median(mine) <= np.median(theirs) + TWIN_SAME_PX, (name, ours[name], built_in[name])

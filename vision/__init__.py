@@ -12,6 +12,7 @@ replays, synthetic), ``camera`` (live OpenCV cameras), ``stereo`` (the two frame
 grabbers, pairing by timestamp), ``record`` (sessions to files and back), ``opening``
 (a source from a command-line spec), ``pipeline`` (:class:`VisionObserver`),
 ``synthetic`` (test images with known ground truth), ``saturated`` (blobs of any hue),
+``stations`` (learning looks, and their blobs followed through the arm's motions),
 ``appearance_model`` (a target's learned look, followed through the light) and
 ``appearance`` (both targets' looks learned from stereo looks around the arm's motions).
 
@@ -23,7 +24,8 @@ Import arrows (``a <- b``: b imports a); there are no cycles:
 * ``errors``, ``frame`` <- ``sources``, ``camera``, ``stereo``;
 * ``sources``, ``stereo`` <- ``record`` <- ``opening`` (with ``sources``, ``camera``);
 * ``stereo`` <- ``pipeline``;
-* ``candidates`` <- ``saturated`` <- ``appearance_model`` (with ``detect``) <- ``appearance``.
+* ``candidates`` <- ``saturated`` <- ``stations``, ``appearance_model`` (with ``detect``)
+  <- ``appearance``.
 
 Of the rest of the project only ``movemaster.tomlconf`` (the settings loader, in
 ``config``) is imported; nothing here imports ``kb`` or ``sim_twin``.

@@ -15,21 +15,27 @@ motions made from it, each labelled with what moved since the reference:
 The next ``"none"`` look starts a new station (another pose, other light on the marker:
 two or three stations cover lit and shaded views). In every look each camera's
 saturated blobs are found (:mod:`vision.saturated`) and each blob of a station's
-reference is followed through the station's looks (the nearest blob of its colour and
-size): *still* (within ``STILL_PX``), *moved* (``MOVE_PX`` or more) or lost. Then:
+reference is followed through the station's looks (:mod:`vision.stations`: the nearest
+blob of its colour and size): *still*, *moved* or lost. Then:
 
 1. **The marker**, per station: a blob that moved in a gripper look, never shifted in a
    turret look, and in both images moved in step (in the same gripper looks) with a blob
    of its colour in the other image. Several such pairs: that station says nothing;
-   stations whose marker's colour differs from the others' are outvoted.
-2. **The object**, at the first station with a turret look that shows one: a whole blob
-   in both images (paired by colour) that shifted with the waist turn and stayed put
-   under the gripper's motions. Things fixed to the arm's turret stay put in both and
-   are not it. Several candidates: a :class:`Hint` (a point in one image, ``CAM:U,V``)
-   picks among them, or the rule ``"nearest"``: the candidate nearest the marker in both
-   images (the ready pose stands over the placement area; look-alikes stand beyond the
-   arm's reach), taken only when every other candidate is ``NEAREST_MARGIN`` times as far.
-   Else the learner refuses (:class:`AmbiguousObjectError`, listing them).
+   stations whose marker's colour differs from the others' are outvoted; a station
+   with none (the marker touches a look-alike of a paler shade of its hue: one blob) is
+   looked at again within the marker's colour as the others saw it.
+2. **The object**, at the first station with a turret look that decides: a whole blob
+   in both images (paired by colour and size) that shifted with the waist turn and
+   stayed put under the gripper's motions. Things fixed to the arm's turret stay put in
+   both and are not it; without a hint, nor are things of the marker's colour (its
+   look-alikes: the detector could not tell the two targets apart by colour). Several
+   candidates: a :class:`Hint` (a point in one image, ``CAM:U,V``; one per camera if
+   need be) picks among them, or the rule ``"nearest"`` (the default): the candidate
+   nearest the marker in both images (the ready pose stands over the placement area;
+   look-alikes stand beyond the arm's reach), taken only when every other one is
+   ``NEAREST_MARGIN`` times as far and neither of its blobs is paired otherwise. Else the
+   learner refuses (:class:`AmbiguousObjectError`, listing them). A turret look at every
+   station gives the object more chances to be seen clear of the gripper.
 3. **Their appearance** is fitted to every sighting of each
    (:func:`vision.appearance_model.fit_model`); the pixel noise (for the brightness floor)
    is measured between each station's looks.
@@ -37,7 +43,8 @@ size): *still* (within ``STILL_PX``), *moved* (``MOVE_PX`` or more) or lost. The
 Honest: the learner sees only the images and the motions' labels; the base configuration
 given to it lends its blob checks and other settings, never its colours.
 
-Imports ``appearance_model``, ``config``, ``errors`` and ``saturated`` of this package.
+Imports ``appearance_model``, ``config``, ``errors``, ``saturated`` and ``stations`` of this
+package.
 """
 
 from __future__ import annotations
@@ -52,43 +59,35 @@ from typing import Literal
 
 import numpy as np
 
-from .appearance_model import TargetModel, View, fit_model
-from .config import VisionConfig, to_toml
+from .appearance_model import TargetModel, fit_model
+from .config import ChromaRange, VisionConfig, to_toml
 from .errors import VisionError
-from .saturated import Blob, colour_distance, find_blobs
+from .saturated import View, colour_distance
+from .stations import MATCH_AREA, MOVE_PX, PAIR_TOLERANCE, Look, Station, Track, group, pixel_noise, track_views, tracked
 
 log = logging.getLogger(__name__)
 
-#: What moved since a station's reference look (see the module's description).
-Motion = Literal["none", "gripper", "turret"]
-MOTIONS: tuple[str, ...] = typing.get_args(Motion)
 #: How to choose between several object candidates without a hint.
 Rule = Literal["refuse", "nearest"]
 RULES: tuple[str, ...] = typing.get_args(Rule)
 
-#: A blob within this (px) of where it was in the reference is still: centroid noise is
-#: ~0.1 px, the arm's shadow or a finger passing over a blob moves its centroid less.
-STILL_PX = 1.0
-#: ... and one this far or further moved. Between the two: not counted either way. A
-#: wrist motion of a few degrees or a few mm moves the marker 3-20 px in 512-px images.
-MOVE_PX = 2.0
-#: A blob is followed to the nearest one within this (px) of its colour (``colour_distance``
-#: within PAIR_TOLERANCE) and size (MATCH_AREA): the learning motions move nothing further.
-MAX_SHIFT_PX = 60.0
-#: Areas of one blob in two looks differ by less than this factor (depth changes a few
-#: per cent; a blob the arm half hides is not followed but lost).
-MATCH_AREA = 1.5
-#: Blobs of the two cameras (and of two stations) with colours closer than this are one
-#: thing: white balance and shading move a colour ~0.1; hues 60 degrees apart lie ~1.7.
-PAIR_TOLERANCE = 0.3
+#: Where a station shows no marker (it touches a look-alike of a paler shade of its hue in
+#: one image: one blob), its blobs are found again within the marker's colour as the
+#: other stations saw it: pixels at least this far of the way from grey to it, and
+#: within the spread below to its side. 0.85: the realistic scene's look-alikes lie
+#: 0.6-0.8 of the way, the marker's own pixels 0.9-1.0 (``split_contrast``).
+SPLIT_MIN = 0.85
+SPLIT_SPREAD = 0.3
+#: Blobs of the two cameras paired by colour (``PAIR_TOLERANCE``) are one thing only with
+#: areas within this factor of each other: both cameras ride on the turret and see the
+#: workspace from similar distances (the twin's: the object's two areas lie
+#: within 2.2x of each other), while two look-alikes paired by colour alone may differ 20x.
+PAIR_AREA = 4.0
 #: A hint picks the candidate it lies on, or the nearest one within this (px).
 HINT_PX = 10.0
 #: The "nearest" rule takes the candidate nearest the marker only when every other one is
 #: at least this many times as far (summed over both images).
 NEAREST_MARGIN = 1.5
-#: The pixel noise is measured on every NOISE_STEP-th pixel of each row and column: a
-#: 512x512 image still gives 16000 pixels, and the median's cost is a sixteenth.
-NOISE_STEP = 4
 #: Confidence grows with the views used up to this many per target: two stations, two
 #: cameras, three looks each.
 FULL_VIEWS = 12
@@ -116,28 +115,9 @@ class AmbiguousObjectError(ObjectNotFoundError):
 
 
 @dataclass(frozen=True)
-class Look:
-    """One stereo look: BGR uint8 images of camera 1 and 2, and what moved since the
-    station's reference look (``"none"``: this look is a new reference)."""
-
-    images: tuple[np.ndarray, np.ndarray]
-    moved: Motion = "none"
-
-    def __post_init__(self) -> None:
-        if self.moved not in MOTIONS:
-            raise ValueError(f"moved must be one of {MOTIONS}, got {self.moved!r}")
-        if len(self.images) != 2:
-            raise ValueError(f"a look needs the images of both cameras, got {len(self.images)}")
-        for n, img in enumerate(self.images, 1):
-            if not isinstance(img, np.ndarray) or img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-                raise ValueError(f"camera {n}: expected a BGR uint8 image (H, W, 3), got "
-                                 f"{getattr(img, 'dtype', type(img).__name__)} {getattr(img, 'shape', '')}")
-
-
-@dataclass(frozen=True)
 class Hint:
     """A point on the object in one image (camera 1 or 2), in the reference look of the
-    station the object is found at (the first with a turret look)."""
+    first station with a turret look (where hints make the object found)."""
 
     camera: int
     u: float
@@ -221,79 +201,7 @@ class LearnedAppearance:
         return dataclasses.replace(self, gripper=gripper or self.gripper, object=object_ or self.object)
 
 
-@dataclass(frozen=True)
-class _Track:
-    """A station's reference blob in one camera, followed through the station's looks:
-    (look index, "still" / "moved" / "between" / "lost", the blob there)."""
-
-    blob: Blob
-    states: tuple[tuple[int, str, Blob | None], ...]
-
-    def count(self, state: str, looks: Sequence[int]) -> int:
-        return sum(1 for i, s, _ in self.states if s == state and i in looks)
-
-    def sightings(self) -> list[Blob]:
-        return [self.blob] + [b for _, s, b in self.states if b is not None]
-
-
-@dataclass
-class _Station:
-    """A reference look and the looks made from it, with each camera's tracks."""
-
-    ref: int
-    gripper: list[int]
-    turret: list[int]
-    tracks: tuple[list[_Track], list[_Track]]
-
-
-def _follow(ref: Blob, blobs: Sequence[Blob]) -> tuple[str, Blob | None]:
-    """Where ``ref`` went among a look's ``blobs``: the nearest of its colour and size."""
-    near = [(math.dist(ref.centroid, b.centroid), b) for b in blobs
-            if colour_distance(b.chroma, ref.chroma) <= PAIR_TOLERANCE and max(b.area / ref.area, ref.area / b.area) <= MATCH_AREA]
-    near = [(d, b) for d, b in near if d <= MAX_SHIFT_PX]
-    if not near:
-        return "lost", None
-    d, b = min(near, key=lambda x: x[0])
-    return ("still" if d <= STILL_PX else "moved" if d >= MOVE_PX else "between"), b
-
-
-def _stations(looks: Sequence[Look]) -> list[_Station]:
-    """The looks in stations, each camera's reference blobs followed through them."""
-    if not looks:
-        raise ValueError("no looks to learn from")
-    if looks[0].moved != "none":
-        raise ValueError(f"the first look must be a reference (moved='none'), got {looks[0].moved!r}")
-    shapes = {img.shape for look in looks for img in look.images}
-    if len(shapes) != 1:
-        raise ValueError(f"all images must have one size, got {sorted(shapes)}")
-    blobs = [tuple(find_blobs(img) for img in look.images) for look in looks]
-    out: list[_Station] = []
-    for i, look in enumerate(looks):
-        if look.moved == "none":
-            out.append(_Station(i, [], [], ([], [])))
-        else:
-            (out[-1].gripper if look.moved == "gripper" else out[-1].turret).append(i)
-    for st in out:
-        for cam in (0, 1):
-            for ref in blobs[st.ref][cam]:
-                st.tracks[cam].append(_Track(ref, tuple((i, *_follow(ref, blobs[i][cam])) for i in st.gripper + st.turret)))
-    return out
-
-
-def _noise(looks: Sequence[Look], stations: Sequence[_Station]) -> float | None:
-    """Pixel noise (grey levels, 1 sigma): the median absolute difference between a
-    station's looks and its reference (most pixels did not change), as a Gaussian's sigma."""
-    est = []
-    for st in stations:
-        for i in st.gripper + st.turret:
-            for cam in (0, 1):
-                a, b = (looks[k].images[cam][::NOISE_STEP, ::NOISE_STEP].astype(np.int16) for k in (i, st.ref))
-                d = a - b
-                est.append(1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0))
-    return float(np.median(est)) if est else None
-
-
-def _marker_at(st: _Station) -> tuple[tuple[_Track, _Track] | None, str]:
+def _marker_at(st: Station) -> tuple[tuple[Track, Track] | None, str]:
     """The marker's tracks in both cameras at one station, or None and why not."""
     if not st.gripper:
         return None, "no gripper look"
@@ -301,7 +209,7 @@ def _marker_at(st: _Station) -> tuple[tuple[_Track, _Track] | None, str]:
     scored = []
     for a in moving[0]:
         for b in moving[1]:
-            if colour_distance(b.blob.chroma, a.blob.chroma) > PAIR_TOLERANCE:
+            if not _paired(a, b):
                 continue
             moved = [{i for i, s, _ in t.states if s == "moved" and i in st.gripper} for t in (a, b)]
             still = [{i for i, s, _ in t.states if s == "still" and i in st.gripper} for t in (a, b)]
@@ -319,16 +227,28 @@ def _marker_at(st: _Station) -> tuple[tuple[_Track, _Track] | None, str]:
     return top[0], ""
 
 
-def _markers(stations: Sequence[_Station]) -> tuple[list[tuple[int, tuple[_Track, _Track]]], list[str]]:
+def _markers(looks: Sequence[Look], stations: Sequence[Station]) -> tuple[list[tuple[int, tuple[Track, Track]]], list[str]]:
     """The marker's tracks at each station where it was found (outvoting stations whose
-    marker's colour disagrees with most), and notes."""
-    found, notes = [], []
+    marker's colour disagrees with most; looked for again within its colour where it was
+    not), and notes."""
+    found, missed = [], {}
     for n, st in enumerate(stations):
         pair, why = _marker_at(st)
         if pair is None:
-            notes.append(f"station {n + 1}: {why}")
+            missed[n] = why
         else:
             found.append((n, pair))
+    if found and missed:
+        colour = tuple(np.median([p[c].blob.chroma for _, p in found for c in (0, 1)], axis=0))
+        within = ChromaRange(chroma=colour, chroma_min=SPLIT_MIN, chroma_spread=SPLIT_SPREAD)
+        for n in [n for n in missed if stations[n].gripper]:
+            pair, _ = _marker_at(tracked(looks, stations[n], within))
+            if pair is not None:
+                found.append((n, pair))
+                del missed[n]
+                log.debug("station %d: the marker found within its colour (it touches a look-alike)", n + 1)
+        found.sort(key=lambda x: x[0])
+    notes = [f"station {n + 1}: {why}" for n, why in missed.items()]
     if not found:
         raise MarkerNotFoundError("the gripper's marker was not found: " + "; ".join(notes)
                                   + ". The looks need gripper motions (moved='gripper') that move a saturated marker "
@@ -343,33 +263,69 @@ def _markers(stations: Sequence[_Station]) -> tuple[list[tuple[int, tuple[_Track
     return kept, notes
 
 
-def _world(st: _Station, cam: int) -> list[_Track]:
+def _world(st: Station, cam: int) -> list[Track]:
     """A station's whole blobs in one camera that stand in the world: shifted with a waist
     turn, still under every gripper motion that saw them."""
     return [t for t in st.tracks[cam] if t.blob.whole and t.count("moved", st.turret)
             and not t.count("moved", st.gripper) and not t.count("between", st.gripper)]
 
 
-def _candidate(a: _Track, b: _Track) -> ObjectCandidate:
+def _paired(a: Track, b: Track) -> bool:
+    """Camera 1's track ``a`` and camera 2's ``b`` may be one thing: of one colour, of
+    comparable size."""
+    return (colour_distance(b.blob.chroma, a.blob.chroma) <= PAIR_TOLERANCE
+            and max(a.blob.area / b.blob.area, b.blob.area / a.blob.area) <= PAIR_AREA)
+
+
+def _candidate(a: Track, b: Track) -> ObjectCandidate:
     return ObjectCandidate((a.blob.centroid, b.blob.centroid), (a.blob.area, b.blob.area), a.blob.chroma)
 
 
-def _object(stations: Sequence[_Station], markers: dict[int, tuple[_Track, _Track]], hints: Sequence[Hint],
-            rule: Rule) -> tuple[int, tuple[_Track, _Track]]:
-    """The station the object was found at and its tracks in both cameras."""
+def _object(stations: Sequence[Station], markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint],
+            rule: Rule) -> tuple[int, tuple[Track, Track]]:
+    """The station the object was found at and its tracks in both cameras. With hints,
+    the first station with a turret look decides; without, every one does: a station
+    that finds several candidates makes the learner refuse (the one that finds a single
+    one may not see the object, hidden by the gripper, and have paired two look-alikes),
+    and those that decide must agree on its colour."""
     turret = [n for n, st in enumerate(stations) if st.turret]
     if not turret:
         raise ObjectNotFoundError("no turret look (moved='turret'): a small waist turn is what tells a thing standing in the "
                                   "world from one on the arm")
-    for n in turret:
-        st = stations[n]
-        world = (_world(st, 0), _world(st, 1))
-        pairs = [(a, b) for a in world[0] for b in world[1] if colour_distance(b.blob.chroma, a.blob.chroma) <= PAIR_TOLERANCE]
-        if pairs:
-            break
-    else:
-        raise ObjectNotFoundError("no saturated blob shifted with the waist turn and stayed put under the gripper's motions "
-                                  "in both images")
+    found: list[tuple[int, tuple[Track, Track]]] = []
+    missed: list[ObjectNotFoundError] = []
+    for n in turret[:1] if hints else turret:
+        try:
+            found.append((n, _object_at(stations[n], n, markers, hints, rule)))
+        except AmbiguousObjectError:
+            raise
+        except ObjectNotFoundError as exc:
+            missed.append(exc)
+            log.debug("%s", exc)
+    if not found:
+        raise missed[0]
+    colour = found[0][1][0].blob.chroma
+    if any(colour_distance(p[0].blob.chroma, colour) > PAIR_TOLERANCE for _, p in found):
+        raise ObjectNotFoundError("the stations disagree on the object: " + "; ".join(
+            f"station {n + 1}: {_candidate(*p).describe()}" for n, p in found) + ": give a hint (CAM:U,V)")
+    return found[0]
+
+
+def _object_at(st: Station, n: int, markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint], rule: Rule
+               ) -> tuple[Track, Track]:
+    """The object's tracks in both cameras at station ``n`` (see the module's
+    description). Without a hint, things of the marker's colour are its look-alikes."""
+    world = (_world(st, 0), _world(st, 1))
+    pairs = [(a, b) for a in world[0] for b in world[1] if _paired(a, b)]
+    lookalikes = 0
+    if not hints:
+        marker = [p[c].blob.chroma for p in markers.values() for c in (0, 1)]
+        kept = [p for p in pairs if all(colour_distance(p[0].blob.chroma, m) > PAIR_TOLERANCE for m in marker)]
+        lookalikes, pairs = len(pairs) - len(kept), kept
+    if not pairs:
+        raise ObjectNotFoundError(f"station {n + 1}: no saturated blob shifted with the waist turn and stayed put under the "
+                                  "gripper's motions in both images" + (f" but {lookalikes} of the marker's colour (give a hint "
+                                                                        "if one is the object)" if lookalikes else ""))
     for h in hints:
         tracks = world[h.camera - 1]
         on = [t for t in tracks if t.blob.contains(h.u, h.v)]
@@ -379,33 +335,37 @@ def _object(stations: Sequence[_Station], markers: dict[int, tuple[_Track, _Trac
                                       + "; ".join(_candidate(a, b).describe() for a, b in pairs))
         pick = min(near, key=lambda t: math.dist(t.blob.centroid, (h.u, h.v)))
         pairs = [p for p in pairs if p[h.camera - 1] is pick]
-    if len(pairs) > 1 and rule == "nearest":
-        if n not in markers:
-            raise ObjectNotFoundError(f"the rule 'nearest' needs the marker at station {n + 1}, where the object was found")
-        m = markers[n]
-        pairs.sort(key=lambda p: sum(math.dist(p[c].blob.centroid, m[c].blob.centroid) for c in (0, 1)))
-        far = [sum(math.dist(p[c].blob.centroid, m[c].blob.centroid) for c in (0, 1)) for p in pairs]
-        if far[1] >= NEAREST_MARGIN * far[0]:
-            pairs = pairs[:1]
     if not pairs:
         raise ObjectNotFoundError("the hints point at candidates that are not one thing in both images")
+    if len(pairs) > 1 and rule == "nearest" and n in markers:
+        m = markers[n]
+        far = sorted((sum(math.dist(p[c].blob.centroid, m[c].blob.centroid) for c in (0, 1)), k) for k, p in enumerate(pairs))
+        best = pairs[far[0][1]]
+        # Only one thing in each image may be it: a blob also paired otherwise leaves its
+        # correspondence in doubt, whatever the distances.
+        alone = not any(q[c] is best[c] for q in pairs if q is not best for c in (0, 1))
+        if alone and far[1][0] >= NEAREST_MARGIN * far[0][0]:
+            pairs = [best]
     if len(pairs) > 1:
         cands = [_candidate(a, b) for a, b in pairs]
-        raise AmbiguousObjectError(f"{len(cands)} object candidates stand in the world in both images: "
-                                   + "; ".join(c.describe() for c in cands)
-                                   + ": give a hint (CAM:U,V) or the rule 'nearest'", cands)
-    return n, pairs[0]
+        if hints:
+            ask = f": give a hint in camera {3 - hints[0].camera} too" if len(hints) == 1 else ""
+        else:
+            ask = ": give a hint (CAM:U,V)" + ("" if rule == "nearest" else " or the rule 'nearest'")
+        raise AmbiguousObjectError(f"station {n + 1}: {len(cands)} object candidates stand in the world in both images: "
+                                   + "; ".join(c.describe() for c in cands) + ask, cands)
+    return pairs[0]
 
 
-def _object_views(looks: Sequence[Look], stations: Sequence[_Station], at: int, found: tuple[_Track, _Track],
-                  markers: dict[int, tuple[_Track, _Track]]) -> list[View]:
+def _object_views(looks: Sequence[Look], stations: Sequence[Station], at: int, found: tuple[Track, Track],
+                  markers: dict[int, tuple[Track, Track]]) -> list[View]:
     """The object's sightings: all at the station it was found at; at the others, the one
     reference blob per camera of its colour and size that did not move with the gripper."""
     views = []
     for n, st in enumerate(stations):
         for cam in (0, 1):
             if n == at:
-                track: _Track | None = found[cam]
+                track: Track | None = found[cam]
             else:
                 ref = found[cam].blob
                 like = [t for t in st.tracks[cam] if t.blob.whole and not t.count("moved", st.gripper)
@@ -414,18 +374,14 @@ def _object_views(looks: Sequence[Look], stations: Sequence[_Station], at: int, 
                         and (n not in markers or t is not markers[n][cam])]
                 track = like[0] if len(like) == 1 else None
             if track is not None:
-                views += _views(looks, st, cam, track)
+                views += track_views(looks, st, cam, track)
     return views
 
 
-def _views(looks: Sequence[Look], st: _Station, cam: int, track: _Track) -> list[View]:
-    """A track's sightings as views (the reference's and every look's where it was found)."""
-    index = [st.ref] + [i for i, _, b in track.states if b is not None]
-    return [View(looks[i].images[cam], b) for i, b in zip(index, track.sightings())]
-
-
 def _confidence(model: TargetModel) -> float:
-    return min(1.0, model.views / FULL_VIEWS) * (1.0 - min(model.scatter / model.colour_tolerance, 1.0) / 2.0)
+    """0..1: more views count more (up to FULL_VIEWS), views that scatter in colour up to
+    the model's tolerance count half."""
+    return round(float(min(1.0, model.views / FULL_VIEWS) * (1.0 - min(model.scatter / model.colour_tolerance, 1.0) / 2.0)), 3)
 
 
 def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | None = None, rule: Rule = "nearest",
@@ -447,12 +403,13 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
     if len({h.camera for h in hints}) != len(hints):
         raise ValueError("at most one hint per camera")
     base = base or VisionConfig()
-    stations = _stations(looks)
-    kept, notes = _markers(stations)
+    stations = group(looks)
+    kept, notes = _markers(looks, stations)
     markers = dict(kept)
     at, found = _object(stations, markers, hints, rule)
-    noise = _noise(looks, stations)
-    marker_views = [v for n, pair in kept for cam in (0, 1) for v in _views(looks, stations[n], cam, pair[cam])]
+    noise = pixel_noise(looks, stations)
+    marker_views = [v for n, pair in kept for cam in (0, 1) if not pair[cam].split
+                    for v in track_views(looks, stations[n], cam, pair[cam])]
     gripper = fit_model("gripper", marker_views, noise=noise, base_floor=base.gripper.chroma.brightness_floor)
     obj = fit_model("object", _object_views(looks, stations, at, found, markers), noise=noise,
                     base_floor=base.object.chroma.brightness_floor)
@@ -460,7 +417,7 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
         notes.append("the marker was seen at one station only: lit and shaded views may not both be covered")
     if colour_distance(obj.chroma, gripper.chroma) <= PAIR_TOLERANCE:
         notes.append("the marker and the object are of one colour: only their motion told them apart")
-    conf = {"gripper": round(_confidence(gripper), 3), "object": round(_confidence(obj), 3)}
+    conf = {"gripper": _confidence(gripper), "object": _confidence(obj)}
     h, w = looks[0].images[0].shape[:2]
     report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
     log.info("appearance learned: %s", report.summary())

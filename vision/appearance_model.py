@@ -46,7 +46,7 @@ import numpy as np
 from .config import ChromaRange, Shape, TargetConfig
 from .detect import Detection
 from .lookalike import _erode
-from .saturated import MIN_BLOB_PX, MIN_INTERIOR_PX, Blob, colour_distance
+from .saturated import MIN_BLOB_PX, MIN_INTERIOR_PX, View, colour_distance
 
 log = logging.getLogger(__name__)
 
@@ -102,14 +102,6 @@ FOLLOW_DRIFT_MAX = 0.35
 #: Observations in a row that lose both targets in both cameras before relearning is
 #: called for: one frame may be a glitch (a flash, a dropped frame), three are a change.
 RELEARN_AFTER = 3
-
-
-@dataclass(frozen=True)
-class View:
-    """One sighting of a target: its blob in one image (BGR uint8)."""
-
-    image: np.ndarray
-    blob: Blob
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from .candidates import Candidate, judge
-from .config import GREY_CHROMA, HUE_MAX, HSVRange, TargetConfig
+from .config import GREY_CHROMA, HUE_MAX, ChromaRange, HSVRange, TargetConfig
 
 #: Smallest distance from grey in chromaticity of a saturated pixel. 0.15: unsaturated
 #: things (HSV saturation below 0.25, the twin's table, arm and walls) lie within 0.08
@@ -94,6 +94,14 @@ class Blob:
         return 0 <= x < w and 0 <= y < h and bool(self.mask[y, x])
 
 
+@dataclass(frozen=True)
+class View:
+    """One sighting of a blob: the blob and the image (BGR uint8) it was found in."""
+
+    image: np.ndarray
+    blob: Blob
+
+
 def saturated_mask(bgr: np.ndarray) -> np.ndarray:
     """uint8 mask (1 inside) of an image's saturated pixels, cut apart where the hue
     jumps (see the module's description)."""
@@ -117,10 +125,13 @@ def saturated_mask(bgr: np.ndarray) -> np.ndarray:
     return (sat & ~cut).astype(np.uint8)
 
 
-def find_blobs(bgr: np.ndarray) -> list[Blob]:
+def find_blobs(bgr: np.ndarray, within: ChromaRange | None = None) -> list[Blob]:
     """The image's saturated blobs of MIN_BLOB_PX or more whose interior colour can be
-    measured, largest first."""
+    measured, largest first; only of the pixels ``within`` passes, if given (a known
+    colour split from a touching look-alike of a paler shade of its hue)."""
     mask = saturated_mask(bgr)
+    if within is not None:
+        mask &= within.mask(bgr) > 0
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     size = (bgr.shape[1], bgr.shape[0])
     out: list[Blob] = []
