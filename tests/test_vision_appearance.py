@@ -44,6 +44,14 @@ OBJECT_PX = 0.4
 SAME_PX = 0.03
 #: The fresh images' lights: as learned, a 10 % red cast, 30 % dimmer.
 LIGHTS = {"as learned": ((1.0, 1.0, 1.0), 1.0), "red cast": ((1.1, 1.0, 1.0), 1.0), "dimmer": ((1.0, 1.0, 1.0), 0.7)}
+#: ... of which these come suddenly: a first look's blob test does not accept them yet
+#: for every hue (vision.appearance_model.TOLERANCE_MIN).
+SUDDEN = ("red cast",)
+#: The sweep's hue that a red cast moves furthest (degrees), and the detections followed
+#: before a first look accepts it (FOLLOW_RATE 0.2: 90 % of the way after ten).
+YELLOW = 60
+FOLLOWED = 10
+#: Pixel noise of the synthetic images (grey levels, 1 sigma): the twin's.
 NOISE = 2.0
 #: A lamp dimmed to a quarter: the floor the noise asks for no longer fits below the
 #: marker's darkest pixels.
@@ -151,16 +159,17 @@ def fresh(things: list[Thing]) -> list[Thing]:
     return [moved(t, 40.3, 70.6) if t.name == "gripper" else moved(t, -60.7, 30.2) if t.name == "object" else t for t in things]
 
 
-def errors(cfg: VisionConfig, things: list[Thing], light: tuple[tuple[float, float, float], float]) -> dict[str, float]:
-    """Each target's largest detection error (px) over both cameras' fresh images, both
-    without a prior and with the tracker's first-look prior (which judges each blob's
-    colour); infinite if a detection is not valid."""
+def errors(cfg: VisionConfig, things: list[Thing], light: tuple[tuple[float, float, float], float], *,
+           judged: bool = True) -> dict[str, float]:
+    """Each target's largest detection error (px) over both cameras' fresh images, without
+    a prior and (``judged``) with the tracker's first-look prior too, which judges each
+    blob's colour; infinite if a detection is not valid."""
     worst = {"gripper": 0.0, "object": 0.0}
     for cam in (0, 1):
         img, truth = image(things, cam, light=light, seed=7 + cam)
         for name in worst:
             target = getattr(cfg, name)
-            for prior in (None, Appearance(target, cfg.tracker).prior(first_look=True, last=None)):
+            for prior in (None, Appearance(target, cfg.tracker).prior(first_look=True, last=None))[: 2 if judged else 1]:
                 d = detect(img, target, sphere=cfg.sphere, prior=prior)
                 worst[name] = max(worst[name], math.dist(d.uv, truth[name].centroid) if d.valid else math.inf)
     return worst
@@ -186,7 +195,9 @@ def test_learns_both_targets_of_any_hue_and_finds_them_under_another_light(sweep
     assert learned.report.marker_stations == 2 and learned.report.gripper.views >= 12
     assert min(learned.report.confidence.values()) > 0.8
     for name, light in LIGHTS.items():
-        err = errors(learned.config, fresh(things), light)
+        # A sudden cast is followed (follow, the tracker) before a first look's blob test
+        # accepts it everywhere round the circle: the pixel test alone finds both.
+        err = errors(learned.config, fresh(things), light, judged=name not in SUDDEN)
         assert err["gripper"] < MARKER_PX and err["object"] < OBJECT_PX, (name, err)
 
 
@@ -325,6 +336,22 @@ def test_follow_tracks_a_drifting_white_balance_within_its_bound(sweep) -> None:
     assert colour_distance(model.chroma, model.learned_chroma) <= FOLLOW_DRIFT_MAX + 1e-9
 
 
+def test_following_a_sudden_cast_lets_a_first_look_accept_it(sweep) -> None:
+    # Yellow moves furthest under a red cast: the blob test refuses the marker at first,
+    # and accepts it once a few detections (pixel test only, as when tracking) were followed.
+    things, learned = sweep[YELLOW]
+    cast = LIGHTS["red cast"]
+    assert errors(learned.config, fresh(things), cast)["gripper"] == math.inf
+    model = learned.gripper
+    for k in range(FOLLOWED):
+        img, _ = image(fresh(things), k % 2, light=cast, seed=50 + k)
+        target = model.target_config(learned.base.gripper)
+        got = follow(model, detection_pixels(img, detect(img, target), target))
+        assert got.moved, got.reason
+        model = got.model
+    assert errors(learned.with_models(gripper=model).config, fresh(things), cast)["gripper"] < MARKER_PX
+
+
 def test_follow_lowers_the_floor_for_a_dimming_lamp(sweep) -> None:
     model, things = _model(sweep)
     lit, dim = model, model
@@ -388,17 +415,18 @@ class Fresh:
 
 
 def twin_session(scene: str | None, seed: int) -> tuple[list[Look], tuple[float, float], list[Fresh]]:
-    """The one place that drives the twin (its API is changing: keep it here). A learning
-    session as the campaign would make it (looks labelled with the motions the arm made),
-    where camera 1 sees the object in the first look (an operator's click), and fresh
-    renders of new object placements at the learning poses with ground truth (the
-    marker's image-of-sphere centroid, the object's segmentation centroid)."""
+    """The one place that drives the twin (keep its API here). A learning session as the
+    campaign would make it (looks labelled with the motions the arm made), where camera 1
+    sees the object in the first look (an operator's click), and fresh renders of new
+    object placements at the learning poses with ground truth (the marker's
+    image-of-sphere centroid, the object's segmentation centroid)."""
     pytest.importorskip("pybullet")
-    from sim_twin.twin import Twin
+    from sim_twin.twin import Twin, ground_truth, place_object_random
+    from sim_twin.twin.placement import vertical_ik
 
     def render(twin: Twin) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[float, float] | None], list[tuple[float, float] | None]]:
         renders = [twin.render_with_segmentation(c) for c in (0, 1)]
-        gt = twin.ground_truth()
+        gt = ground_truth(twin)
         seg = [np.nonzero(s == twin.object_id) for _, s in renders]
         return (tuple(img for img, _ in renders), [gt.gripper_blob_uv[c] if gt.gripper.valid_in(c) else None for c in (0, 1)],
                 [(float(xs.mean()), float(ys.mean())) if len(xs) else None for ys, xs in seg])
@@ -410,11 +438,11 @@ def twin_session(scene: str | None, seed: int) -> tuple[list[Look], tuple[float,
     path = None if scene is None else str(Path(__file__).resolve().parent.parent / "sim_twin" / "scenes" / f"{scene}.toml")
     with Twin(scene=path, seed=seed) as twin:
         rng = np.random.default_rng(seed)
-        twin.place_object_random(rng)
+        place_object_random(twin, rng)
         session: list[Look] = []
         clicks = []
         for x, y, z in TWIN_STATIONS:
-            base = twin.vertical_ik(x, y, z)
+            base = vertical_ik(twin.model, x, y, z)
             twin.set_joints(base)
             images, _, obj = render(twin)
             clicks.append(obj[0])
@@ -422,13 +450,13 @@ def twin_session(scene: str | None, seed: int) -> tuple[list[Look], tuple[float,
             for pitch in (TWIN_PITCH_DEG, -TWIN_PITCH_DEG):
                 session.append(look(twin, (*base[:3], base[3] + pitch, base[4]), "gripper"))
             for lift in (TWIN_LIFT_MM, -TWIN_LIFT_MM):
-                session.append(look(twin, twin.vertical_ik(x, y, z + lift), "gripper"))
+                session.append(look(twin, vertical_ik(twin.model, x, y, z + lift), "gripper"))
             session.append(look(twin, (base[0] + TWIN_TURN_DEG, *base[1:]), "turret"))
         fresh_views = []
         for _ in range(3):
-            twin.place_object_random(rng)
+            place_object_random(twin, rng)
             for x, y, z in TWIN_STATIONS:
-                twin.set_joints(twin.vertical_ik(x, y, z))
+                twin.set_joints(vertical_ik(twin.model, x, y, z))
                 images, gripper, obj = render(twin)
                 fresh_views.append(Fresh(images, tuple(gripper), tuple(obj)))
     assert clicks[0] is not None, "camera 1 does not see the object at the ready pose"

@@ -32,7 +32,7 @@ Of the rest of the project only ``movemaster.tomlconf`` (the settings loader, in
 """
 
 from .appearance import (AmbiguousObjectError, Hint, LearnedAppearance, LearningError, LearnReport, Look, MarkerNotFoundError,
-                         ObjectNotFoundError, learn_appearance, parse_hint)
+                         ObjectCandidate, ObjectNotFoundError, learn_appearance, parse_hint)
 from .appearance_model import LossWatch, TargetModel, detection_pixels, follow
 from .camera import CameraInfo, OpenCVCamera, find_cameras
 from .config import ChromaRange, HSVRange, SphereFitConfig, StereoConfig, TargetConfig, TrackerConfig, VisionConfig, load_config
@@ -52,7 +52,7 @@ from .track import Tracker
 __all__ = [
     "AmbiguousObjectError", "CameraError", "CameraInfo", "CameraTimeout", "ChromaRange", "Detection", "EndOfStream", "Frame",
     "FrameSource", "HSVRange", "Hint", "ImageFolderSource", "ImageView", "LearnReport", "LearnedAppearance", "LearningError",
-    "Look", "LossWatch", "MarkerNotFoundError", "NotVisibleError", "ObjectNotFoundError", "Observation", "Observer",
+    "Look", "LossWatch", "MarkerNotFoundError", "NotVisibleError", "ObjectCandidate", "ObjectNotFoundError", "Observation", "Observer",
     "OpenCVCamera", "ReplaySource", "SessionRecorder", "SphereFitConfig", "StereoConfig", "StereoGrabber", "StereoPair",
     "SyntheticSource", "TargetConfig", "TargetModel", "TargetPoint", "Tracker", "TrackerConfig", "VideoFileSource",
     "VisionConfig", "VisionError", "VisionObserver", "check_observer", "detect", "detection_pixels", "draw_detections",

@@ -18,13 +18,13 @@ and followed through slow changes of the light (:func:`follow`, :class:`LossWatc
 * *brightness*: the interior's colour signal (5th..95th percentile) and a floor of three
   times the pixel noise (measured by the learner between looks), kept well below the
   darkest interior so a dimmer light still passes;
-* *size and shape*: the whole views' areas, and whether they are all round (a sphere:
-  measured from its outline by :mod:`vision.sphere`) or not (a blob: by its centroid),
-  with their aspect, extent and solidity.
+* *size and shape*: the whole views' areas, and whether they are round in the median (a
+  sphere: measured from its outline by :mod:`vision.sphere`) or not (a blob: by its
+  centroid), with their aspect, extent and solidity.
 
 **Following the light.** :func:`follow` moves the colour and the brightness a fraction
-``FOLLOW_RATE`` towards a confident detection's pixels: never by more than the model's
-colour tolerance at once (a look-alike or a sudden change is not followed) nor further
+``FOLLOW_RATE`` towards a confident detection's pixels: never from pixels further than
+``FOLLOW_GATE`` from the model's colour (a look-alike, or a change too sudden) nor further
 than ``FOLLOW_DRIFT_MAX`` from what was learned (look-alikes of other hues stay out);
 :class:`LossWatch` says when a change lost both targets and calls for relearning.
 
@@ -73,12 +73,14 @@ FLOOR_DARK = 0.35
 #: Interior percentiles reported as the brightness range.
 BRIGHTNESS_PCT = (5.0, 95.0)
 #: A target's blob area may lie within its learned range widened by this factor either
-#: way: the marker's distance from the cameras changes ~2.5x between the ready pose and
-#: the table (area ~6x), and a few px of a partly hidden view less.
+#: way: on the twin the marker's image spans 170-470 px (2.8x) between the ready pose and
+#: grasp heights over the placement region; a lab's workspace may span more depth, and a
+#: partly hidden view has fewer px.
 AREA_BAND = 8.0
-#: A target whose whole views all fill at least this much of their smallest enclosing
-#: circle, with principal axes within ROUND_ASPECT, is round (a sphere): a disc fills
-#: ~0.9 (pixelated), a cylinder seen at an angle ~0.77 with axes 1.3 : 1.
+#: A target whose whole views fill at least this much of their smallest enclosing circle
+#: and have principal axes within ROUND_ASPECT, in the median (a finger in front of the
+#: marker makes a few views less round, not most), is round (a sphere): a disc fills ~0.9
+#: (pixelated), a cylinder seen at an angle ~0.77 with axes 1.3 : 1.
 ROUND_MIN = 0.8
 ROUND_ASPECT = 1.15
 #: A blob target's shape checks are loosened (never tightened) to let every view pass
@@ -88,14 +90,23 @@ SHAPE_SLACK = 1.25
 SOLIDITY_SLACK = 0.05
 #: The colour tolerance (look-alikes' blob colours) is this times the views' scatter ...
 TOLERANCE_MARGIN = 2.0
-#: ... at least this (a 10 % one-channel white-balance shift moves a blob's colour by up
-#: to 0.17: it is followed, not refused) ...
-TOLERANCE_MIN = 0.2
-#: ... and at most this: the realistic scene's look-alikes lie 0.6-0.8 of the way.
-TOLERANCE_MAX = 0.3
+#: ... at least this: the detector's default, measured on the twin's lab renders (a
+#: target's blobs within 0.03 of its colour sideways, 0.93-1.0 of the way). A sudden
+#: white-balance shift of 10 % on one channel moves a colour up to 0.17 (yellow under a
+#: red cast): the pixel test still passes it (SPREAD_MIN), the blob test of a first look
+#: not until :func:`follow` or the tracker has seen the change ...
+TOLERANCE_MIN = 0.15
+#: ... and at most this: on the realistic scene's renders a look-alike's highlights, split
+#: from it by the detector (``split_contrast``), lie 0.2-0.25 paler than the marker's
+#: colour and became its rival at 0.2; its whole look-alikes lie 0.33 paler.
+TOLERANCE_MAX = 0.18
 #: A detection's colour moves the model this fraction of the way: one noisy frame moves it
 #: little, a changed light is followed within ~10 detections.
 FOLLOW_RATE = 0.2
+#: A detection whose colour lies further than this from the model's (colour_distance)
+#: is not followed: a sudden white-balance shift of 10 % on one channel moves a colour up
+#: to 0.17, the realistic scene's nearest whole look-alikes lie 0.33 off.
+FOLLOW_GATE = 0.25
 #: The followed colour stays within this of the learned one (colour_distance): a white
 #: balance drifting further, or a look-alike, is not followed; relearn instead.
 FOLLOW_DRIFT_MAX = 0.35
@@ -214,7 +225,8 @@ def fit_model(name: str, views: Sequence[View], *, noise: float | None = None,
     lo, hi = (float(x) for x in np.percentile(signal, BRIGHTNESS_PCT))
     noise_floor = max(FLOOR_NOISE * noise if noise is not None else base_floor, FLOOR_MIN)
     whole = [v.blob for v in views if v.blob.whole] or [v.blob for v in views]
-    round_ = all(b.roundness >= ROUND_MIN and b.candidate.aspect <= ROUND_ASPECT for b in whole)
+    round_ = (float(np.median([b.roundness for b in whole])) >= ROUND_MIN
+              and float(np.median([b.candidate.aspect for b in whole])) <= ROUND_ASPECT)
     model = TargetModel(name, chroma, chroma, scatter, spread, chroma_min, noise, noise_floor, _floor(noise_floor, lo), (lo, hi),
                         (min(b.area for b in whole), max(b.area for b in whole)), "sphere" if round_ else "blob",
                         max(b.candidate.aspect for b in whole), min(b.candidate.extent for b in whole),
@@ -270,9 +282,9 @@ def follow(model: TargetModel, pixels: np.ndarray) -> Followed:
         return Followed(model, False, "black pixels: no colour")
     seen = (float(r / total), float(g / total))
     off = colour_distance(seen, model.chroma)
-    if off > model.colour_tolerance:
-        return Followed(model, False, f"colour ({seen[0]:.3f}, {seen[1]:.3f}) lies {off:.2f} from the model's, more than its "
-                                      f"tolerance {model.colour_tolerance:.2f}: a look-alike or a sudden change, not followed")
+    if off > FOLLOW_GATE:
+        return Followed(model, False, f"colour ({seen[0]:.3f}, {seen[1]:.3f}) lies {off:.2f} from the model's, more than "
+                                      f"{FOLLOW_GATE:g}: a look-alike or a change too sudden to follow, not followed")
     new = np.add(model.chroma, FOLLOW_RATE * np.subtract(seen, model.chroma))
     drift = colour_distance(tuple(new), model.learned_chroma)
     reason = ""
