@@ -1,0 +1,424 @@
+"""The stack learns what its gripper marker and its object look like, from stereo looks
+taken around the arm's own commanded motions: no calibration, no click, no colour known
+beforehand beyond "saturated" (:func:`learn_appearance`).
+
+The caller (who drives the arm; this module cannot) takes :class:`Look` s in
+*stations*: at a pose, a reference look (``moved="none"``), then looks after small
+motions made from it, each labelled with what moved since the reference:
+
+* ``"gripper"``: a wrist pitch or roll, a few mm up or down: the marker moves in both
+  images, nothing else does;
+* ``"turret"``: a small waist turn (a degree or two): the cameras ride on the turret, so
+  everything on the arm (the marker) stays put in both images, and everything standing
+  in the world (the object, look-alikes on the table) shifts.
+
+The next ``"none"`` look starts a new station (another pose, other light on the marker:
+two or three stations cover lit and shaded views). In every look each camera's
+saturated blobs are found (:mod:`vision.saturated`) and each blob of a station's
+reference is followed through the station's looks (:mod:`vision.stations`: the nearest
+blob of its colour and size): *still*, *moved* or lost. Then:
+
+1. **The marker**, per station: a blob that moved in a gripper look, never shifted in a
+   turret look, and in both images moved in step (in the same gripper looks) with a blob
+   of its colour in the other image. Several such pairs: that station says nothing;
+   stations whose marker's colour differs from the others' are outvoted; a station
+   with none (the marker touches a look-alike of a paler shade of its hue: one blob) is
+   looked at again within the marker's colour as the others saw it.
+2. **The object**, at the first station with a turret look that decides: a whole blob
+   in both images (paired by colour and size) that shifted with the waist turn and
+   stayed put under the gripper's motions. Things fixed to the arm's turret stay put in
+   both and are not it; without a hint, nor are things of the marker's colour (its
+   look-alikes: the detector could not tell the two targets apart by colour). Several
+   candidates: a :class:`Hint` (a point in one image, ``CAM:U,V``; one per camera if
+   need be) picks among them, or the rule ``"nearest"`` (the default): the candidate
+   nearest the marker in both images (the ready pose stands over the placement area;
+   look-alikes stand beyond the arm's reach), taken only when every other one is
+   ``NEAREST_MARGIN`` times as far and neither of its blobs is paired otherwise. Else the
+   learner refuses (:class:`AmbiguousObjectError`, listing them). A turret look at every
+   station gives the object more chances to be seen clear of the gripper.
+3. **Their appearance** is fitted to every sighting of each
+   (:func:`vision.appearance_model.fit_model`); the pixel noise (for the brightness floor)
+   is measured between each station's looks.
+
+Honest: the learner sees only the images and the motions' labels; the base configuration
+given to it lends its blob checks and other settings, never its colours.
+
+Imports ``appearance_model``, ``config``, ``errors``, ``saturated`` and ``stations`` of this
+package.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import typing
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .appearance_model import TargetModel, fit_model
+from .config import ChromaRange, VisionConfig, to_toml
+from .errors import VisionError
+from .saturated import View, colour_distance
+from .stations import MATCH_AREA, MOVE_PX, PAIR_TOLERANCE, Look, Station, Track, group, pixel_noise, track_views, tracked
+
+log = logging.getLogger(__name__)
+
+#: How to choose between several object candidates without a hint.
+Rule = Literal["refuse", "nearest"]
+RULES: tuple[str, ...] = typing.get_args(Rule)
+
+#: Where a station shows no marker (it touches a look-alike of a paler shade of its hue in
+#: one image: one blob), its blobs are found again within the marker's colour as the
+#: other stations saw it: pixels at least this far of the way from grey to it, and
+#: within the spread below to its side. 0.85: the realistic scene's look-alikes lie
+#: 0.6-0.8 of the way, the marker's own pixels 0.9-1.0 (``split_contrast``).
+SPLIT_MIN = 0.85
+SPLIT_SPREAD = 0.3
+#: Blobs of the two cameras paired by colour (``PAIR_TOLERANCE``) are one thing only with
+#: areas within this factor of each other: both cameras ride on the turret and see the
+#: workspace from similar distances (the twin's: the object's two areas lie
+#: within 2.2x of each other), while two look-alikes paired by colour alone may differ 20x.
+PAIR_AREA = 4.0
+#: A hint picks the candidate it lies on, or the nearest one within this (px).
+HINT_PX = 10.0
+#: The "nearest" rule takes the candidate nearest the marker only when every other one is
+#: at least this many times as far (summed over both images).
+NEAREST_MARGIN = 1.5
+#: Confidence grows with the views used up to this many per target: two stations, two
+#: cameras, three looks each.
+FULL_VIEWS = 12
+
+
+class LearningError(VisionError):
+    """The appearance could not be learned from the looks given (the message says why)."""
+
+
+class MarkerNotFoundError(LearningError):
+    """No saturated blob moved with the gripper's motions, in step, in both images."""
+
+
+class ObjectNotFoundError(LearningError):
+    """No saturated blob that stands in the world (shifts with a waist turn, stays put
+    under the gripper's motions) is seen in both images, or none at the hint."""
+
+
+class AmbiguousObjectError(ObjectNotFoundError):
+    """Several object candidates and neither a hint nor the rule to choose between them."""
+
+    def __init__(self, message: str, candidates: Sequence[ObjectCandidate]) -> None:
+        super().__init__(message)
+        self.candidates = tuple(candidates)
+
+
+@dataclass(frozen=True)
+class Hint:
+    """A point on the object in one image (camera 1 or 2), in the reference look of the
+    first station with a turret look (where hints make the object found)."""
+
+    camera: int
+    u: float
+    v: float
+
+    def __post_init__(self) -> None:
+        if self.camera not in (1, 2):
+            raise ValueError(f"a hint's camera is 1 or 2, got {self.camera}")
+
+
+def parse_hint(text: str) -> Hint:
+    """A :class:`Hint` from ``CAM:U,V`` (``2:311,240``)."""
+    try:
+        cam, _, point = text.partition(":")
+        u, v = (float(x) for x in point.split(","))
+        return Hint(int(cam), u, v)
+    except ValueError as exc:
+        raise ValueError(f"a hint is CAM:U,V (camera 1 or 2, a pixel), got {text!r}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class ObjectCandidate:
+    """A possible object: its blob's centroid in each camera's reference image, its areas
+    (px) and colour (camera 1's)."""
+
+    uv: tuple[tuple[float, float], tuple[float, float]]
+    area: tuple[int, int]
+    chroma: tuple[float, float]
+
+    def describe(self) -> str:
+        (u1, v1), (u2, v2) = self.uv
+        return f"1:{u1:.0f},{v1:.0f} and 2:{u2:.0f},{v2:.0f} ({self.area[0]}/{self.area[1]} px)"
+
+
+@dataclass(frozen=True)
+class LearnReport:
+    """How the learning went: looks and views used, the fitted figures, a confidence."""
+
+    looks: int
+    stations: int
+    #: Stations whose marker was found and used.
+    marker_stations: int
+    gripper: TargetModel
+    object: TargetModel
+    #: 0..1 per target: more views, and views that agree on the colour, count more.
+    confidence: dict[str, float]
+    notes: tuple[str, ...] = ()
+
+    def summary(self) -> str:
+        """A few lines for logs and the command line."""
+        lines = [f"learned from {self.looks} looks at {self.stations} station(s) (marker found at {self.marker_stations}); "
+                 f"confidence {min(self.confidence.values()):.2f} ("
+                 + ", ".join(f"{k} {v:.2f}" for k, v in self.confidence.items()) + ")",
+                 self.gripper.summary(), self.object.summary()]
+        return "\n".join(lines + [f"note: {n}" for n in self.notes])
+
+
+@dataclass(frozen=True)
+class LearnedAppearance:
+    """What was learned: both targets' models, the vision configuration made from them
+    over ``base``, and the report."""
+
+    gripper: TargetModel
+    object: TargetModel
+    base: VisionConfig
+    report: LearnReport
+    image_size: tuple[int, int]
+
+    @property
+    def config(self) -> VisionConfig:
+        """``base`` with both targets' colour models, shapes and sizes learned."""
+        return dataclasses.replace(self.base, gripper=self.gripper.target_config(self.base.gripper),
+                                   object=self.object.target_config(self.base.object), image_size=self.image_size)
+
+    def toml(self) -> str:
+        """The configuration as the TOML :func:`vision.config.load_config` reads."""
+        return to_toml(self.config.to_dict())
+
+    def with_models(self, gripper: TargetModel | None = None, object_: TargetModel | None = None) -> LearnedAppearance:
+        """The same with models followed since (:func:`vision.appearance_model.follow`)."""
+        return dataclasses.replace(self, gripper=gripper or self.gripper, object=object_ or self.object)
+
+
+def _marker_at(st: Station) -> tuple[tuple[Track, Track] | None, str]:
+    """The marker's tracks in both cameras at one station, or None and why not."""
+    if not st.gripper:
+        return None, "no gripper look"
+    moving = [[t for t in st.tracks[cam] if t.count("moved", st.gripper) and not t.count("moved", st.turret)] for cam in (0, 1)]
+    scored = []
+    for a in moving[0]:
+        for b in moving[1]:
+            if not _paired(a, b):
+                continue
+            moved = [{i for i, s, _ in t.states if s == "moved" and i in st.gripper} for t in (a, b)]
+            still = [{i for i, s, _ in t.states if s == "still" and i in st.gripper} for t in (a, b)]
+            agree = len(moved[0] & moved[1])
+            score = agree - len(moved[0] & still[1]) - len(moved[1] & still[0])
+            if agree and score >= 1:
+                scored.append((score, a, b))
+    if not scored:
+        counts = [len(m) for m in moving]
+        return None, f"no blob moved with the gripper in step in both images ({counts[0]} and {counts[1]} moved in cameras 1 and 2)"
+    best = max(s for s, _, _ in scored)
+    top = [(a, b) for s, a, b in scored if s == best]
+    if len(top) > 1:
+        return None, f"{len(top)} blobs moved with the gripper alike: which is the marker is not clear"
+    return top[0], ""
+
+
+def _markers(looks: Sequence[Look], stations: Sequence[Station]) -> tuple[list[tuple[int, tuple[Track, Track]]], list[str]]:
+    """The marker's tracks at each station where it was found (outvoting stations whose
+    marker's colour disagrees with most; looked for again within its colour where it was
+    not), and notes."""
+    found, missed = [], {}
+    for n, st in enumerate(stations):
+        pair, why = _marker_at(st)
+        if pair is None:
+            missed[n] = why
+        else:
+            found.append((n, pair))
+    if found and missed:
+        colour = tuple(np.median([p[c].blob.chroma for _, p in found for c in (0, 1)], axis=0))
+        within = ChromaRange(chroma=colour, chroma_min=SPLIT_MIN, chroma_spread=SPLIT_SPREAD)
+        for n in [n for n in missed if stations[n].gripper]:
+            pair, _ = _marker_at(tracked(looks, stations[n], within))
+            if pair is not None:
+                found.append((n, pair))
+                del missed[n]
+                log.debug("station %d: the marker found within its colour (it touches a look-alike)", n + 1)
+        found.sort(key=lambda x: x[0])
+    notes = [f"station {n + 1}: {why}" for n, why in missed.items()]
+    if not found:
+        raise MarkerNotFoundError("the gripper's marker was not found: " + "; ".join(notes)
+                                  + ". The looks need gripper motions (moved='gripper') that move a saturated marker "
+                                  f"at least {MOVE_PX:g} px in both images")
+    votes = [sum(colour_distance(q[0].blob.chroma, p[0].blob.chroma) <= PAIR_TOLERANCE for _, q in found) for _, p in found]
+    lead = found[int(np.argmax(votes))][1][0].blob.chroma
+    kept = [(n, p) for n, p in found if colour_distance(p[0].blob.chroma, lead) <= PAIR_TOLERANCE]
+    if 2 * len(kept) <= len(found) and len(found) > 1:
+        raise MarkerNotFoundError(f"the stations disagree on the marker's colour ({len(found)} stations, at most {len(kept)} agree)")
+    notes += [f"station {n + 1}: the blob that moved there is not of the marker's colour; not used"
+              for n, _ in found if all(n != k for k, _ in kept)]
+    return kept, notes
+
+
+def _world(st: Station, cam: int) -> list[Track]:
+    """A station's whole blobs in one camera that stand in the world: shifted with a waist
+    turn, still under every gripper motion that saw them."""
+    return [t for t in st.tracks[cam] if t.blob.whole and t.count("moved", st.turret)
+            and not t.count("moved", st.gripper) and not t.count("between", st.gripper)]
+
+
+def _paired(a: Track, b: Track) -> bool:
+    """Camera 1's track ``a`` and camera 2's ``b`` may be one thing: of one colour, of
+    comparable size."""
+    return (colour_distance(b.blob.chroma, a.blob.chroma) <= PAIR_TOLERANCE
+            and max(a.blob.area / b.blob.area, b.blob.area / a.blob.area) <= PAIR_AREA)
+
+
+def _candidate(a: Track, b: Track) -> ObjectCandidate:
+    return ObjectCandidate((a.blob.centroid, b.blob.centroid), (a.blob.area, b.blob.area), a.blob.chroma)
+
+
+def _object(stations: Sequence[Station], markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint],
+            rule: Rule) -> tuple[int, tuple[Track, Track]]:
+    """The station the object was found at and its tracks in both cameras. With hints,
+    the first station with a turret look decides; without, every one does: a station
+    that finds several candidates makes the learner refuse (the one that finds a single
+    one may not see the object, hidden by the gripper, and have paired two look-alikes),
+    and those that decide must agree on its colour."""
+    turret = [n for n, st in enumerate(stations) if st.turret]
+    if not turret:
+        raise ObjectNotFoundError("no turret look (moved='turret'): a small waist turn is what tells a thing standing in the "
+                                  "world from one on the arm")
+    found: list[tuple[int, tuple[Track, Track]]] = []
+    missed: list[ObjectNotFoundError] = []
+    for n in turret[:1] if hints else turret:
+        try:
+            found.append((n, _object_at(stations[n], n, markers, hints, rule)))
+        except AmbiguousObjectError:
+            raise
+        except ObjectNotFoundError as exc:
+            missed.append(exc)
+            log.debug("%s", exc)
+    if not found:
+        raise missed[0]
+    colour = found[0][1][0].blob.chroma
+    if any(colour_distance(p[0].blob.chroma, colour) > PAIR_TOLERANCE for _, p in found):
+        raise ObjectNotFoundError("the stations disagree on the object: " + "; ".join(
+            f"station {n + 1}: {_candidate(*p).describe()}" for n, p in found) + ": give a hint (CAM:U,V)")
+    return found[0]
+
+
+def _object_at(st: Station, n: int, markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint], rule: Rule
+               ) -> tuple[Track, Track]:
+    """The object's tracks in both cameras at station ``n`` (see the module's
+    description). Without a hint, things of the marker's colour are its look-alikes."""
+    world = (_world(st, 0), _world(st, 1))
+    pairs = [(a, b) for a in world[0] for b in world[1] if _paired(a, b)]
+    lookalikes = 0
+    if not hints:
+        marker = [p[c].blob.chroma for p in markers.values() for c in (0, 1)]
+        kept = [p for p in pairs if all(colour_distance(p[0].blob.chroma, m) > PAIR_TOLERANCE for m in marker)]
+        lookalikes, pairs = len(pairs) - len(kept), kept
+    if not pairs:
+        raise ObjectNotFoundError(f"station {n + 1}: no saturated blob shifted with the waist turn and stayed put under the "
+                                  "gripper's motions in both images" + (f" but {lookalikes} of the marker's colour (give a hint "
+                                                                        "if one is the object)" if lookalikes else ""))
+    for h in hints:
+        tracks = world[h.camera - 1]
+        on = [t for t in tracks if t.blob.contains(h.u, h.v)]
+        near = on or [t for t in tracks if math.dist(t.blob.centroid, (h.u, h.v)) <= HINT_PX]
+        if not near:
+            raise ObjectNotFoundError(f"no object candidate at the hint {h.camera}:{h.u:g},{h.v:g}; candidates: "
+                                      + "; ".join(_candidate(a, b).describe() for a, b in pairs))
+        pick = min(near, key=lambda t: math.dist(t.blob.centroid, (h.u, h.v)))
+        pairs = [p for p in pairs if p[h.camera - 1] is pick]
+    if not pairs:
+        raise ObjectNotFoundError("the hints point at candidates that are not one thing in both images")
+    if len(pairs) > 1 and rule == "nearest" and n in markers:
+        m = markers[n]
+        far = sorted((sum(math.dist(p[c].blob.centroid, m[c].blob.centroid) for c in (0, 1)), k) for k, p in enumerate(pairs))
+        best = pairs[far[0][1]]
+        # Only one thing in each image may be it: a blob also paired otherwise leaves its
+        # correspondence in doubt, whatever the distances.
+        alone = not any(q[c] is best[c] for q in pairs if q is not best for c in (0, 1))
+        if alone and far[1][0] >= NEAREST_MARGIN * far[0][0]:
+            pairs = [best]
+    if len(pairs) > 1:
+        cands = [_candidate(a, b) for a, b in pairs]
+        if hints:
+            ask = f": give a hint in camera {3 - hints[0].camera} too" if len(hints) == 1 else ""
+        else:
+            ask = ": give a hint (CAM:U,V)" + ("" if rule == "nearest" else " or the rule 'nearest'")
+        raise AmbiguousObjectError(f"station {n + 1}: {len(cands)} object candidates stand in the world in both images: "
+                                   + "; ".join(c.describe() for c in cands) + ask, cands)
+    return pairs[0]
+
+
+def _object_views(looks: Sequence[Look], stations: Sequence[Station], at: int, found: tuple[Track, Track],
+                  markers: dict[int, tuple[Track, Track]]) -> list[View]:
+    """The object's sightings: all at the station it was found at; at the others, the one
+    reference blob per camera of its colour and size that did not move with the gripper."""
+    views = []
+    for n, st in enumerate(stations):
+        for cam in (0, 1):
+            if n == at:
+                track: Track | None = found[cam]
+            else:
+                ref = found[cam].blob
+                like = [t for t in st.tracks[cam] if t.blob.whole and not t.count("moved", st.gripper)
+                        and colour_distance(t.blob.chroma, ref.chroma) <= PAIR_TOLERANCE
+                        and max(t.blob.area / ref.area, ref.area / t.blob.area) <= MATCH_AREA
+                        and (n not in markers or t is not markers[n][cam])]
+                track = like[0] if len(like) == 1 else None
+            if track is not None:
+                views += track_views(looks, st, cam, track)
+    return views
+
+
+def _confidence(model: TargetModel) -> float:
+    """0..1: more views count more (up to FULL_VIEWS), views that scatter in colour up to
+    the model's tolerance count half."""
+    return round(float(min(1.0, model.views / FULL_VIEWS) * (1.0 - min(model.scatter / model.colour_tolerance, 1.0) / 2.0)), 3)
+
+
+def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | None = None, rule: Rule = "nearest",
+                     base: VisionConfig | None = None) -> LearnedAppearance:
+    """Learn the gripper marker's and the object's appearance from ``looks`` taken in
+    stations around known motions (see the module's description).
+
+    ``hint``: a point on the object in one image (or one per camera), for when several
+    candidates stand in the world; ``rule``: ``"nearest"`` takes the candidate nearest the
+    marker when it is clearly nearest, ``"refuse"`` raises instead. ``base``: the
+    configuration whose other settings (blob checks, sphere fit, tracker) the learned one
+    keeps (default :class:`VisionConfig`'s); its colours are not used. Raises
+    :class:`MarkerNotFoundError`, :class:`ObjectNotFoundError` or
+    :class:`AmbiguousObjectError` (each says why), ``ValueError`` for malformed looks.
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    hints = [] if hint is None else [hint] if isinstance(hint, Hint) else list(hint)
+    if len({h.camera for h in hints}) != len(hints):
+        raise ValueError("at most one hint per camera")
+    base = base or VisionConfig()
+    stations = group(looks)
+    kept, notes = _markers(looks, stations)
+    markers = dict(kept)
+    at, found = _object(stations, markers, hints, rule)
+    noise = pixel_noise(looks, stations)
+    marker_views = [v for n, pair in kept for cam in (0, 1) if not pair[cam].split
+                    for v in track_views(looks, stations[n], cam, pair[cam])]
+    gripper = fit_model("gripper", marker_views, noise=noise, base_floor=base.gripper.chroma.brightness_floor)
+    obj = fit_model("object", _object_views(looks, stations, at, found, markers), noise=noise,
+                    base_floor=base.object.chroma.brightness_floor)
+    if len(kept) < 2:
+        notes.append("the marker was seen at one station only: lit and shaded views may not both be covered")
+    if colour_distance(obj.chroma, gripper.chroma) <= PAIR_TOLERANCE:
+        notes.append("the marker and the object are of one colour: only their motion told them apart")
+    conf = {"gripper": _confidence(gripper), "object": _confidence(obj)}
+    h, w = looks[0].images[0].shape[:2]
+    report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
+    log.info("appearance learned: %s", report.summary())
+    return LearnedAppearance(gripper, obj, base, report, (w, h))
