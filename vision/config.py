@@ -1,7 +1,7 @@
 """Configuration of the vision pipeline: colour models, blob checks, the partly hidden
 marker's estimate, tracking, stereo pairing.
 
-Why about 650 lines in one file: it is the one place that names every number of the
+Why about 680 lines in one file: it is the one place that names every number of the
 pipeline, and the numbers agree with each other (a colour model's floor with the blob
 checks, the sphere fit's sigma terms with the tracker's gates) and with the twin's
 scene; split up, the defaults that must be read together would not be.
