@@ -53,11 +53,7 @@ class VisionObserver(Observer):
         self.grabber = grabber
         self.timeout = self.config.stereo.timeout if timeout is None else timeout
         self.fresh = fresh
-        self.trackers: tuple[dict[str, Tracker], ...] = tuple(
-            {name: Tracker(getattr(self.config, name), self.config.tracker, name=f"{name}@{cam}", sphere=self.config.sphere)
-             for name in TARGETS}
-            for cam in self.grabber.names
-        )
+        self.trackers: tuple[dict[str, Tracker], ...] = self._trackers()
         self._size = tuple(self.config.image_size)
         self.last_pair: StereoPair | None = None
         self.last: Observation | None = None
@@ -68,6 +64,27 @@ class VisionObserver(Observer):
         """An observer over two sources with a grabber configured from ``config``."""
         cfg = config or VisionConfig()
         return cls(StereoGrabber(first, second, config=cfg.stereo, threaded=threaded), cfg, **kw)
+
+    def _trackers(self) -> tuple[dict[str, Tracker], ...]:
+        return tuple({name: Tracker(getattr(self.config, name), self.config.tracker, name=f"{name}@{cam}", sphere=self.config.sphere)
+                      for name in TARGETS}
+                     for cam in self.grabber.names)
+
+    def use_config(self, config: VisionConfig) -> None:
+        """Detect with ``config`` from the next observation on (an appearance learned with
+        these cameras after the observer was built); the trackers start afresh. The
+        grabber keeps its settings: ``config.stereo`` must be the observer's."""
+        if config.stereo != self.config.stereo:
+            raise ValueError("a new vision configuration may not change the stereo grabber's settings")
+        self.config = config
+        self.trackers = self._trackers()
+
+    def look(self) -> tuple[np.ndarray, np.ndarray]:
+        """Both images of a fresh stereo pair, not detected (for learning what the targets
+        look like: :mod:`vision.appearance`)."""
+        since = time.monotonic() if (self.fresh and self.grabber.threaded) else None
+        pair = self.grabber.grab(self.timeout, since=since)
+        return pair.frames[0].image, pair.frames[1].image
 
     # --------------------------------------------------------------- the Observer interface
     @property

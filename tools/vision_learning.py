@@ -1,0 +1,135 @@
+"""The arm's learning motions: what the gripper's marker and the object look like, learned
+from the ready pose before the first grasp (:func:`learn_at_ready`).
+
+``vision.appearance`` learns from labelled stereo looks but cannot move the arm; the
+grasp cycle (``kb``) may not take raw frames. This module, above both, makes the few
+small motions through the :class:`movemaster.arm.Arm` interface, takes a look after each
+and labels it with what moved:
+
+* at each of two *stations* (the ready pose, then one lower, nearer and to the left, so
+  the lamp lights the marker from another side: lit and shaded views), a reference look;
+* two gripper looks after a wrist pitch of +-``PITCH_DEG`` (the marker moves, nothing
+  else), two after the tool point rose and fell by ``LIFT_MM``;
+* a turret look after a waist turn of ``TURN_DEG`` from the station (the cameras ride on
+  the turret: the marker stays put in both images, the object shifts);
+
+then the arm goes back to the ready pose. Five motions per station, one to the second
+station and one back: ``MOTION_BUDGET`` in all. The cost (motions, seconds on the arm's
+clock: simulated on the twin) is returned with the learned appearance
+(:class:`LearningCost`). ``tests/test_vision_appearance.py`` learned from these motions
+on the twin's renders first.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from kb.controller import READY_XYZ_MM, ready_joints
+from movemaster.arm import Arm
+from movemaster.clock import Clock
+from vision.appearance import Hint, LearnedAppearance, Look, Rule, learn_appearance
+from vision.config import VisionConfig
+
+log = logging.getLogger(__name__)
+
+#: The learning stations: the tool point's offsets (mm) from the ready pose. The second
+#: stands 50 mm to the left, 30 mm nearer and 40 mm lower, where the twin's lamp lights
+#: the marker from another side and both cameras still see it.
+STATIONS_MM: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (-50.0, -30.0, -40.0))
+#: The gripper looks' wrist pitch (deg) and tool-point rise and fall (mm): the marker
+#: moves some pixels in both images, well within what a look follows a blob over.
+PITCH_DEG = 4.0
+LIFT_MM = 8.0
+#: The turret look's waist turn (deg): the object shifts some 10 px, and stays in view.
+TURN_DEG = 2.0
+#: The issue's budget: learning costs at most this many motions and simulated seconds.
+MOTION_BUDGET = 12
+SECONDS_BUDGET = 20.0
+
+Grab = Callable[[], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class LearningCost:
+    """What learning cost: the arm's motions, the looks taken and the seconds on the
+    arm's clock (simulated on the twin) from the ready pose back to it."""
+
+    motions: int
+    looks: int
+    seconds: float
+
+    @property
+    def within_budget(self) -> bool:
+        """At most ``MOTION_BUDGET`` motions and ``SECONDS_BUDGET`` seconds."""
+        return self.motions <= MOTION_BUDGET and self.seconds <= SECONDS_BUDGET
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "within_budget": self.within_budget}
+
+    def summary(self) -> str:
+        return f"learning cost {self.motions} motions, {self.looks} looks, {self.seconds:.1f} s"
+
+
+class _Mover:
+    """Moves the arm to absolute joints, counting the motions made."""
+
+    def __init__(self, arm: Arm) -> None:
+        self.arm = arm
+        self.motions = 0
+
+    def to(self, joints: Sequence[float]) -> None:
+        if any(self.arm.move_to_joints(joints)):
+            self.motions += 1
+
+
+def learning_looks(arm: Arm, grab: Grab, *, ready: Sequence[float] | None = None) -> tuple[list[Look], int]:
+    """The labelled looks of the learning motions (see the module's description) from the
+    ready pose, and the motions made; the arm ends at the ready pose (also when a motion
+    or a grab fails)."""
+    ready_xyz = READY_XYZ_MM
+    home = tuple(ready) if ready is not None else ready_joints(arm.model)
+    mover = _Mover(arm)
+    looks: list[Look] = []
+    try:
+        for dx, dy, dz in STATIONS_MM:
+            x, y, z = ready_xyz[0] + dx, ready_xyz[1] + dy, ready_xyz[2] + dz
+            base = ready_joints(arm.model, (x, y, z))
+            mover.to(base)
+            looks.append(Look(grab(), "none"))
+            for pitch in (PITCH_DEG, -PITCH_DEG):
+                mover.to((*base[:3], base[3] + pitch, base[4]))
+                looks.append(Look(grab(), "gripper"))
+            for lift in (LIFT_MM, -LIFT_MM):
+                mover.to(ready_joints(arm.model, (x, y, z + lift)))
+                looks.append(Look(grab(), "gripper"))
+            mover.to((base[0] + TURN_DEG, *base[1:]))
+            looks.append(Look(grab(), "turret"))
+    finally:
+        mover.to(home)
+    return looks, mover.motions
+
+
+def learn_at_ready(arm: Arm, grab: Grab, *, clock: Clock, hint: Hint | Sequence[Hint] | None = None,
+                   rule: Rule = "nearest", base: VisionConfig | None = None,
+                   ready: Sequence[float] | None = None) -> tuple[LearnedAppearance, LearningCost]:
+    """Learn the marker's and the object's appearance with the learning motions from the
+    ready pose (``ready``: its joints, default the grasp cycle's), the arm homed and there;
+    ``grab`` returns both cameras' images (BGR) of a fresh pair. ``hint``, ``rule`` and
+    ``base`` as :func:`vision.appearance.learn_appearance` takes them. Returns what was
+    learned and its cost; raises the learner's :class:`vision.appearance.LearningError`
+    (the arm back at the ready pose)."""
+    t0 = clock.now()
+    looks, motions = learning_looks(arm, grab, ready=ready)
+    cost = LearningCost(motions, len(looks), clock.now() - t0)
+    log.info("%s", cost.summary())
+    if not cost.within_budget:
+        log.warning("%s: over the budget of %d motions and %g s", cost.summary(), MOTION_BUDGET, SECONDS_BUDGET)
+    return learn_appearance(looks, hint=hint, rule=rule, base=base), cost
+
+
+__all__ = ["LIFT_MM", "LearningCost", "MOTION_BUDGET", "PITCH_DEG", "SECONDS_BUDGET", "STATIONS_MM", "TURN_DEG",
+           "learn_at_ready", "learning_looks"]
