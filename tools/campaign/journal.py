@@ -2,7 +2,9 @@
 
 ``campaign.jsonl`` (beside the final ``campaign.json``) holds one JSON object per line:
 a header with the campaign's configuration, then one line per finished trial (its
-record and the knowledge base's statistics after it). Each line is written whole and
+record and the knowledge base's statistics after it) and, with ``--vision learn``, one
+per strategy and process run saying what learning the targets' appearance found and
+cost. Each line is written whole and
 flushed when its trial ends, so a killed campaign (SIGKILL included) keeps every trial
 it finished; at most a last line cut in half is lost, and it is ignored on reading.
 A re-run with the same output folder and configuration resumes after the last
@@ -33,6 +35,9 @@ JOURNAL_SCHEMA = 1
 #: trials are run (workers), what is recorded of them, and how many (a longer campaign
 #: continues a shorter one: each trial's placement depends on the seed and its number only).
 RESUMABLE_KEYS = frozenset({"workers", "trials", "record", "keep"})
+#: Configuration keys added since schema 1, with the value a header without them meant
+#: (so that an older journal still resumes).
+ADDED_KEYS: dict[str, Any] = {"vision": "builtin", "object_hint": None}
 
 
 class JournalError(ValueError):
@@ -48,6 +53,8 @@ class CampaignJournal:
         self.path = RunDir(out).journal
         self.config = json.loads(json.dumps(dict(config), default=json_default))
         self.done: dict[str, dict[int, tuple[TrialRecord, dict | None]]] = {}
+        #: Each strategy's appearance learning, one per process run (``--vision learn``).
+        self.learned: dict[str, list[dict]] = {}
         self._fh: TextIO | None = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if fresh and self.path.exists():
@@ -76,8 +83,9 @@ class CampaignJournal:
             raise JournalError(f"{self.path} is not a campaign journal: {exc}") from exc
         if not isinstance(head, dict) or head.get("kind") != "header" or head.get("schema") != JOURNAL_SCHEMA:
             raise JournalError(f"{self.path} is not a campaign journal of schema {JOURNAL_SCHEMA}")
-        differ = sorted(k for k in set(head["config"]) | set(self.config)
-                        if k not in RESUMABLE_KEYS and head["config"].get(k) != self.config.get(k))
+        older = {**ADDED_KEYS, **head["config"]}
+        differ = sorted(k for k in set(older) | set(self.config)
+                        if k not in RESUMABLE_KEYS and older.get(k) != self.config.get(k))
         if differ:
             raise JournalError(
                 f"{self.path} holds a campaign with another configuration ({', '.join(differ)} differ): "
@@ -90,6 +98,8 @@ class CampaignJournal:
                     log.warning("%s: the last line was cut (the campaign was killed mid-write); ignored", self.path)
                     continue
                 raise JournalError(f"{self.path}: line {n} is not JSON") from None
+            if entry.get("kind") == "learning":
+                self.learned.setdefault(entry["strategy"], []).append(entry["learning"])
             if entry.get("kind") != "trial":
                 continue
             rec = record_from_dict(entry["record"])
@@ -111,7 +121,16 @@ class CampaignJournal:
         got = self.done.get(strategy, {})
         return [{"index": i, **got[i][1]} for i in sorted(got) if got[i][1] is not None]
 
+    def learnings(self, strategy: str) -> list[dict]:
+        """What each run of ``strategy`` learned of the targets' appearance, and its cost."""
+        return list(self.learned.get(strategy, []))
+
     # -- writing ----------------------------------------------------------------------
+    def note_learning(self, strategy: str, learning: Mapping[str, Any]) -> None:
+        """A strategy's appearance learning (before its run's first trial), written whole."""
+        self._write({"kind": "learning", "strategy": strategy, "learning": dict(learning)})
+        self.learned.setdefault(strategy, []).append(dict(learning))
+
     def append(self, record: TrialRecord, kb_stats: Mapping[str, Any] | None = None) -> None:
         """One finished trial, written whole and flushed before this returns."""
         self._write({"kind": "trial", "record": record.to_dict(), "kb": None if kb_stats is None else dict(kb_stats)})
@@ -144,4 +163,4 @@ class CampaignJournal:
         self.close()
 
 
-__all__ = ["CampaignJournal", "JournalError", "RESUMABLE_KEYS"]
+__all__ = ["ADDED_KEYS", "CampaignJournal", "JournalError", "RESUMABLE_KEYS"]

@@ -55,6 +55,8 @@ from tools.campaign.journal import CampaignJournal
 from tools.campaign.report import format_table, plot, write_outputs
 from tools.processes import Job, JobOutcome, Post, ProcessRunner, ProgressBar
 from tools.rundir import RunDir, check_writable
+from vision.appearance import parse_hint
+from vision.config import VisionConfig, load_config
 from vision.observation import Observer
 from vision.pipeline import VisionObserver
 
@@ -65,6 +67,15 @@ log = logging.getLogger(__name__)
 STRATEGIES = (*memory_names(), NO_MEMORY, "oracle")
 #: Speed level of the campaign's motions (SP 0..9); the paper gives none.
 DEFAULT_SPEED = 5
+#: ``--vision``: the built-in colours (the twin's own: the default for now), or learned
+#: from the ready pose before the first trial of each strategy's run, or any other value:
+#: a vision configuration TOML file. The default goes to ``learn`` on the rendered
+#: cameras once its acceptance figures are measured.
+BUILTIN, LEARN = "builtin", "learn"
+DEFAULT_VISION = BUILTIN
+#: The learning placement's index in the placements' seed ``(seed, i)``: trial numbers
+#: start at 1, so learning's object never stands where a trial's does by construction.
+LEARNING_PLACEMENT = 0
 
 
 @dataclass
@@ -95,6 +106,10 @@ class CampaignConfig:
     keep: str = "failures"
     #: Session log of each strategy's line: ``lines.jsonl`` -> ``lines-paper.jsonl`` (serial only).
     log: str | None = None
+    #: Rendered mode: the targets' colours (:data:`BUILTIN`, :data:`LEARN` or a vision
+    #: configuration file) and, for ``learn``, a point on the object (``CAM:U,V``).
+    vision: str = DEFAULT_VISION
+    object_hint: str | None = None
 
     def __post_init__(self) -> None:
         self.strategies = tuple(strategy_name(s) for s in self.strategies)  # a former name: the new one, noted
@@ -129,6 +144,14 @@ class CampaignConfig:
             raise ValueError(f"backend {self.backend!r} is not 'serial' or 'inprocess'")
         if self.cameras not in ("geometric", "rendered"):
             raise ValueError(f"camera mode {self.cameras!r} is not 'geometric' or 'rendered'")
+        self.vision_config()  # a missing or bad --vision file is refused here
+        if self.vision != BUILTIN and self.cameras != "rendered":
+            raise ValueError(f"--vision {self.vision} sets the colours the cameras' images are read with: "
+                             "it needs --cameras rendered (the geometric cameras give points, not images)")
+        if self.object_hint is not None:
+            if self.vision != LEARN:
+                raise ValueError("--object-hint helps learning the object: it needs --vision learn")
+            parse_hint(self.object_hint)
         check_speed_level(self.speed)
         self.check_events()
 
@@ -146,6 +169,17 @@ class CampaignConfig:
         if strategy in ("paper", "paper-jacobian"):
             return {"grid_constant": self.grid_constant, "update_rule": self.update_rule}
         return {}
+
+    def vision_config(self) -> VisionConfig:
+        """The vision configuration the rendered cameras start with: the built-in colours
+        (also for ``learn``, until learned) or the ``vision`` file's; a ``ValueError``
+        naming ``--vision`` and the file for a missing or bad one."""
+        if self.vision in (BUILTIN, LEARN):
+            return VisionConfig()
+        try:
+            return load_config(self.vision)
+        except ValueError as exc:
+            raise ValueError(f"--vision {self.vision}: {exc}") from exc
 
     def fault_plan(self) -> FaultPlan | None:
         """The line faults as a :class:`FaultPlan`, None for none; ``ValueError`` naming
@@ -191,22 +225,43 @@ def _make_observer(cfg: CampaignConfig, twin: Twin, seed: int) -> Observer:
 
         return GeometricObserver(twin, seed=seed)
     from sim_twin.twin.observer import TwinCameraSource
-    from vision.pipeline import VisionObserver
 
-    return VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1)).start()
+    return VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), cfg.vision_config()).start()
+
+
+def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: VisionObserver, first: int) -> dict:
+    """Learn the targets' appearance from the ready pose (the first trial's object at the
+    learning placement) and detect with it from now on; what learning cost and found."""
+    from tools.vision_learning import learn_at_ready
+
+    objects = twin.scene.graspable
+    if len(objects) > 1:
+        use_object(twin, object_for_trial(objects, first))
+    session.to_ready()
+    twin.place_object(*random_object_position(twin, np.random.default_rng([cfg.seed, LEARNING_PLACEMENT])))
+    hint = parse_hint(cfg.object_hint) if cfg.object_hint else None
+    learned, cost = learn_at_ready(session.arm, observer.look, clock=session.clock, hint=hint, base=observer.config,
+                                   ready=session.ready)
+    observer.use_config(learned.config)
+    return {"before_trial": first, **cost.to_dict(), "confidence": learned.report.confidence,
+            "summary": learned.report.summary()}
 
 
 @dataclass
 class StrategyRun:
-    """One strategy's trials: the records, the base's fill after each trial (paper only)
-    and the cameras' image size (width, height) the base's grid spans."""
+    """One strategy's trials: the records, the base's fill after each trial (paper only),
+    the cameras' image size (width, height) the base's grid spans and, with ``--vision
+    learn``, what learning cost and found (:func:`_learn`)."""
 
     records: list[TrialRecord]
     fill: list[dict]
     image_size: tuple[int, int]
+    learning: dict | None = None
 
 
 RecordSink = Callable[[TrialRecord, "dict | None"], None]
+#: Where a strategy's learning goes as it ends (strategy, :func:`_learn`'s record).
+LearningSink = Callable[[str, dict], None]
 
 
 def _recover(arm: Arm, speed: int, exc: Exception) -> None:
@@ -226,9 +281,12 @@ def _recover(arm: Arm, speed: int, exc: Exception) -> None:
 
 
 def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, int], None] | None = None, *,
-                 start_after: int = 0, sink: RecordSink | None = None, kb_path: Path | None = None) -> StrategyRun:
+                 start_after: int = 0, sink: RecordSink | None = None, kb_path: Path | None = None,
+                 on_learning: LearningSink | None = None) -> StrategyRun:
     """Run one strategy's trials ``start_after + 1 .. cfg.trials``; each finished trial
-    goes to ``sink`` (the journal) at once. The base learns into ``kb_path`` if given."""
+    goes to ``sink`` (the journal) at once. The base learns into ``kb_path`` if given.
+    With ``--vision learn`` the targets' appearance is learned before the first of these
+    trials (a resumed run learns again), and goes to ``on_learning``."""
     events = cfg.scene_events()
     clock = SimulatedClock()
     twin = Twin(cfg.model, cfg.scene, clock=clock, seed=cfg.seed)
@@ -237,6 +295,8 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 if log_file else None)
     arm = _make_arm(cfg, twin, f"campaign-{strategy}-{cfg.seed}", line_log)
     observer = _make_observer(cfg, twin, seed=cfg.seed * 1000 + 7)
+    cameras = observer
+    learning = None
     recorder = None
     if cfg.record is not None and isinstance(observer, VisionObserver):
         from tools.campaign.recording import GraspRecorder, RecordingObserver
@@ -254,6 +314,10 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
         session.start()
         for ev in events_through(events, start_after):
             twin.apply_event(ev)  # the scene as it stood when the campaign was interrupted
+        if cfg.vision == LEARN and isinstance(cameras, VisionObserver) and start_after < cfg.trials:
+            learning = _learn(cfg, twin, session, cameras, start_after + 1)
+            if on_learning is not None:
+                on_learning(strategy, learning)
         if strategy == "oracle":
             ctl: Any = OracleController(arm, observer, twin, session.config, new_outcome=GraspOutcome, on_phase=on_phase)
         else:
@@ -301,7 +365,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
         twin.close()
         if line_log is not None:
             line_log.close()
-    return StrategyRun(records, fill, tuple(observer.image_size))  # type: ignore[arg-type]
+    return StrategyRun(records, fill, tuple(observer.image_size), learning)  # type: ignore[arg-type]
 
 
 def _both(first: Callable[[str, Any], None], second: Callable[[str], None]) -> Callable[[str, Any], None]:
@@ -334,7 +398,10 @@ def _strategy_job(post: Post, cfg: CampaignConfig, strategy: str, start_after: i
     def sink(rec: TrialRecord, stats: dict | None) -> None:
         post((rec, stats))
 
-    return run_strategy(cfg, strategy, start_after=start_after, sink=sink, kb_path=kb_path)
+    def learned(name: str, info: dict) -> None:
+        post(info)  # a dict: the parent tells it from a trial's (record, stats)
+
+    return run_strategy(cfg, strategy, start_after=start_after, sink=sink, kb_path=kb_path, on_learning=learned)
 
 
 def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: bool = False,
@@ -375,13 +442,26 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     def kb_path(strategy: str) -> Path | None:
         return memories.memory(strategy) if memories is not None and strategy in memory_names() else None
 
+    learnings: dict[str, list[dict]] = {}
+
+    def learned(strategy: str, info: dict) -> None:
+        learnings.setdefault(strategy, []).append(info)
+        if journal is not None:
+            journal.note_learning(strategy, info)
+
+    def posted(strategy: str, message: Any) -> None:
+        if isinstance(message, dict):
+            learned(strategy, message)
+        else:
+            sink(*message)
+
     todo = [s for s in cfg.strategies if start[s] < cfg.trials]
     runs: dict[str, StrategyRun] = {}
     try:
         workers = max(1, min(cfg.workers, len(todo)))
         if workers == 1:
             for s in todo:
-                runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=kb_path(s))
+                runs[s] = run_strategy(cfg, s, start_after=start[s], sink=sink, kb_path=kb_path(s), on_learning=learned)
         else:
             def ended(outcome: JobOutcome) -> None:
                 if outcome.ok:
@@ -391,7 +471,7 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
                     log.error("strategy %s stopped: %s", outcome.key, outcome.error)
 
             jobs = [Job(s, _strategy_job, (cfg, s, start[s], kb_path(s))) for s in todo]
-            ProcessRunner(workers, name="campaign").run(jobs, ended, on_post=lambda _, trial: sink(*trial))
+            ProcessRunner(workers, name="campaign").run(jobs, ended, on_post=posted)
     finally:
         if bar:
             bar.close()
@@ -399,14 +479,15 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
             journal.close()
     for s, run in runs.items():
         image_size = image_size or run.image_size
-    return _result(cfg, journal, runs, errors, image_size, t0)
+    return _result(cfg, journal, runs, errors, image_size, t0, learnings)
 
 
 def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str, StrategyRun], errors: dict[str, str],
-            image_size: tuple[int, int] | None, t0: float) -> dict:
+            image_size: tuple[int, int] | None, t0: float, learnings: dict[str, list[dict]]) -> dict:
     if journal is not None:  # every trial ever finished, this run's and earlier runs'
         records = [r for s in cfg.strategies for r in journal.records(s)]
         fills = {s: journal.kb_stats(s) for s in cfg.strategies if journal.kb_stats(s)}
+        learnings = {s: journal.learnings(s) for s in cfg.strategies if journal.learnings(s)}
     else:
         records = [r for s in cfg.strategies if s in runs for r in runs[s].records]
         fills = {s: runs[s].fill for s in runs if runs[s].fill}
@@ -424,6 +505,8 @@ def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str
     ran = sum(len(r.records) for r in runs.values())
     return {
         "config": dataclasses.asdict(cfg),
+        # Each strategy's learning, one per process run (a resumed run learns again).
+        "vision": {"mode": cfg.vision, "learning": learnings},
         "summary": summarize(records, early=early, late=late),
         "objects": by_object(records),
         "recovery": recoveries,
@@ -436,5 +519,5 @@ def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str
     }
 
 
-__all__ = ["CampaignConfig", "DEFAULT_SPEED", "STRATEGIES", "StrategyRun", "format_table", "plot", "run_campaign",
+__all__ = ["BUILTIN", "CampaignConfig", "DEFAULT_SPEED", "DEFAULT_VISION", "LEARN", "STRATEGIES", "StrategyRun", "format_table", "plot", "run_campaign",
            "run_strategy", "write_outputs"]

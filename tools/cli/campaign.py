@@ -22,6 +22,19 @@ def parse_strategies(text: str) -> tuple[str, ...]:
     return _strategy_names() if names == ("all",) else names
 
 
+def add_vision_options(p: argparse.ArgumentParser, where: str = "") -> None:
+    """``--vision builtin|learn|FILE`` and ``--object-hint CAM:U,V`` (campaign, grasp)."""
+    p.add_argument("--vision", default="builtin", metavar="builtin|learn|FILE",
+                   help=where + "the colours the cameras' images are read with: builtin (the default for now: the "
+                        "twin's own colours; learn becomes the rendered twin's default once its acceptance figures "
+                        "are measured), learn (learned from a dozen small motions at the ready pose before the "
+                        "first grasp; a resumed campaign learns again), or a vision configuration TOML "
+                        "(rvm2 vision learn, rvm2 vision tune)")
+    p.add_argument("--object-hint", metavar="CAM:U,V",
+                   help="with --vision learn: a pixel on the object in camera 1 or 2 at the ready pose, "
+                        "when several things could be it")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rvm2 campaign`` and ``rvm2 grasp``."""
     _register_campaign(sub)
@@ -43,6 +56,7 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", help="robot model name (RV-M2, RV-M1) or TOML file")
     p.add_argument("--backend", choices=("serial", "inprocess"), default="serial", help="drive the twin through rvm2sim:// (default) or in-process")
     p.add_argument("--cameras", choices=("geometric", "rendered"), default="geometric", help="camera mode (rendered: TinyRenderer frames through the vision pipeline)")
+    add_vision_options(p, "rendered mode: ")
     p.add_argument("--event", action="append", default=[], metavar="EVENT", help='scene event, e.g. "camera1.yaw+5@100" (repeatable)')
     p.add_argument("--speed", type=int, default=None, help="SP level of the motions (default 5)")
     p.add_argument("--no-wire", action="store_true", help="do not count 9600-baud wire time")
@@ -88,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         record=args.record,
         keep=args.keep,
         log=args.log,
+        vision=args.vision,
+        object_hint=args.object_hint,
     )
     if cfg.cameras == "rendered":
         logging.getLogger("rvm2").warning("rendered mode renders two 512x512 images per observation: expect ~0.1 s per observation")
