@@ -33,6 +33,7 @@ from movemaster.arm import Arm
 from movemaster.clock import Clock
 from vision.appearance import Hint, LearnedAppearance, Look, Rule, learn_appearance
 from vision.config import VisionConfig
+from vision.pipeline import VisionObserver
 
 log = logging.getLogger(__name__)
 
@@ -131,5 +132,36 @@ def learn_at_ready(arm: Arm, grab: Grab, *, clock: Clock, hint: Hint | Sequence[
     return learn_appearance(looks, hint=hint, rule=rule, base=base), cost
 
 
+def learn_with(arm: Arm, observer: VisionObserver, *, clock: Clock, hint: Hint | Sequence[Hint] | None = None,
+               rule: Rule = "nearest", ready: Sequence[float] | None = None) -> tuple[LearnedAppearance, LearningCost]:
+    """:func:`learn_at_ready` through ``observer``'s cameras, which then detect with what
+    was learned (over the observer's configuration)."""
+    learned, cost = learn_at_ready(arm, observer.look, clock=clock, hint=hint, rule=rule, base=observer.config, ready=ready)
+    observer.use_config(learned.config)
+    return learned, cost
+
+
+def learn_on_twin(scene: str | None, seed: int, *, model: str | None = None, hint: Hint | Sequence[Hint] | None = None,
+                  rule: Rule = "nearest", speed: int) -> tuple[LearnedAppearance, LearningCost]:
+    """Learn on the twin's rendered cameras (``scene`` a scene file, None the built-in one),
+    the object at a placement drawn from ``seed``, the in-process arm homed and at the ready
+    pose at SP ``speed``."""
+    from movemaster.clock import SimulatedClock
+    from sim_twin.twin import Twin
+    from sim_twin.twin.observer import TwinCameraSource
+    from sim_twin.twin.placement import random_object_position
+    from tools.arms import open_arm
+
+    clock = SimulatedClock()
+    with Twin(model, scene, clock=clock, seed=seed) as twin:
+        twin.place_object(*random_object_position(twin, np.random.default_rng(seed)))
+        with open_arm("inprocess", twin.model, twin=twin) as arm, \
+                VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1)) as observer:
+            arm.home()
+            arm.set_speed(speed)
+            arm.move_to_joints(ready_joints(arm.model))
+            return learn_with(arm, observer, clock=clock, hint=hint, rule=rule)
+
+
 __all__ = ["LIFT_MM", "LearningCost", "MOTION_BUDGET", "PITCH_DEG", "SECONDS_BUDGET", "STATIONS_MM", "TURN_DEG",
-           "learn_at_ready", "learning_looks"]
+           "learn_at_ready", "learn_on_twin", "learn_with", "learning_looks"]

@@ -232,7 +232,7 @@ def _make_observer(cfg: CampaignConfig, twin: Twin, seed: int) -> Observer:
 def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: VisionObserver, first: int) -> dict:
     """Learn the targets' appearance from the ready pose (the first trial's object at the
     learning placement) and detect with it from now on; what learning cost and found."""
-    from tools.vision_learning import learn_at_ready
+    from tools.vision_learning import learn_with
 
     objects = twin.scene.graspable
     if len(objects) > 1:
@@ -240,9 +240,7 @@ def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: Vis
     session.to_ready()
     twin.place_object(*random_object_position(twin, np.random.default_rng([cfg.seed, LEARNING_PLACEMENT])))
     hint = parse_hint(cfg.object_hint) if cfg.object_hint else None
-    learned, cost = learn_at_ready(session.arm, observer.look, clock=session.clock, hint=hint, base=observer.config,
-                                   ready=session.ready)
-    observer.use_config(learned.config)
+    learned, cost = learn_with(session.arm, observer, clock=session.clock, hint=hint, ready=session.ready)
     return {"before_trial": first, **cost.to_dict(), "confidence": learned.report.confidence,
             "summary": learned.report.summary()}
 

@@ -150,7 +150,8 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=int, default=1, help="grasps to make (default 1)")
     p.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
     p.add_argument("--speed", type=int, default=None, help="SP level (default 3; a level above the model's cap is refused)")
-    p.add_argument("--vision-config", help="TOML file with colour ranges (see rvm2 vision tune)")
+    add_vision_options(p)
+    p.add_argument("--vision-config", dest="vision", help=argparse.SUPPRESS)  # the former spelling of --vision FILE
     p.add_argument("--yes", action="store_true", help="do not ask before homing and before each grasp")
     add_log_option(p)
     p.set_defaults(func=_run_grasp)

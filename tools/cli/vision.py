@@ -7,6 +7,9 @@
   session gives both cameras).
 * ``rvm2 vision record --source A --source B --out DIR --count N``: record a session.
 * ``rvm2 vision config [--config FILE]``: the effective configuration as TOML.
+* ``rvm2 vision learn (--twin | PORT --camera A --camera B) --out FILE``: learn the
+  marker's and the object's colours from small motions at the ready pose
+  (``tools.vision_learning``) and write them as a vision configuration TOML.
 * ``rvm2 vision tune IMAGE [--point U,V | --roi X,Y,W,H]``: suggest the colour thresholds
   (normalised chromaticity: survives light changes; the HSV range as a comment) and blob
   limits from a sample image of your own markers, and write a mask preview PNG.
@@ -22,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vision.appearance import RULES, parse_hint
 from vision.camera import find_cameras
 from vision.config import HUE_MAX, SV_MAX, ChromaRange, HSVRange, TargetConfig, VisionConfig, load_config, to_toml
 from vision.detect import detect
@@ -89,6 +93,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--config", type=Path, help="vision configuration TOML to merge over the defaults")
     q.set_defaults(func=cmd_config)
 
+    q = vs.add_parser("learn", help="learn the marker's and the object's colours from small arm motions at the ready pose",
+                      description="Home the arm, make a dozen small motions from the ready pose with a stereo look after "
+                                  "each, learn what the gripper's marker and the object look like, and write it as a "
+                                  "vision configuration TOML (rvm2 campaign --vision FILE, rvm2 grasp --vision FILE).")
+    q.add_argument("port", nargs="?", help="serial port of a real arm (with two --camera); or --twin")
+    q.add_argument("--twin", action="store_true", help="learn on the twin's rendered cameras instead")
+    q.add_argument("--scene", help="with --twin: scene TOML file (default: the built-in scene)")
+    q.add_argument("--seed", type=int, default=1, help="with --twin: seed of the object's placement and image noise")
+    q.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
+    q.add_argument("--camera", action="append", default=[], help="with PORT: camera 1 then camera 2 (as rvm2 grasp opens them)")
+    q.add_argument("--speed", type=int, default=None, help="SP level of the motions (default: the campaign's on the twin, "
+                                                           "the grasp's on a real arm)")
+    q.add_argument("--object-hint", action="append", default=[], metavar="CAM:U,V",
+                   help="a pixel on the object in camera 1 or 2 at the ready pose (one per camera at most)")
+    q.add_argument("--rule", choices=RULES, default="nearest",
+                   help="several object candidates and no hint: take the nearest the marker (default) or refuse")
+    q.add_argument("--out", type=Path, required=True, help="the vision configuration TOML to write")
+    q.add_argument("--yes", action="store_true", help="with PORT: do not ask before homing")
+    q.set_defaults(func=cmd_learn)
+
     q = vs.add_parser("tune", help="suggest HSV ranges from a sample image of your markers")
     q.add_argument("image", type=Path)
     where = q.add_mutually_exclusive_group()
@@ -98,6 +122,51 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--out", type=Path, help="mask preview PNG (default: IMAGE-mask.png in the current directory)")
     q.add_argument("--config", type=Path, help="start from this vision configuration TOML")
     q.set_defaults(func=cmd_tune)
+
+
+# ------------------------------------------------------------------ learn
+def cmd_learn(args: argparse.Namespace) -> int:
+    """``rvm2 vision learn``: learn on the twin or a real arm, write the TOML, print the report."""
+    from tools.vision_learning import learn_on_twin, learn_with
+
+    hints = [parse_hint(h) for h in args.object_hint]
+    hint = hints or None
+    if args.twin == (args.port is not None):
+        raise ValueError("give either --twin or a PORT (with two --camera)")
+    if args.twin:
+        if args.camera:
+            raise ValueError("--camera is for a real arm's PORT; --twin renders its own cameras")
+        from tools.campaign.run import DEFAULT_SPEED
+
+        learned, cost = learn_on_twin(args.scene, args.seed, model=args.model, hint=hint, rule=args.rule,
+                                      speed=DEFAULT_SPEED if args.speed is None else args.speed)
+    else:
+        from kb.controller import ready_joints
+        from kb.session import GRASP_SPEED_LEVEL, check_speed
+        from movemaster.clock import RealClock
+        from movemaster.model import get_model
+        from tools.arms import open_arm
+
+        if len(args.camera) != 2:
+            raise ValueError("give two cameras: --camera A --camera B")
+        arm = open_arm(args.port, get_model(args.model))
+        speed = check_speed(arm, GRASP_SPEED_LEVEL if args.speed is None else args.speed)
+        sources = [open_source(spec, camera=i) for i, spec in enumerate(args.camera)]
+        if not args.yes:
+            print(f"The arm on {args.port} will home (NT) and then move on its own. Keep clear. Press Enter to go, Ctrl-D to stop.")
+            if sys.stdin.readline() == "":
+                return 1
+        with arm, VisionObserver.from_sources(sources[0], sources[1]) as observer:
+            arm.home()
+            arm.set_speed(speed)
+            arm.move_to_joints(ready_joints(arm.model))
+            learned, cost = learn_with(arm, observer, clock=RealClock(), hint=hint, rule=args.rule)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(learned.toml(), encoding="utf-8")
+    print(learned.report.summary())
+    print(cost.summary() + ("" if cost.within_budget else " (over the budget)"))
+    print(f"wrote {args.out}")
+    return 0
 
 
 # ------------------------------------------------------------------ cameras

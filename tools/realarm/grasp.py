@@ -34,10 +34,12 @@ def run_grasps(
     strategy: str = "paper",
     before_each: Callable[[int], bool] | None = None,
     report: Callable[[int, GraspOutcome], None] | None = None,
+    before_first: Callable[[GraspSession], None] | None = None,
 ) -> list[GraspOutcome]:
     """Home, then ``n`` grasps (each after ``before_each(i)`` returns True), then back to
     the ready pose, learning with ``strategy`` into ``kb_path``. Without ``kb_path``:
-    trial and error only."""
+    trial and error only. ``before_first(session)`` runs once, the arm at the ready pose
+    and the first object placed, before the first grasp (``--vision learn`` learns there)."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"the number of grasps must be a positive whole number, got {n!r}")
     with GraspSession(arm, observer, speed=speed, strategy=strategy if kb_path is not None else NO_MEMORY,
@@ -48,6 +50,8 @@ def run_grasps(
             session.to_ready()  # the object is placed where the cameras look from the ready pose
             if before_each is not None and not before_each(i):
                 break
+            if i == 1 and before_first is not None:
+                before_first(session)
             out = session.grasp()
             outs.append(out)
             if report:
@@ -60,6 +64,8 @@ def main_grasp(args) -> int:
     """``rvm2 grasp``: see the module docstring."""
     from movemaster.model import get_model
     from tools.arms import open_arm
+    from tools.vision_learning import learn_with
+    from vision.appearance import parse_hint
     from vision.config import VisionConfig, load_config
     from vision.opening import open_source
     from vision.pipeline import VisionObserver
@@ -74,9 +80,21 @@ def main_grasp(args) -> int:
     model = get_model(args.model)
     arm = open_arm(args.port, model, **({"log": args.log} if getattr(args, "log", None) else {}))
     check_speed(arm, args.speed)  # refused here, before the user is asked to stand clear
-    vcfg = load_config(args.vision_config) if args.vision_config else VisionConfig()
+    learn = args.vision == "learn"
+    if args.object_hint is not None and not learn:
+        raise ValueError("--object-hint helps learning the object: it needs --vision learn")
+    hint = parse_hint(args.object_hint) if args.object_hint is not None else None
+    try:
+        vcfg = VisionConfig() if args.vision in ("builtin", "learn") else load_config(args.vision)
+    except ValueError as exc:
+        raise ValueError(f"--vision {args.vision}: {exc}") from exc
     sources = [open_source(spec, camera=i) for i, spec in enumerate(args.camera)]
     observer = VisionObserver.from_sources(sources[0], sources[1], vcfg)
+
+    def learn_first(session: GraspSession) -> None:
+        learned, cost = learn_with(session.arm, observer, clock=session.clock, hint=hint, ready=session.ready)
+        print(learned.report.summary())
+        print(cost.summary())
     if not args.yes:
         print(f"The arm on {args.port} will home (NT) and then move on its own. Keep clear. Press Enter to go, Ctrl-D to stop.")
         if sys.stdin.readline() == "":
@@ -99,6 +117,6 @@ def main_grasp(args) -> int:
 
     with arm, observer:
         outs = run_grasps(arm, observer, args.kb, args.trials, speed=args.speed, strategy=args.strategy,
-                          before_each=before, report=report)
+                          before_each=before, report=report, before_first=learn_first if learn else None)
     print(f"{sum(o.success for o in outs)} of {len(outs)} grasps succeeded")
     return 0
