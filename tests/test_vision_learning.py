@@ -1,0 +1,132 @@
+"""Learning the targets' appearance from the arm's own motions (tools.vision_learning) and
+the vision flag of campaigns (``--vision builtin|learn|FILE``): learning stays within
+the issue's budget and ends at the ready pose; learned colours grasp on the default scene
+and on a repainted one where the built-in colours fail; a learned file round-trips;
+bad flags are refused before any grasp; a resumed campaign learns again.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from kb.controller import ready_joints
+from movemaster.clock import SimulatedClock
+from tools.campaign.journal import CampaignJournal
+from tools.campaign.run import CampaignConfig, run_campaign
+from tools.cli import main as rvm2
+from tools.vision_learning import MOTION_BUDGET, SECONDS_BUDGET, learning_looks
+from vision.config import VisionConfig, load_config
+
+pytest.importorskip("pybullet")
+
+SCENES = Path(__file__).resolve().parent.parent / "sim_twin" / "scenes"
+#: Repainted targets under a warm lamp: the built-in colours do not see the object.
+HELDOUT = str(SCENES / "heldout-colours.toml")
+
+
+def _campaign(tmp_path: Path, trials: int, *, scene: str | None = None, vision: str = "learn",
+              strategies: tuple[str, ...] = ("paper", "trial-and-error"), fresh: bool = True) -> dict:
+    cfg = CampaignConfig(trials=trials, strategies=strategies, seed=7, scene=scene, cameras="rendered", vision=vision,
+                         workers=1)
+    return run_campaign(cfg, out=tmp_path / "out", fresh=fresh, show_progress=False)
+
+
+def _journal(tmp_path: Path) -> list[dict]:
+    return [json.loads(line) for line in (tmp_path / "out" / "campaign.jsonl").read_text().splitlines()]
+
+
+def test_learning_motions_label_their_looks_and_end_at_the_ready_pose() -> None:
+    from sim_twin.twin import Twin
+    from tools.arms import open_arm
+
+    clock = SimulatedClock()
+    with Twin(None, None, clock=clock, seed=3) as twin, open_arm("inprocess", twin.model, twin=twin) as arm:
+        arm.home()
+        ready = ready_joints(arm.model)
+        arm.move_to_joints(ready)
+        t0 = clock.now()
+        looks, motions = learning_looks(arm, lambda: (twin.render(0), twin.render(1)))
+        assert [lk.moved for lk in looks] == ["none", "gripper", "gripper", "gripper", "gripper", "turret"] * 2
+        assert motions <= MOTION_BUDGET and clock.now() - t0 <= SECONDS_BUDGET
+        assert tuple(arm.joints) == ready
+
+
+@pytest.mark.slow
+def test_learn_on_the_default_scene_within_budget_and_grasps(tmp_path) -> None:
+    result = _campaign(tmp_path, 2)
+    assert all(r.success for r in result["records"]), [r.reason for r in result["records"]]
+    assert result["vision"]["mode"] == "learn" and result["config"]["vision"] == "learn"
+    for strategy in ("paper", "trial-and-error"):
+        (learned,) = result["vision"]["learning"][strategy]
+        assert learned["motions"] <= MOTION_BUDGET and learned["seconds"] <= SECONDS_BUDGET and learned["within_budget"]
+        assert "learned from 12 looks" in learned["summary"]
+    lines = _journal(tmp_path)
+    assert lines[0]["config"]["vision"] == "learn"
+    assert sorted(e["strategy"] for e in lines if e["kind"] == "learning") == ["paper", "trial-and-error"]
+
+
+@pytest.mark.slow
+def test_on_repainted_targets_builtin_fails_and_learn_grasps(tmp_path) -> None:
+    builtin = _campaign(tmp_path / "builtin", 1, scene=HELDOUT, vision="builtin", strategies=("trial-and-error",))
+    assert not any(r.success for r in builtin["records"])
+    learned = _campaign(tmp_path / "learn", 2, scene=HELDOUT, strategies=("trial-and-error",))
+    assert all(r.success for r in learned["records"]), [r.reason for r in learned["records"]]
+
+
+@pytest.mark.slow
+def test_a_learned_file_round_trips_into_a_campaign(tmp_path, capsys) -> None:
+    out = tmp_path / "learned.toml"
+    assert rvm2(["vision", "learn", "--twin", "--scene", HELDOUT, "--seed", "3", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "learned from 12 looks" in printed and "learning cost 12 motions" in printed
+    cfg = load_config(out)
+    assert cfg.object.chroma.chroma != VisionConfig().object.chroma.chroma  # the blue object's, not the built-in orange
+    result = _campaign(tmp_path, 2, scene=HELDOUT, vision=str(out), strategies=("trial-and-error",))
+    assert all(r.success for r in result["records"]), [r.reason for r in result["records"]]
+    assert result["vision"] == {"mode": str(out), "learning": {}}
+
+
+@pytest.mark.slow
+def test_a_resumed_campaign_learns_again(tmp_path) -> None:
+    _campaign(tmp_path, 1, strategies=("trial-and-error",))
+    result = _campaign(tmp_path, 2, strategies=("trial-and-error",), fresh=False)
+    assert [r.index for r in result["records"]] == [1, 2]
+    assert [e["before_trial"] for e in result["vision"]["learning"]["trial-and-error"]] == [1, 2]
+
+
+def test_vision_learn_refuses_an_ambiguous_object_with_the_learners_reason(tmp_path, capsys) -> None:
+    # Realistic scene, seed 2: two candidates stand as near the marker as each other.
+    code = rvm2(["vision", "learn", "--twin", "--scene", str(SCENES / "realistic.toml"), "--seed", "2", "--rule", "refuse",
+                 "--out", str(tmp_path / "x.toml")])
+    assert code == 1 and "give a hint" in capsys.readouterr().err
+    assert not (tmp_path / "x.toml").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--vision", "/no/such/vision.toml"], "--vision /no/such/vision.toml: cannot read"),
+    (["--vision", "learn", "--cameras", "geometric"], "needs --cameras rendered"),
+    (["--object-hint", "1:200,300", "--cameras", "rendered"], "needs --vision learn"),
+    (["--vision", "learn", "--object-hint", "3:200,300", "--cameras", "rendered"], "camera is 1 or 2"),
+])
+def test_bad_vision_flags_are_refused_before_any_grasp(tmp_path, capsys, args, message) -> None:
+    code = rvm2(["campaign", "--trials", "1", "--out", str(tmp_path / "out"), "--no-plots", *args])
+    assert code == 1 and message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "campaign.jsonl").exists()
+
+
+def test_a_bad_vision_file_is_refused_naming_it(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gripper]\nchroma = 7\n")
+    with pytest.raises(ValueError, match=f"--vision {bad}"):
+        CampaignConfig(cameras="rendered", vision=str(bad)).validate()
+
+
+def test_a_journal_from_before_the_vision_flag_still_resumes(tmp_path) -> None:
+    cfg = {"trials": 1, "seed": 7}
+    (tmp_path / "campaign.jsonl").write_text(json.dumps({"kind": "header", "schema": 1, "config": cfg}) + "\n")
+    CampaignJournal(tmp_path, {**cfg, "vision": "builtin", "object_hint": None}).close()
+    with pytest.raises(ValueError, match="vision differ"):
+        CampaignJournal(tmp_path, {**cfg, "vision": "learn", "object_hint": None})
