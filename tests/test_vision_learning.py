@@ -110,6 +110,8 @@ def test_vision_learn_refuses_an_ambiguous_object_with_the_learners_reason(tmp_p
     (["--vision", "learn", "--cameras", "geometric"], "needs --cameras rendered"),
     (["--object-hint", "1:200,300", "--cameras", "rendered"], "needs --vision learn"),
     (["--vision", "learn", "--object-hint", "3:200,300", "--cameras", "rendered"], "camera is 1 or 2"),
+    (["--vision", "learn", "--object-hint", "1:200,300", "--object-hint", "3:1,1", "--cameras", "rendered"],
+     "camera is 1 or 2"),  # the second of two hints is read too
 ])
 def test_bad_vision_flags_are_refused_before_any_grasp(tmp_path, capsys, args, message) -> None:
     code = rvm2(["campaign", "--trials", "1", "--out", str(tmp_path / "out"), "--no-plots", *args])
@@ -130,3 +132,12 @@ def test_a_journal_from_before_the_vision_flag_still_resumes(tmp_path) -> None:
     CampaignJournal(tmp_path, {**cfg, "vision": "builtin", "object_hint": None}).close()
     with pytest.raises(ValueError, match="vision differ"):
         CampaignJournal(tmp_path, {**cfg, "vision": "learn", "object_hint": None})
+
+
+def test_a_hint_in_each_camera_reaches_the_learner() -> None:
+    from tools.campaign.run import HINT_SEPARATOR, CampaignConfig
+
+    cfg = CampaignConfig(cameras="rendered", vision="learn", object_hint=HINT_SEPARATOR.join(["1:240,220", "2:343.5,286"]))
+    cfg.validate()
+    assert [(h.camera, h.u, h.v) for h in cfg.hints()] == [(1, 240.0, 220.0), (2, 343.5, 286.0)]
+    assert CampaignConfig().hints() == []

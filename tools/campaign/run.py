@@ -55,7 +55,7 @@ from tools.campaign.journal import CampaignJournal
 from tools.campaign.report import format_table, plot, write_outputs
 from tools.processes import Job, JobOutcome, Post, ProcessRunner, ProgressBar
 from tools.rundir import RunDir, check_writable
-from vision.appearance import parse_hint
+from vision.appearance import Hint, parse_hint
 from vision.config import VisionConfig, load_config
 from vision.observation import Observer
 from vision.pipeline import VisionObserver
@@ -72,6 +72,8 @@ DEFAULT_SPEED = 5
 #: a vision configuration TOML file. The default goes to ``learn`` on the rendered
 #: cameras once its acceptance figures are measured.
 BUILTIN, LEARN = "builtin", "learn"
+#: Several ``--object-hint`` values (one per camera) in the one ``object_hint`` setting.
+HINT_SEPARATOR = ";"
 DEFAULT_VISION = BUILTIN
 #: The learning placement's index in the placements' seed ``(seed, i)``: trial numbers
 #: start at 1, so learning's object never stands where a trial's does by construction.
@@ -107,7 +109,8 @@ class CampaignConfig:
     #: Session log of each strategy's line: ``lines.jsonl`` -> ``lines-paper.jsonl`` (serial only).
     log: str | None = None
     #: Rendered mode: the targets' colours (:data:`BUILTIN`, :data:`LEARN` or a vision
-    #: configuration file) and, for ``learn``, a point on the object (``CAM:U,V``).
+    #: configuration file) and, for ``learn``, a point on the object (``CAM:U,V``; one
+    #: per camera at most, joined by :data:`HINT_SEPARATOR`).
     vision: str = DEFAULT_VISION
     object_hint: str | None = None
 
@@ -151,7 +154,7 @@ class CampaignConfig:
         if self.object_hint is not None:
             if self.vision != LEARN:
                 raise ValueError("--object-hint helps learning the object: it needs --vision learn")
-            parse_hint(self.object_hint)
+            self.hints()
         check_speed_level(self.speed)
         self.check_events()
 
@@ -169,6 +172,10 @@ class CampaignConfig:
         if strategy in ("paper", "paper-jacobian"):
             return {"grid_constant": self.grid_constant, "update_rule": self.update_rule}
         return {}
+
+    def hints(self) -> list[Hint]:
+        """The object hints of ``object_hint`` (:class:`ValueError` for a bad one)."""
+        return [parse_hint(h) for h in self.object_hint.split(HINT_SEPARATOR)] if self.object_hint else []
 
     def vision_config(self) -> VisionConfig:
         """The vision configuration the rendered cameras start with: the built-in colours
@@ -239,7 +246,7 @@ def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: Vis
         use_object(twin, object_for_trial(objects, first))
     session.to_ready()
     twin.place_object(*random_object_position(twin, np.random.default_rng([cfg.seed, LEARNING_PLACEMENT])))
-    hint = parse_hint(cfg.object_hint) if cfg.object_hint else None
+    hint = cfg.hints() or None
     learned, cost = learn_with(session.arm, observer, clock=session.clock, hint=hint, ready=session.ready)
     return {"before_trial": first, **cost.to_dict(), "confidence": learned.report.confidence,
             "summary": learned.report.summary()}

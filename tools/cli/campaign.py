@@ -30,9 +30,9 @@ def add_vision_options(p: argparse.ArgumentParser, where: str = "") -> None:
                         "are measured), learn (learned from a dozen small motions at the ready pose before the "
                         "first grasp; a resumed campaign learns again), or a vision configuration TOML "
                         "(rvm2 vision learn, rvm2 vision tune)")
-    p.add_argument("--object-hint", metavar="CAM:U,V",
+    p.add_argument("--object-hint", action="append", metavar="CAM:U,V",
                    help="with --vision learn: a pixel on the object in camera 1 or 2 at the ready pose, "
-                        "when several things could be it")
+                        "when several things could be it (repeatable: one per camera)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -81,7 +81,7 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.campaign.run import DEFAULT_SPEED, CampaignConfig, format_table, run_campaign, write_outputs
+    from tools.campaign.run import DEFAULT_SPEED, HINT_SEPARATOR, CampaignConfig, format_table, run_campaign, write_outputs
     from tools.rundir import RunDir
 
     cfg = CampaignConfig(
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         keep=args.keep,
         log=args.log,
         vision=args.vision,
-        object_hint=args.object_hint,
+        object_hint=HINT_SEPARATOR.join(args.object_hint) if args.object_hint else None,
     )
     if cfg.cameras == "rendered":
         logging.getLogger("rvm2").warning("rendered mode renders two 512x512 images per observation: expect ~0.1 s per observation")

@@ -83,7 +83,7 @@ def main_grasp(args) -> int:
     learn = args.vision == "learn"
     if args.object_hint is not None and not learn:
         raise ValueError("--object-hint helps learning the object: it needs --vision learn")
-    hint = parse_hint(args.object_hint) if args.object_hint is not None else None
+    hint = [parse_hint(h) for h in args.object_hint] if args.object_hint is not None else None
     try:
         vcfg = VisionConfig() if args.vision in ("builtin", "learn") else load_config(args.vision)
     except ValueError as exc:
