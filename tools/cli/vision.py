@@ -60,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resolutions", action="store_true", help="also try common resolutions on each camera")
     p.set_defaults(func=cmd_cameras)
 
-    v = sub.add_parser("vision", help="view detections, record sessions, tune colour ranges")
+    v = sub.add_parser("vision", help="view detections, record sessions, learn or tune the targets' colours")
     vs = v.add_subparsers(dest="vision_command", metavar="ACTION")
     vs.required = True
 
