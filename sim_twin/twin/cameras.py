@@ -7,8 +7,9 @@ One :class:`TwinCamera` serves both modes:
   a point lies in front of the camera and inside the image;
 * rendered: :meth:`TwinCamera.render` asks PyBullet's TinyRenderer for a pinhole image
   with the same intrinsics (pixel convention corrected), paints the table into the
-  background, applies the lens distortion by remapping, and adds pixel noise (with a
-  :class:`~.sensor.CameraSensor`, exposure and defocus before the noise, JPEG after).
+  background, applies the lens distortion by remapping, the camera's white balance
+  (``white_balance`` gains) and pixel noise (with a :class:`~.sensor.CameraSensor`,
+  exposure and defocus before the noise, JPEG after).
 
 Conventions (``measured-pitfalls.md``): u to the right, v down, pixel centres at integer
 coordinates; OpenCV camera frame x right, y down, z along the optical axis; PyBullet view
@@ -27,6 +28,7 @@ import cv2
 import numpy as np
 import pybullet as pb
 
+from . import effects
 from .scene import CameraSpec, RenderSpec
 
 if TYPE_CHECKING:
@@ -153,6 +155,8 @@ class TwinCamera:
         self.k = intrinsics_matrix(spec)
         self.dist = np.array(spec.distortion, dtype=float)
         self.distorted = bool(np.any(self.dist != 0.0))
+        #: Whether frames get a colour cast: with all gains 1 the step is skipped (bit-identical frames).
+        self.white_balanced = any(g != 1.0 for g in spec.white_balance)
         self.near = render.near_mm * 1e-3
         self.far = render.far_mm * 1e-3
         self.set_render(render)
@@ -291,6 +295,8 @@ class TwinCamera:
             if segmentation:
                 seg = cv2.remap(seg.astype(np.float32), self._map_x, self._map_y, cv2.INTER_NEAREST,
                                 borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
+        if self.white_balanced:
+            bgr = effects.white_balance(bgr, self.spec.white_balance)
         if sensor is not None:
             bgr = sensor.before_noise(bgr, random=noise)
         if noise and self.spec.pixel_noise > 0.0:

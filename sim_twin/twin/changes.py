@@ -17,6 +17,8 @@ from .events import RENDER_FIELDS, TIMING_FIELDS, Event
 from .scene import CameraSpec, Scene
 
 _DISTORTION_FIELDS = ("k1", "k2", "p1", "p2", "k3")
+#: Event fields of the white-balance gains, in the order of ``CameraSpec.white_balance``.
+_WHITE_BALANCE_FIELDS = ("white_balance_r", "white_balance_g", "white_balance_b")
 
 
 def apply_camera_event(cam: CameraSpec, ev: Event) -> CameraSpec:
@@ -47,6 +49,11 @@ def apply_camera_event(cam: CameraSpec, ev: Event) -> CameraSpec:
         return dataclasses.replace(cam, noise_px=max(0.0, ev.apply_to(cam.noise_px)))
     if f == "pixel_noise":
         return dataclasses.replace(cam, pixel_noise=max(0.0, ev.apply_to(cam.pixel_noise)))
+    if f in _WHITE_BALANCE_FIELDS:
+        wb = list(cam.white_balance)
+        i = _WHITE_BALANCE_FIELDS.index(f)
+        wb[i] = ev.apply_to(wb[i])
+        return dataclasses.replace(cam, white_balance=tuple(wb))  # type: ignore[arg-type]
     raise ValueError(f"event {ev}: unknown camera field {f!r}")
 
 

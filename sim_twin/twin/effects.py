@@ -4,12 +4,14 @@ Each function takes an image (H, W, 3) uint8 in BGR order and returns a new one 
 same shape and type; none changes its input, none needs PyBullet, and the random one
 takes its generator, so a seeded run is repeatable. They are meant to be applied to the
 twin's rendered frames (by tests, benchmarks, and the renderer itself), in the order a
-camera applies them: light (:func:`exposure`, :func:`shadow`), optics (:func:`defocus`),
+camera applies them: light (:func:`white_balance`, :func:`exposure`, :func:`shadow`), optics (:func:`defocus`),
 sensor (:func:`sensor_noise`), encoding (:func:`jpeg`). :func:`paint_polygon` and
 :func:`paint_disc` add things to the scene (occluders, distractors).
 
 * :func:`exposure` -- a brighter or darker light (or exposure time): every channel
   scaled by ``gain``, clipped at 255 as a sensor saturates.
+* :func:`white_balance` -- a camera's colour cast: the red, green and blue channels
+  scaled by their own gains (a per-channel exposure), clipped at 255 likewise.
 * :func:`shadow` -- a shadow over a region: the pixels inside a polygon darkened by a
   factor (same chromaticity, less light), with a soft edge.
 * :func:`sensor_noise` -- Gaussian read noise, independent per pixel and channel.
@@ -45,6 +47,19 @@ def exposure(img: np.ndarray, gain: float) -> np.ndarray:
     if not gain >= 0:
         raise ValueError(f"gain must be >= 0, got {gain!r}")
     return cv2.convertScaleAbs(img, alpha=float(gain))
+
+
+def white_balance(img: np.ndarray, gains_rgb: Sequence[float]) -> np.ndarray:
+    """The channels times their gains (``gains_rgb`` = (red, green, blue), each >= 0;
+    the image is BGR, so the red gain scales its last channel), rounded and clipped to
+    0..255."""
+    _check(img)
+    gains = [float(g) for g in gains_rgb]
+    if len(gains) != 3 or not all(g >= 0 for g in gains):
+        raise ValueError(f"gains_rgb must be three gains >= 0 (red, green, blue), got {gains_rgb!r}")
+    r, g, b = gains
+    # cv2.transform rounds and saturates to uint8 like convertScaleAbs in exposure().
+    return cv2.transform(img, np.diag([b, g, r]).astype(np.float64))
 
 
 def shadow(img: np.ndarray, pts: Sequence[Sequence[float]] | np.ndarray, factor: float, soft_px: float = 2.0) -> np.ndarray:

@@ -28,7 +28,8 @@ _EVENT_RE = re.compile(
 #: The grammar, for error messages and the docs.
 EVENT_GRAMMAR = "TARGET.FIELD[OP VALUE][/trial][@TRIAL]"
 CAMERA_FIELDS = ("x", "y", "z", "yaw", "pitch", "roll", "focal", "fx", "fy", "cx", "cy",
-                 "k1", "k2", "p1", "p2", "k3", "noise", "pixel_noise")
+                 "k1", "k2", "p1", "p2", "k3", "noise", "pixel_noise",
+                 "white_balance_r", "white_balance_g", "white_balance_b")
 JOINT_FIELDS = ("waist", "shoulder", "elbow", "pitch", "roll")
 OBJECT_FIELDS = ("random",)
 #: ``light.*``: the lamp (``[render]`` light_level, light_direction as azimuth and
@@ -50,7 +51,9 @@ class Event:
 
     * ``cameraN`` (or a camera's name): ``x y z`` (mount, mm, turret frame), ``yaw pitch
       roll`` (deg), ``focal`` (fx and fy together, px), ``fx fy cx cy``, ``k1 k2 p1 p2 k3``,
-      ``noise`` (px), ``pixel_noise``.
+      ``noise`` (px), ``pixel_noise``, ``white_balance_r white_balance_g white_balance_b``
+      (one gain of the camera's white balance: ``camera1.white_balance_r*1.1@100`` casts
+      camera 1's frames 10 % redder).
     * ``joint``: ``waist shoulder elbow pitch roll``: a mechanical offset (deg) between
       the commanded and the physical joint; WH still reports the commanded kinematics.
     * ``object.random``: place the object at a new random position (no value).

@@ -50,6 +50,11 @@ SHADOW_ZENITH_MARGIN_DEG = 1.0
 RGB = tuple[float, float, float]
 
 
+#: Bounds of a camera's white-balance gains: a real camera's auto white balance errs by
+#: tens of per cent per channel; beyond x0.5..x2 a frame is a different colour, not a cast.
+WHITE_BALANCE_RANGE = (0.5, 2.0)
+
+
 def _rgb(default: RGB, doc: str) -> Any:
     return setting(default, ge=0.0, le=1.0, unit="RGB 0..1", doc=doc)
 
@@ -75,6 +80,10 @@ class CameraSpec:
     noise_px: float = setting(0.0, ge=0.0, unit="px", doc="geometric mode: Gaussian noise (std per coordinate) on each image point")
     pixel_noise: float = setting(0.0, ge=0.0, le=255.0, unit="grey levels",
                                  doc="rendered mode: Gaussian noise (std, 0..255 scale) on each pixel and channel")
+    white_balance: tuple[float, float, float] = setting(
+        (1.0, 1.0, 1.0), ge=WHITE_BALANCE_RANGE[0], le=WHITE_BALANCE_RANGE[1], unit="gain (R, G, B)",
+        doc="rendered mode: the camera's white balance / colour cast, gains on the red, green and blue signal "
+            "(before exposure, noise and JPEG); (1, 1, 1) = none, [1.1, 1, 0.95] = a warm cast")
 
     def __post_init__(self) -> None:
         check_instance(self, section=f"camera {self.name}")
