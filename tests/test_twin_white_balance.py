@@ -1,5 +1,6 @@
 """Per-camera white balance of the twin: ``[[cameras]] white_balance`` gains on the red,
-green and blue signal, and the ``cameraN.white_balance_r/g/b`` events."""
+green and blue signal, and the ``cameraN.white_balance_r/g/b`` events and the held-out
+colour-cast scene."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from sim_twin.twin.scene import DEFAULT_SCENE_PATH, Scene
 from test_twin_scene import _assert_refused
 
 SCENES = DEFAULT_SCENE_PATH.parent
+COLOUR_CAST = SCENES / "heldout-colour-cast.toml"
 #: BGR channel indices (the twin's frames are OpenCV BGR).
 BLUE, GREEN, RED = 0, 1, 2
 #: A 10 % red cast.
@@ -119,3 +121,9 @@ def test_bad_white_balance_is_refused_naming_the_key(tmp_path: Path, value: str,
     path.write_text(text.replace(old, f"{old}white_balance = {value}\n", 1), encoding="utf-8")
     _assert_refused(str(path), words, load_scene, path)
 
+
+def test_colour_cast_scene_is_heldout_colours_with_the_two_casts() -> None:
+    cast, colours = load_scene(COLOUR_CAST), load_scene(SCENES / "heldout-colours.toml")
+    assert [c.white_balance for c in cast.cameras] == [(1.10, 1.0, 0.95), (0.95, 1.0, 1.08)]
+    unbalanced = tuple(dataclasses.replace(c, white_balance=(1.0, 1.0, 1.0)) for c in cast.cameras)
+    assert dataclasses.replace(cast, cameras=unbalanced, origin=colours.origin) == colours
