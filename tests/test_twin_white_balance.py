@@ -1,5 +1,5 @@
 """Per-camera white balance of the twin: ``[[cameras]] white_balance`` gains on the red,
-green and blue signal, and the ``cameraN.white_balance_r/g/b`` events and the held-out
+green and blue signal, the ``cameraN.white_balance_r/g/b`` events and the held-out
 colour-cast scene."""
 
 from __future__ import annotations
