@@ -159,3 +159,19 @@ def test_kb_fill_plot_counts_the_grid_of_the_observed_images(serial_result, tmp_
     campaign.plot(serial_result, tmp_path)
     campaign.plot(dict(serial_result, image_size=[256, 320]), tmp_path)  # 5 x 6 support points per camera
     assert titles == ["Knowledge base fill (of 6561 support points)", "Knowledge base fill (of 900 support points)"]
+
+
+def test_every_memory_reports_its_statistics_and_the_fill_plot_draws_the_grid(tmp_path):
+    """Memory.stats() after each trial for every memory (the sweep's memory size column
+    reads their items); the fill plot takes the memories that report a grid's fill."""
+    cfg = CampaignConfig(trials=3, strategies=("paper", "kalman", "trial-and-error"), seed=4, workers=1, backend="inprocess")
+    result = run_campaign(cfg, show_progress=False)
+    fills = result["kb_fill"]
+    assert set(fills) == {"paper", "kalman"}  # trial and error has no memory
+    assert [r["index"] for r in fills["kalman"]] == [1, 2, 3]
+    assert fills["kalman"][-1]["items"] > 0 and "filled" not in fills["kalman"][-1]
+    paper = [r for r in result["records"] if r.strategy == "paper"]
+    assert fills["paper"][-1]["filled"] == paper[-1].kb_filled > 0
+    assert all(r.kb_filled == 0 for r in result["records"] if r.strategy == "kalman")
+    paths = write_outputs(result, tmp_path)
+    assert tmp_path / "kb_fill.png" in paths

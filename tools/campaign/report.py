@@ -112,7 +112,8 @@ def plot(result: dict, out: Path, window: int = 10) -> list[Path]:
     fig.savefig(p1, dpi=110)
     plt.close(fig)
     paths = [p1]
-    fills = result.get("kb_fill", {})
+    # The memories' statistics after each trial; the grids among them (the paper's base) report their fill.
+    fills = {s: rows for s, rows in result.get("kb_fill", {}).items() if rows and "filled" in rows[0]}
     if fills:
         fig, ax = plt.subplots(figsize=(10, 4))
         for s, rows in fills.items():

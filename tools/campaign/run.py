@@ -254,9 +254,10 @@ def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: Vis
 
 @dataclass
 class StrategyRun:
-    """One strategy's trials: the records, the base's fill after each trial (paper only),
-    the cameras' image size (width, height) the base's grid spans and, with ``--vision
-    learn``, what learning cost and found (:func:`_learn`)."""
+    """One strategy's trials: the records, its memory's statistics after each trial
+    (``Memory.stats()``; none without a memory), the cameras' image size (width, height)
+    the base's grid spans and, with ``--vision learn``, what learning cost and found
+    (:func:`_learn`)."""
 
     records: list[TrialRecord]
     fill: list[dict]
@@ -350,9 +351,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
             if recorder is not None:
                 recorder.end(out.success, out.reason, out.approach_goal_px)
             stats = memory.stats() if memory is not None else None
-            if stats is not None and "filled" not in stats:
-                stats = None  # only a grid's fill (the paper's base's) is journalled and plotted
-            filled = stats["filled"] if stats is not None else 0
+            filled = int(stats.get("filled", 0)) if stats is not None else 0  # a grid's support points
             rec = _record(strategy, i, out, evaluator, filled, due, cfg.seed, time.perf_counter() - wall0)
             rec.object = twin.scene.object.name
             records.append(rec)
