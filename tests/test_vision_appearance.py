@@ -87,6 +87,9 @@ TURRET_TURN: Shift = ((20.0, 3.0), (18.0, -2.0))
 #: Where each station puts the marker (px, per camera, from its place in Thing) and how
 #: lit it is there: one station in full light, one in shade.
 STATIONS: tuple[tuple[Shift, float], ...] = ((NO_SHIFT, 1.0), (((30.0, 0.0), (25.0, 5.0)), 0.6))
+#: With ``looks(heights=True)``: the tool's height over the table at every station, and
+#: the gripper motion that is a lift (the marker rises 1 px per mm in camera 1's image).
+HEIGHT_MM, LIFT_MM, LIFT_MOTION = 150.0, 5.0, 1
 
 
 def image(things: list[Thing], cam: int, *, grip: Shift = NO_SHIFT, turn: Shift = NO_SHIFT, shade: float = 1.0,
@@ -109,9 +112,11 @@ def image(things: list[Thing], cam: int, *, grip: Shift = NO_SHIFT, turn: Shift 
     return S.add_noise(np.clip(np.rint(lit), 0, 255).astype(np.uint8), NOISE, np.random.default_rng(seed)), truth
 
 
-def looks(things: list[Thing], *, motions: tuple[Shift, ...] = GRIPPER_MOTIONS, turn: bool = True) -> list[Look]:
+def looks(things: list[Thing], *, motions: tuple[Shift, ...] = GRIPPER_MOTIONS, turn: bool = True,
+          heights: bool = False) -> list[Look]:
     """A learning session: at each station a reference look, the gripper looks and (at the
-    first) a turret look."""
+    first) a turret look. ``heights``: the references say the tool stands ``HEIGHT_MM``
+    over the table and the second gripper motion is a lift of ``LIFT_MM``."""
     out: list[Look] = []
     seed = 100
     for n, (at, shade) in enumerate(STATIONS):
@@ -119,7 +124,12 @@ def looks(things: list[Thing], *, motions: tuple[Shift, ...] = GRIPPER_MOTIONS, 
             nonlocal seed
             seed += 1
             g = tuple((at[c][0] + grip[c][0], at[c][1] + grip[c][1]) for c in (0, 1))
-            return Look(tuple(image(things, c, grip=g, turn=shift, shade=shade, seed=seed)[0] for c in (0, 1)), moved)
+            labels = {}
+            if heights and moved == "none":
+                labels = {"height_mm": HEIGHT_MM}
+            elif heights and grip is motions[LIFT_MOTION]:
+                labels = {"lift_mm": LIFT_MM}
+            return Look(tuple(image(things, c, grip=g, turn=shift, shade=shade, seed=seed)[0] for c in (0, 1)), moved, **labels)
 
         out.append(look("none"))
         out += [look("gripper", grip=m) for m in motions]
@@ -258,6 +268,30 @@ def test_the_nearest_rule_is_followed_or_refused() -> None:
     assert colour_distance(learn_appearance(session, rule="nearest").object.chroma, chromaticity(rgb(20))) < 0.05
 
 
+def test_the_nearest_rule_measures_from_the_point_below_the_tool() -> None:
+    # A look-alike of another colour stands nearer the marker than the object does; the
+    # object stands below the tool (the lift look's image velocity, extrapolated down the
+    # tool's 150 mm: about 150 px below the marker in both images here).
+    below = ((205.0, 318.0, 14.0, 24.0), (232.0, 300.0, 13.0, 23.0))
+    other = Thing("other", "cylinder", ((215.0, 200.0, 14.0, 24.0), (275.0, 205.0, 13.0, 23.0)), rgb(300))
+    things = [marker(120), target_object(20, below), other]
+    learned = learn_appearance(looks(things, heights=True))
+    assert colour_distance(learned.object.chroma, chromaticity(rgb(20))) < 0.05
+    # Without the heights the rule measures from the marker, and the look-alike is nearer.
+    assert colour_distance(learn_appearance(looks(things)).object.chroma, chromaticity(rgb(300))) < 0.05
+
+
+def test_the_ready_view_holds_the_markers_place_and_the_look_alikes_of_its_hue() -> None:
+    paler = Thing("paler", "sphere", ((80.0, 420.0, 9.0), (120.0, 430.0, 9.0)), colorsys.hsv_to_rgb(1 / 3, 0.5, 0.85))
+    things = [marker(120), target_object(20), paler]
+    ready = learn_appearance(looks(things)).ready
+    for cam in (0, 1):
+        assert math.dist(ready.homes["gripper"][cam], marker(120).where[cam][:2]) < 0.5
+        (u, v, area), = ready.statics["gripper"][cam]
+        assert math.dist((u, v), paler.where[cam][:2]) < 0.5 and area > 100
+        assert ready.statics["object"][cam] == ()  # the object itself is not its look-alike
+
+
 def test_a_marker_touching_a_paler_look_alike_of_its_hue_is_still_found() -> None:
     # At the second station camera 1 sees the marker in front of a paler sphere of its
     # hue (one saturated blob): found again within the colour the first station saw.
@@ -301,6 +335,10 @@ def test_bad_input_is_refused_clearly() -> None:
         learn_appearance([Look((img, img), "gripper")])
     with pytest.raises(ValueError, match="one size"):
         learn_appearance([Look((img, img)), Look((img, img[:100]), "gripper")])
+    with pytest.raises(ValueError, match="height_mm is a reference"):
+        Look((img, img), "gripper", height_mm=100.0)
+    with pytest.raises(ValueError, match="lift_mm is a gripper look"):
+        Look((img, img), "gripper", lift_mm=float("nan"))
     with pytest.raises(ValueError, match="CAM:U,V"):
         parse_hint("left:3,4")
     with pytest.raises(ValueError, match="camera is 1 or 2"):
@@ -402,7 +440,7 @@ TWIN_MEDIAN_PX, TWIN_MAX_PX = 0.3, 1.0
 TWIN_SAME_PX = 0.1
 #: Seeds of the realistic scene: one the learner decides alone, one whose look-alikes
 #: stand as near the marker as the object (it asks for a hint, then learns with it).
-REALISTIC_ALONE, REALISTIC_HINTED = 5, 2
+REALISTIC_ALONE, REALISTIC_HINTED = 5, 1
 
 
 @dataclass(frozen=True)
@@ -431,9 +469,9 @@ def twin_session(scene: str | None, seed: int) -> tuple[list[Look], tuple[float,
         return (tuple(img for img, _ in renders), [gt.gripper_blob_uv[c] if gt.gripper.valid_in(c) else None for c in (0, 1)],
                 [(float(xs.mean()), float(ys.mean())) if len(xs) else None for ys, xs in seg])
 
-    def look(twin: Twin, joints, moved: str) -> Look:
+    def look(twin: Twin, joints, moved: str, lift: float | None = None) -> Look:
         twin.set_joints(joints)
-        return Look((twin.render(0), twin.render(1)), moved)
+        return Look((twin.render(0), twin.render(1)), moved, lift_mm=lift)
 
     path = None if scene is None else str(Path(__file__).resolve().parent.parent / "sim_twin" / "scenes" / f"{scene}.toml")
     with Twin(scene=path, seed=seed) as twin:
@@ -446,11 +484,11 @@ def twin_session(scene: str | None, seed: int) -> tuple[list[Look], tuple[float,
             twin.set_joints(base)
             images, _, obj = render(twin)
             clicks.append(obj[0])
-            session.append(Look(images, "none"))
+            session.append(Look(images, "none", height_mm=z))
             for pitch in (TWIN_PITCH_DEG, -TWIN_PITCH_DEG):
                 session.append(look(twin, (*base[:3], base[3] + pitch, base[4]), "gripper"))
             for lift in (TWIN_LIFT_MM, -TWIN_LIFT_MM):
-                session.append(look(twin, vertical_ik(twin.model, x, y, z + lift), "gripper"))
+                session.append(look(twin, vertical_ik(twin.model, x, y, z + lift), "gripper", lift))
             session.append(look(twin, (base[0] + TWIN_TURN_DEG, *base[1:]), "turret"))
         fresh_views = []
         for _ in range(3):

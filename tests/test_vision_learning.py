@@ -98,8 +98,8 @@ def test_a_resumed_campaign_learns_again(tmp_path) -> None:
 
 
 def test_vision_learn_refuses_an_ambiguous_object_with_the_learners_reason(tmp_path, capsys) -> None:
-    # Realistic scene, seed 2: two candidates stand as near the marker as each other.
-    code = rvm2(["vision", "learn", "--twin", "--scene", str(SCENES / "realistic.toml"), "--seed", "2", "--rule", "refuse",
+    # Realistic scene, seed 1: an orange look-alike stands in view beside the object.
+    code = rvm2(["vision", "learn", "--twin", "--scene", str(SCENES / "realistic.toml"), "--seed", "1", "--rule", "refuse",
                  "--out", str(tmp_path / "x.toml")])
     assert code == 1 and "give a hint" in capsys.readouterr().err
     assert not (tmp_path / "x.toml").exists()

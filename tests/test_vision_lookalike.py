@@ -107,6 +107,26 @@ def test_same_colour_look_alikes_are_ambiguous_at_the_first_grasp_and_known_at_t
     assert kinds[0] == "ambiguous"
 
 
+def test_a_seeded_ready_view_tells_look_alikes_apart_at_the_very_first_grasp() -> None:
+    """What appearance learning saw at the ready pose (vision.lookalike.ReadyView): a
+    look-alike of the object's colour and size standing there is fixed, and a marker
+    look-alike away from the marker's ready place is not taken for it, from the first
+    look of the first grasp on (unseeded, both are refused as ambiguous)."""
+    still = ("cylinder", (120.0, 400.0, 14.0, 24.0), OBJECT_RGB)
+    twin = ("sphere", (400.0, 100.0, 8.2), GRIPPER_RGB)
+    img, truth = _scene(extras=[still, twin])
+    statics = {name: Tracker(getattr(CFG, name), CFG.tracker) for name in ("gripper", "object")}
+    assert all(t.update(img).kind == "ambiguous" for t in statics.values())
+    area = Tracker(CFG.object, CFG.tracker).update(_scene(gripper=None, obj=(120.0, 400.0, 14.0, 24.0))[0]).area
+    for name, tracker in statics.items():
+        seeded = Tracker(getattr(CFG, name), CFG.tracker)
+        seeded.appearance.seed((200.3, 260.7) if name == "gripper" else None, [(120.0, 400.0, float(area))])
+        seeded.reset()  # a grasp's start: what was seeded is kept
+        d = seeded.update(img)
+        assert d.valid, (name, d.reason)
+        assert math.dist(d.uv, truth[name].centroid) < 0.5
+
+
 def test_the_marker_is_preferred_at_home() -> None:
     """The marker at its ready pose every grasp: a look-alike of its colour that appears
     elsewhere later is not taken for it at a first look."""

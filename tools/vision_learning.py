@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,18 +36,25 @@ from vision.appearance import Hint, LearnedAppearance, Look, Rule, learn_appeara
 from vision.config import VisionConfig
 from vision.pipeline import VisionObserver
 
+if TYPE_CHECKING:
+    from sim_twin.twin import Twin
+
 log = logging.getLogger(__name__)
 
 #: The learning stations: the tool point's offsets (mm) from the ready pose. The second
 #: stands 50 mm to the left, 30 mm nearer and 40 mm lower, where the twin's lamp lights
 #: the marker from another side and both cameras still see it.
-STATIONS_MM: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (-50.0, -30.0, -40.0))
+STATIONS_MM: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (60.0, 0.0, 20.0))
 #: The gripper looks' wrist pitch (deg) and tool-point rise and fall (mm): the marker
 #: moves some pixels in both images, well within what a look follows a blob over.
 PITCH_DEG = 4.0
 LIFT_MM = 8.0
 #: The turret look's waist turn (deg): the object shifts some 10 px, and stays in view.
 TURN_DEG = 2.0
+#: Where the object stands while the appearance is learned: below the ready pose, within
+#: this (mm) of it (the campaign draws the spot; a user puts it there). Look-alikes stand
+#: beyond the arm's reach, 90 mm and more from any spot this close.
+LEARNING_SPOT_MM = 25.0
 #: The issue's budget: learning costs at most this many motions and simulated seconds.
 MOTION_BUDGET = 12
 SECONDS_BUDGET = 20.0
@@ -100,13 +108,13 @@ def learning_looks(arm: Arm, grab: Grab, *, ready: Sequence[float] | None = None
             x, y, z = ready_xyz[0] + dx, ready_xyz[1] + dy, ready_xyz[2] + dz
             base = ready_joints(arm.model, (x, y, z))
             mover.to(base)
-            looks.append(Look(grab(), "none"))
+            looks.append(Look(grab(), "none", height_mm=z))
             for pitch in (PITCH_DEG, -PITCH_DEG):
                 mover.to((*base[:3], base[3] + pitch, base[4]))
                 looks.append(Look(grab(), "gripper"))
             for lift in (LIFT_MM, -LIFT_MM):
                 mover.to(ready_joints(arm.model, (x, y, z + lift)))
-                looks.append(Look(grab(), "gripper"))
+                looks.append(Look(grab(), "gripper", lift_mm=lift))
             mover.to((base[0] + TURN_DEG, *base[1:]))
             looks.append(Look(grab(), "turret"))
     finally:
@@ -137,8 +145,16 @@ def learn_with(arm: Arm, observer: VisionObserver, *, clock: Clock, hint: Hint |
     """:func:`learn_at_ready` through ``observer``'s cameras, which then detect with what
     was learned (over the observer's configuration)."""
     learned, cost = learn_at_ready(arm, observer.look, clock=clock, hint=hint, rule=rule, base=observer.config, ready=ready)
-    observer.use_config(learned.config)
+    observer.use_config(learned.config, learned.ready)
     return learned, cost
+
+
+def learning_spot(twin: Twin, seed: int | Sequence[int]) -> tuple[float, float]:
+    """Where the twin's object stands for learning: within ``LEARNING_SPOT_MM`` of the point
+    below the ready pose, drawn from ``seed``."""
+    from sim_twin.twin.placement import object_position_near
+
+    return object_position_near(twin, READY_XYZ_MM[:2], LEARNING_SPOT_MM, np.random.default_rng(seed))
 
 
 def learn_on_twin(scene: str | None, seed: int, *, model: str | None = None, hint: Hint | Sequence[Hint] | None = None,
@@ -149,12 +165,11 @@ def learn_on_twin(scene: str | None, seed: int, *, model: str | None = None, hin
     from movemaster.clock import SimulatedClock
     from sim_twin.twin import Twin
     from sim_twin.twin.observer import TwinCameraSource
-    from sim_twin.twin.placement import random_object_position
     from tools.arms import open_arm
 
     clock = SimulatedClock()
     with Twin(model, scene, clock=clock, seed=seed) as twin:
-        twin.place_object(*random_object_position(twin, np.random.default_rng(seed)))
+        twin.place_object(*learning_spot(twin, seed))
         with open_arm("inprocess", twin.model, twin=twin) as arm, \
                 VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1)) as observer:
             arm.home()
@@ -164,4 +179,4 @@ def learn_on_twin(scene: str | None, seed: int, *, model: str | None = None, hin
 
 
 __all__ = ["LIFT_MM", "LearningCost", "MOTION_BUDGET", "PITCH_DEG", "SECONDS_BUDGET", "STATIONS_MM", "TURN_DEG",
-           "learn_at_ready", "learn_on_twin", "learn_with", "learning_looks"]
+           "LEARNING_SPOT_MM", "learn_at_ready", "learn_on_twin", "learning_spot", "learn_with", "learning_looks"]

@@ -23,18 +23,22 @@ blob of its colour and size): *still*, *moved* or lost. Then:
    of its colour in the other image. Several such pairs: that station says nothing;
    stations whose marker's colour differs from the others' are outvoted; a station
    with none (the marker touches a look-alike of a paler shade of its hue: one blob) is
-   looked at again within the marker's colour as the others saw it.
+   looked at again within the marker's colour as the others saw it, or, where no
+   station saw it in both images, as the blobs that moved with every gripper motion in
+   one image saw it.
 2. **The object**, at the first station with a turret look that decides: a whole blob
    in both images (paired by colour and size) that shifted with the waist turn and
    stayed put under the gripper's motions. Things fixed to the arm's turret stay put in
-   both and are not it; without a hint, nor are things of the marker's colour (its
-   look-alikes: the detector could not tell the two targets apart by colour). Several
-   candidates: a :class:`Hint` (a point in one image, ``CAM:U,V``; one per camera if
+   both and are not it; without a hint, nor are things of the marker's hue, of any
+   saturation (its look-alikes: the detector could not tell the two targets apart by
+   colour). Several candidates: a :class:`Hint` (a point in one image, ``CAM:U,V``; one per camera if
    need be) picks among them, or the rule ``"nearest"`` (the default): the candidate
-   nearest the marker in both images (the ready pose stands over the placement area;
-   look-alikes stand beyond the arm's reach), taken only when every other one is
-   ``NEAREST_MARGIN`` times as far and neither of its blobs is paired otherwise. Else the
-   learner refuses (:class:`AmbiguousObjectError`, listing them). A turret look at every
+   nearest the point of the table below the tool in both images (summed), taken only
+   when every other one is ``NEAREST_MARGIN`` times as far. That point is the marker's
+   image velocity over the lift looks (``Look.lift_mm``) extrapolated down the tool's
+   height (``Look.height_mm``, the arm's own kinematics); without them, the marker. Put
+   the object below the ready pose for learning (the campaign does) and it is clearly
+   nearest: look-alikes stand beyond the arm's reach. Else the learner refuses (:class:`AmbiguousObjectError`, listing them). A turret look at every
    station gives the object more chances to be seen clear of the gripper.
 3. **Their appearance** is fitted to every sighting of each
    (:func:`vision.appearance_model.fit_model`); the pixel noise (for the brightness floor)
@@ -62,7 +66,8 @@ import numpy as np
 from .appearance_model import TargetModel, fit_model
 from .config import ChromaRange, VisionConfig, to_toml
 from .errors import VisionError
-from .saturated import View, colour_distance
+from .lookalike import ReadyView
+from .saturated import Blob, View, colour_distance, hue_angle_deg
 from .stations import MATCH_AREA, MOVE_PX, PAIR_TOLERANCE, Look, Station, Track, group, pixel_noise, track_views, tracked
 
 log = logging.getLogger(__name__)
@@ -88,6 +93,15 @@ HINT_PX = 10.0
 #: The "nearest" rule takes the candidate nearest the marker only when every other one is
 #: at least this many times as far (summed over both images).
 NEAREST_MARGIN = 1.5
+#: Without a hint, world blobs whose hue lies within this (degrees in the chromaticity
+#: plane, :func:`vision.saturated.hue_angle_deg`) of the marker's are its look-alikes, of
+#: any saturation: a paler green thing is not the object beside a green marker. 30: the
+#: twin's marker look-alikes lie within 10, and objects meant to be told from the marker
+#: by colour differ from it by 60 degrees of hue or more.
+MARKER_HUE_DEG = 30.0
+#: Distances to the reference point under this (px) count as this much: the point below
+#: the tool is extrapolated from the marker, some tens of px off where the object stands.
+NEAR_FLOOR_PX = 30.0
 #: Confidence grows with the views used up to this many per target: two stations, two
 #: cameras, three looks each.
 FULL_VIEWS = 12
@@ -185,6 +199,10 @@ class LearnedAppearance:
     base: VisionConfig
     report: LearnReport
     image_size: tuple[int, int]
+    #: What the first station's reference look (the ready pose) showed: the marker's
+    #: place and the fixed look-alikes of each target's hue
+    #: (:meth:`vision.pipeline.VisionObserver.use_config` seeds the trackers with it).
+    ready: ReadyView = dataclasses.field(default_factory=ReadyView)
 
     @property
     def config(self) -> VisionConfig:
@@ -227,6 +245,19 @@ def _marker_at(st: Station) -> tuple[tuple[Track, Track] | None, str]:
     return top[0], ""
 
 
+def _lone_colour(stations: Sequence[Station]) -> tuple[float, float] | None:
+    """The marker's colour where no station saw it move in step in both images (it touched
+    a look-alike in one camera at each): the colour most blobs share that moved in every
+    gripper look of their station, in one camera, and never with the waist; None if none."""
+    lone = [t.blob.chroma for st in stations if st.gripper for cam in (0, 1) for t in st.tracks[cam]
+            if t.count("moved", st.gripper) == len(st.gripper) and not t.count("moved", st.turret)]
+    if not lone:
+        return None
+    votes = [sum(colour_distance(c, d) <= PAIR_TOLERANCE for d in lone) for c in lone]
+    lead = lone[int(np.argmax(votes))]
+    return tuple(np.median([c for c in lone if colour_distance(c, lead) <= PAIR_TOLERANCE], axis=0))  # type: ignore[return-value]
+
+
 def _markers(looks: Sequence[Look], stations: Sequence[Station]) -> tuple[list[tuple[int, tuple[Track, Track]]], list[str]]:
     """The marker's tracks at each station where it was found (outvoting stations whose
     marker's colour disagrees with most; looked for again within its colour where it was
@@ -238,8 +269,12 @@ def _markers(looks: Sequence[Look], stations: Sequence[Station]) -> tuple[list[t
             missed[n] = why
         else:
             found.append((n, pair))
+    colour = None
     if found and missed:
         colour = tuple(np.median([p[c].blob.chroma for _, p in found for c in (0, 1)], axis=0))
+    elif missed:
+        colour = _lone_colour(stations)
+    if colour is not None:
         within = ChromaRange(chroma=colour, chroma_min=SPLIT_MIN, chroma_spread=SPLIT_SPREAD)
         for n in [n for n in missed if stations[n].gripper]:
             pair, _ = _marker_at(tracked(looks, stations[n], within))
@@ -281,13 +316,13 @@ def _candidate(a: Track, b: Track) -> ObjectCandidate:
     return ObjectCandidate((a.blob.centroid, b.blob.centroid), (a.blob.area, b.blob.area), a.blob.chroma)
 
 
-def _object(stations: Sequence[Station], markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint],
+def _object(looks: Sequence[Look], stations: Sequence[Station], markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint],
             rule: Rule) -> tuple[int, tuple[Track, Track]]:
     """The station the object was found at and its tracks in both cameras. With hints,
-    the first station with a turret look decides; without, every one does: a station
-    that finds several candidates makes the learner refuse (the one that finds a single
-    one may not see the object, hidden by the gripper, and have paired two look-alikes),
-    and those that decide must agree on its colour."""
+    the first station with a turret look decides; without, the first of them that finds
+    one candidate (or picks one by the rule) does, the others that find one of another
+    colour are outvoted (the ready pose stands over the object: the first station sees
+    it best). None deciding: the first station's refusal (an ambiguity first)."""
     turret = [n for n, st in enumerate(stations) if st.turret]
     if not turret:
         raise ObjectNotFoundError("no turret look (moved='turret'): a small waist turn is what tells a thing standing in the "
@@ -296,23 +331,23 @@ def _object(stations: Sequence[Station], markers: dict[int, tuple[Track, Track]]
     missed: list[ObjectNotFoundError] = []
     for n in turret[:1] if hints else turret:
         try:
-            found.append((n, _object_at(stations[n], n, markers, hints, rule)))
-        except AmbiguousObjectError:
-            raise
+            found.append((n, _object_at(looks, stations[n], n, markers, hints, rule)))
         except ObjectNotFoundError as exc:
             missed.append(exc)
             log.debug("%s", exc)
     if not found:
-        raise missed[0]
+        ambiguous = [e for e in missed if isinstance(e, AmbiguousObjectError)]
+        raise (ambiguous or missed)[0]
     colour = found[0][1][0].blob.chroma
-    if any(colour_distance(p[0].blob.chroma, colour) > PAIR_TOLERANCE for _, p in found):
-        raise ObjectNotFoundError("the stations disagree on the object: " + "; ".join(
-            f"station {n + 1}: {_candidate(*p).describe()}" for n, p in found) + ": give a hint (CAM:U,V)")
+    for n, p in found[1:]:
+        if colour_distance(p[0].blob.chroma, colour) > PAIR_TOLERANCE:
+            log.info("station %d took %s for the object, of another colour than station %d's %s: station %d's kept",
+                     n + 1, _candidate(*p).describe(), found[0][0] + 1, _candidate(*found[0][1]).describe(), found[0][0] + 1)
     return found[0]
 
 
-def _object_at(st: Station, n: int, markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint], rule: Rule
-               ) -> tuple[Track, Track]:
+def _object_at(looks: Sequence[Look], st: Station, n: int, markers: dict[int, tuple[Track, Track]], hints: Sequence[Hint],
+               rule: Rule) -> tuple[Track, Track]:
     """The object's tracks in both cameras at station ``n`` (see the module's
     description). Without a hint, things of the marker's colour are its look-alikes."""
     world = (_world(st, 0), _world(st, 1))
@@ -320,7 +355,7 @@ def _object_at(st: Station, n: int, markers: dict[int, tuple[Track, Track]], hin
     lookalikes = 0
     if not hints:
         marker = [p[c].blob.chroma for p in markers.values() for c in (0, 1)]
-        kept = [p for p in pairs if all(colour_distance(p[0].blob.chroma, m) > PAIR_TOLERANCE for m in marker)]
+        kept = [p for p in pairs if all(hue_angle_deg(p[c].blob.chroma, m) > MARKER_HUE_DEG for m in marker for c in (0, 1))]
         lookalikes, pairs = len(pairs) - len(kept), kept
     if not pairs:
         raise ObjectNotFoundError(f"station {n + 1}: no saturated blob shifted with the waist turn and stayed put under the "
@@ -338,14 +373,7 @@ def _object_at(st: Station, n: int, markers: dict[int, tuple[Track, Track]], hin
     if not pairs:
         raise ObjectNotFoundError("the hints point at candidates that are not one thing in both images")
     if len(pairs) > 1 and rule == "nearest" and n in markers:
-        m = markers[n]
-        far = sorted((sum(math.dist(p[c].blob.centroid, m[c].blob.centroid) for c in (0, 1)), k) for k, p in enumerate(pairs))
-        best = pairs[far[0][1]]
-        # Only one thing in each image may be it: a blob also paired otherwise leaves its
-        # correspondence in doubt, whatever the distances.
-        alone = not any(q[c] is best[c] for q in pairs if q is not best for c in (0, 1))
-        if alone and far[1][0] >= NEAREST_MARGIN * far[0][0]:
-            pairs = [best]
+        pairs = _nearest(pairs, _reference(looks, st, markers[n])) or pairs
     if len(pairs) > 1:
         cands = [_candidate(a, b) for a, b in pairs]
         if hints:
@@ -355,6 +383,34 @@ def _object_at(st: Station, n: int, markers: dict[int, tuple[Track, Track]], hin
         raise AmbiguousObjectError(f"station {n + 1}: {len(cands)} object candidates stand in the world in both images: "
                                    + "; ".join(c.describe() for c in cands) + ask, cands)
     return pairs[0]
+
+
+def _reference(looks: Sequence[Look], st: Station, marker: tuple[Track, Track]) -> tuple[tuple[float, float], ...]:
+    """Where the "nearest" rule measures from, per camera: the point of the table below the
+    tool (the marker's image velocity over the station's lift looks, extrapolated down the
+    reference's height), or, without heights or lifts, the marker itself."""
+    height = looks[st.ref].height_mm
+    out = []
+    for track in marker:
+        ref = np.array(track.blob.centroid)
+        lifts = [(looks[i].lift_mm, np.array(b.centroid) - ref) for i, _, b in track.states
+                 if b is not None and looks[i].lift_mm is not None]
+        if height is None or not lifts:
+            out.append(tuple(ref))
+            continue
+        velocity = sum(h * d for h, d in lifts) / sum(h * h for h, _ in lifts)  # px per mm up
+        out.append(tuple(ref - height * velocity))
+    return tuple(out)  # type: ignore[return-value]
+
+
+def _nearest(pairs: Sequence[tuple[Track, Track]], ref: Sequence[tuple[float, float]]) -> list[tuple[Track, Track]] | None:
+    """The one candidate nearest ``ref`` in both images (summed), when every other one is
+    ``NEAREST_MARGIN`` times as far; None when none is clearly nearest."""
+    def far(p: tuple[Track, Track]) -> float:
+        return sum(max(math.dist(p[c].blob.centroid, ref[c]), NEAR_FLOOR_PX) for c in (0, 1))
+
+    ranked = sorted(pairs, key=far)
+    return [ranked[0]] if far(ranked[1]) >= NEAREST_MARGIN * far(ranked[0]) else None
 
 
 def _object_views(looks: Sequence[Look], stations: Sequence[Station], at: int, found: tuple[Track, Track],
@@ -378,6 +434,32 @@ def _object_views(looks: Sequence[Look], stations: Sequence[Station], at: int, f
     return views
 
 
+def _object_blobs(st: Station, found: tuple[Track, Track]) -> list[Blob]:
+    """Station ``st``'s blobs that may be the object found elsewhere (its colour and size,
+    still under the gripper's motions): not look-alikes to remember, whichever it is."""
+    return [t.blob for cam in (0, 1) for t in st.tracks[cam]
+            if colour_distance(t.blob.chroma, found[cam].blob.chroma) <= PAIR_TOLERANCE
+            and max(t.blob.area / found[cam].blob.area, found[cam].blob.area / t.blob.area) <= MATCH_AREA
+            and not t.count("moved", st.gripper)]
+
+
+def _ready_view(st: Station, marker: tuple[Track, Track] | None, obj: TargetModel, gripper: TargetModel,
+                targets: Sequence[Blob]) -> ReadyView:
+    """What station ``st`` (the ready pose) showed: the marker's place (if found there) and,
+    per target, the still blobs of its hue that are neither target (``targets``)."""
+    homes = {"gripper": tuple(None if marker is None else marker[c].blob.centroid for c in (0, 1))}
+    statics = {}
+    for name, model in (("gripper", gripper), ("object", obj)):
+        per_cam = []
+        for cam in (0, 1):
+            per_cam.append(tuple((*t.blob.centroid, float(t.blob.area)) for t in st.tracks[cam]
+                                 if not t.count("moved", st.gripper) and not t.split
+                                 and all(t.blob is not b for b in targets)
+                                 and hue_angle_deg(t.blob.chroma, model.chroma) <= MARKER_HUE_DEG))
+        statics[name] = tuple(per_cam)
+    return ReadyView(homes, statics)  # type: ignore[arg-type]
+
+
 def _confidence(model: TargetModel) -> float:
     """0..1: more views count more (up to FULL_VIEWS), views that scatter in colour up to
     the model's tolerance count half."""
@@ -391,7 +473,7 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
 
     ``hint``: a point on the object in one image (or one per camera), for when several
     candidates stand in the world; ``rule``: ``"nearest"`` takes the candidate nearest the
-    marker when it is clearly nearest, ``"refuse"`` raises instead. ``base``: the
+    point below the tool (or the marker) when it is clearly nearest, ``"refuse"`` raises instead. ``base``: the
     configuration whose other settings (blob checks, sphere fit, tracker) the learned one
     keeps (default :class:`VisionConfig`'s); its colours are not used. Raises
     :class:`MarkerNotFoundError`, :class:`ObjectNotFoundError` or
@@ -406,7 +488,7 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
     stations = group(looks)
     kept, notes = _markers(looks, stations)
     markers = dict(kept)
-    at, found = _object(stations, markers, hints, rule)
+    at, found = _object(looks, stations, markers, hints, rule)
     noise = pixel_noise(looks, stations)
     marker_views = [v for n, pair in kept for cam in (0, 1) if not pair[cam].split
                     for v in track_views(looks, stations[n], cam, pair[cam])]
@@ -421,4 +503,8 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
     h, w = looks[0].images[0].shape[:2]
     report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
     log.info("appearance learned: %s", report.summary())
-    return LearnedAppearance(gripper, obj, base, report, (w, h))
+    targets = [p[c].blob for p in list(markers.values()) + [found] for c in (0, 1)]
+    if at != 0:
+        targets += _object_blobs(stations[0], found)
+    ready = _ready_view(stations[0], markers.get(0), obj, gripper, targets)
+    return LearnedAppearance(gripper, obj, base, report, (w, h), ready)

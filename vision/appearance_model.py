@@ -72,11 +72,14 @@ FLOOR_MIN = 2.0
 FLOOR_DARK = 0.35
 #: Interior percentiles reported as the brightness range.
 BRIGHTNESS_PCT = (5.0, 95.0)
-#: A target's blob area may lie within its learned range widened by this factor either
-#: way: on the twin the marker's image spans 170-470 px (2.8x) between the ready pose and
-#: grasp heights over the placement region; a lab's workspace may span more depth, and a
-#: partly hidden view has fewer px.
+#: A target's blob area may lie within its learned range narrowed by this factor below
+#: (a partly hidden view has fewer px; a lab's workspace may span more depth) ...
 AREA_BAND = 8.0
+#: ... and widened by this factor above: on the twin the marker's image spans 170-470 px
+#: between the ready pose and grasp heights over the placement region, 1.6x the largest
+#: the learning motions see at the ready pose; a look-alike sphere twice the marker's
+#: size (four times its area) at the same depth is too big.
+AREA_BAND_ABOVE = 3.5
 #: A target whose whole views fill at least this much of their smallest enclosing circle
 #: and have principal axes within ROUND_ASPECT, in the median (a finger in front of the
 #: marker makes a few views less round, not most), is round (a sphere): a disc fills ~0.9
@@ -87,7 +90,7 @@ ROUND_ASPECT = 1.15
 #: with this margin: its aspect times it, its extent divided by it ...
 SHAPE_SLACK = 1.25
 #: ... its solidity less this.
-SOLIDITY_SLACK = 0.05
+SOLIDITY_SLACK = 0.1
 #: The colour tolerance (look-alikes' blob colours) is this times the views' scatter ...
 TOLERANCE_MARGIN = 2.0
 #: ... at least this: the detector's default, measured on the twin's lab renders (a
@@ -155,7 +158,7 @@ class TargetModel:
     def target_config(self, base: TargetConfig) -> TargetConfig:
         """``base`` (its name, blob checks, centroid and edge settings) with what was learned."""
         fields: dict = {"shape": self.shape, "min_area": max(MIN_BLOB_PX, int(self.area[0] / AREA_BAND)),
-                        "max_area": max(math.ceil(self.area[1] * AREA_BAND), base.min_area + 1),
+                        "max_area": max(math.ceil(self.area[1] * AREA_BAND_ABOVE), base.min_area + 1),
                         "colour_tolerance": round(self.colour_tolerance, 3), "at_rest": self.name == "object"}
         if self.shape != "sphere":
             fields.update(max_aspect=round(max(base.max_aspect, self.aspect * SHAPE_SLACK), 2),

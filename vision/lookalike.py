@@ -134,6 +134,17 @@ def _erode(mask: np.ndarray) -> np.ndarray:
     return cv2.erode(mask, _KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
 
 
+@dataclass(frozen=True)
+class ReadyView:
+    """What a learner saw at the ready pose, per target name and camera (index 0, 1):
+    where the target stood (None where it did not say) and the fixed look-alikes of its
+    colour there, (u, v, area). :meth:`Appearance.seed` takes one camera's."""
+
+    homes: dict[str, tuple[tuple[float, float] | None, tuple[float, float] | None]] = field(default_factory=dict)
+    statics: dict[str, tuple[tuple[tuple[float, float, float], ...], tuple[tuple[float, float, float], ...]]] = \
+        field(default_factory=dict)
+
+
 @dataclass
 class TargetPrior:
     """What the tracker knows of a target before one detection (see the module's
@@ -260,6 +271,18 @@ class Appearance:
         """A reset: the next full search is a first look of a new grasp."""
         self.epoch += 1
         self._priors.clear()
+
+    def seed(self, home: tuple[float, float] | None, statics: Sequence[tuple[float, float, float]]) -> None:
+        """Start from what the appearance learning saw at the ready pose, as if earlier
+        grasps had: the target there (``home``: the marker, whose ready pose every grasp
+        starts from) and the things of its colour standing still there (``statics``: (u,
+        v, area) of fixed look-alikes). Kept through resets, like what grasps teach."""
+        self._priors.clear()
+        if home is not None:
+            self.homes.append(tuple(home))
+        for u, v, area in statics:
+            self.spots.append(_Spot(float(u), float(v), float(area), grasps=self.config.static_grasps))
+        del self.spots[:-self.config.spots_kept]
 
     def colour(self) -> tuple[tuple[float, float] | None, str]:
         """The target's chromaticity: learned (median of recent grasps' first sightings)

@@ -13,7 +13,7 @@ reason there is none::
         if o.gripper.valid:
             u1, v1, u2, v2 = o.gripper.point("gripper")
 
-Imports ``config``, ``detect``, ``frame``, ``observation``, ``stereo`` and ``track``:
+Imports ``config``, ``detect``, ``frame``, ``lookalike``, ``observation``, ``stereo`` and ``track``:
 the top of the package's import arrows, with ``record`` and ``opening``.
 """
 
@@ -30,6 +30,7 @@ from .config import VisionConfig
 from .detect import Detection, ImageView
 from .draw import draw_detections
 from .frame import Frame, FrameSource
+from .lookalike import ReadyView
 from .observation import N_CAMERAS, TARGETS, Observation, Observer, TargetPoint
 from .stereo import StereoGrabber, StereoPair
 from .track import Tracker
@@ -70,14 +71,20 @@ class VisionObserver(Observer):
                       for name in TARGETS}
                      for cam in self.grabber.names)
 
-    def use_config(self, config: VisionConfig) -> None:
+    def use_config(self, config: VisionConfig, ready: ReadyView | None = None) -> None:
         """Detect with ``config`` from the next observation on (an appearance learned with
-        these cameras after the observer was built); the trackers start afresh. The
-        grabber keeps its settings: ``config.stereo`` must be the observer's."""
+        these cameras after the observer was built); the trackers start afresh, from
+        ``ready`` if given (what the learner saw at the ready pose: the marker's place and
+        the fixed look-alikes, as if a grasp had started there). The grabber keeps its
+        settings: ``config.stereo`` must be the observer's."""
         if config.stereo != self.config.stereo:
             raise ValueError("a new vision configuration may not change the stereo grabber's settings")
         self.config = config
         self.trackers = self._trackers()
+        if ready is not None:
+            for cam, trackers in enumerate(self.trackers):
+                for name, tracker in trackers.items():
+                    tracker.appearance.seed(ready.homes.get(name, (None, None))[cam], ready.statics.get(name, ((), ()))[cam])
 
     def look(self) -> tuple[np.ndarray, np.ndarray]:
         """Both images of a fresh stereo pair, not detected (for learning what the targets

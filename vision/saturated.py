@@ -168,3 +168,15 @@ def colour_distance(chroma: tuple[float, float], reference: tuple[float, float])
     :func:`chroma_offset`): 0 for the same colour."""
     along, side = chroma_offset(chroma, reference)
     return max(abs(along - 1.0), side)
+
+
+def hue_angle_deg(chroma: tuple[float, float], reference: tuple[float, float]) -> float:
+    """The angle (degrees, 0..180) between the directions from grey to ``chroma`` and to
+    ``reference`` in the chromaticity plane: how far apart two colours' hues are, whatever
+    their saturation (a paler shade of one hue: about 0)."""
+    ax, ay = chroma[0] - GREY_CHROMA, chroma[1] - GREY_CHROMA
+    bx, by = reference[0] - GREY_CHROMA, reference[1] - GREY_CHROMA
+    if (ax == 0 and ay == 0) or (bx == 0 and by == 0):
+        raise ValueError("a grey chromaticity has no hue")
+    return abs(math.degrees(math.atan2(ax * by - ay * bx, ax * bx + ay * by)))
+

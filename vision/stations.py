@@ -56,16 +56,29 @@ MAD_SIGMA = 1.4826
 @dataclass(frozen=True)
 class Look:
     """One stereo look: BGR uint8 images of camera 1 and 2, and what moved since the
-    station's reference look (``"none"``: this look is a new reference)."""
+    station's reference look (``"none"``: this look is a new reference).
+
+    Optional, from the arm's own kinematics (never the cameras'): on a reference, the
+    tool point's ``height_mm`` above the table; on a gripper look that only raised or
+    lowered the tool point, by how much (``lift_mm``, up positive). With both the learner
+    finds, in each image, the point of the table below the tool (the marker's image
+    velocity along the vertical, extrapolated down): where the object is looked for.
+    """
 
     images: tuple[np.ndarray, np.ndarray]
     moved: Motion = "none"
+    height_mm: float | None = None
+    lift_mm: float | None = None
 
     def __post_init__(self) -> None:
         if self.moved not in MOTIONS:
             raise ValueError(f"moved must be one of {MOTIONS}, got {self.moved!r}")
         if len(self.images) != 2:
             raise ValueError(f"a look needs the images of both cameras, got {len(self.images)}")
+        if self.height_mm is not None and (self.moved != "none" or not math.isfinite(self.height_mm)):
+            raise ValueError(f"height_mm is a reference look's (moved='none') finite height, got {self.height_mm!r} on {self.moved!r}")
+        if self.lift_mm is not None and (self.moved != "gripper" or not math.isfinite(self.lift_mm) or self.lift_mm == 0):
+            raise ValueError(f"lift_mm is a gripper look's non-zero finite rise, got {self.lift_mm!r} on {self.moved!r}")
         for n, img in enumerate(self.images, 1):
             if not isinstance(img, np.ndarray) or img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
                 raise ValueError(f"camera {n}: expected a BGR uint8 image (H, W, 3), got "

@@ -101,6 +101,23 @@ def random_object_position(world: World, rng: np.random.Generator | None = None)
     raise RuntimeError(f"no valid object placement found in {reg.max_tries} tries (last: {last})")
 
 
+def object_position_near(world: World, centre_mm: tuple[float, float], within_mm: float,
+                         rng: np.random.Generator | None = None) -> tuple[float, float]:
+    """A random (x, y) within ``within_mm`` of ``centre_mm`` that passes
+    :func:`placement_problem` (where a user puts the object for the appearance learning:
+    below the arm's ready pose); :func:`random_object_position` if none of the region's
+    ``max_tries`` draws does."""
+    g = rng if rng is not None else world.rng
+    with world.lock:
+        for _ in range(world.scene.object.region.max_tries):
+            r, a = within_mm * math.sqrt(g.uniform()), g.uniform(0.0, 2.0 * math.pi)
+            x, y = centre_mm[0] + r * math.cos(a), centre_mm[1] + r * math.sin(a)
+            if not placement_problem(world, x, y):
+                return x, y
+    log.warning("no placement within %g mm of (%g, %g) passes: a random one instead", within_mm, *centre_mm)
+    return random_object_position(world, g)
+
+
 def place_object_random(world: World, rng: np.random.Generator | None = None) -> tuple[float, float]:
     """Place the object at :func:`random_object_position`, turned at random about its
     axis; returns (x, y) in mm."""

@@ -237,15 +237,15 @@ def _make_observer(cfg: CampaignConfig, twin: Twin, seed: int) -> Observer:
 
 
 def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: VisionObserver, first: int) -> dict:
-    """Learn the targets' appearance from the ready pose (the first trial's object at the
-    learning placement) and detect with it from now on; what learning cost and found."""
-    from tools.vision_learning import learn_with
+    """Learn the targets' appearance from the ready pose (the first trial's object below
+    it, at the learning spot) and detect with it from now on; what learning cost and found."""
+    from tools.vision_learning import learn_with, learning_spot
 
     objects = twin.scene.graspable
     if len(objects) > 1:
         use_object(twin, object_for_trial(objects, first))
     session.to_ready()
-    twin.place_object(*random_object_position(twin, np.random.default_rng([cfg.seed, LEARNING_PLACEMENT])))
+    twin.place_object(*learning_spot(twin, [cfg.seed, LEARNING_PLACEMENT]))
     hint = cfg.hints() or None
     learned, cost = learn_with(session.arm, observer, clock=session.clock, hint=hint, ready=session.ready)
     return {"before_trial": first, **cost.to_dict(), "confidence": learned.report.confidence,
