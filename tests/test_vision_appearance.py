@@ -281,14 +281,17 @@ def test_the_nearest_rule_measures_from_the_point_below_the_tool() -> None:
     assert colour_distance(learn_appearance(looks(things)).object.chroma, chromaticity(rgb(300))) < 0.05
 
 
-def test_the_ready_view_holds_the_markers_place_and_the_look_alikes_of_its_hue() -> None:
-    paler = Thing("paler", "sphere", ((80.0, 420.0, 9.0), (120.0, 430.0, 9.0)), colorsys.hsv_to_rgb(1 / 3, 0.5, 0.85))
-    things = [marker(120), target_object(20), paler]
+def test_the_ready_view_holds_the_markers_place_and_the_look_alikes_the_detector_weighs() -> None:
+    # A sphere of the marker's own colour in the world: the detector cannot reject it by
+    # colour, so the ready view remembers where it stands (a paler one it rejects anyway).
+    twin = Thing("twin", "sphere", ((80.0, 420.0, 7.0), (120.0, 430.0, 7.5)), rgb(120))
+    paler = Thing("paler", "sphere", ((420.0, 300.0, 9.0), (430.0, 290.0, 9.0)), colorsys.hsv_to_rgb(1 / 3, 0.4, 0.85))
+    things = [marker(120), target_object(20), twin, paler]
     ready = learn_appearance(looks(things)).ready
     for cam in (0, 1):
         assert math.dist(ready.homes["gripper"][cam], marker(120).where[cam][:2]) < 0.5
         (u, v, area), = ready.statics["gripper"][cam]
-        assert math.dist((u, v), paler.where[cam][:2]) < 0.5 and area > 100
+        assert math.dist((u, v), twin.where[cam][:2]) < 0.5 and area > 100
         assert ready.statics["object"][cam] == ()  # the object itself is not its look-alike
 
 
@@ -545,3 +548,34 @@ def test_learns_on_the_realistic_scene_alone_or_asks_for_a_hint(seed) -> None:
         mine, theirs = [e for e in ours[name] if math.isfinite(e)], [e for e in built_in[name] if math.isfinite(e)]
         assert len(mine) >= len(theirs) - 1, (name, ours[name], built_in[name])
         assert np.median(mine) <= np.median(theirs) + TWIN_SAME_PX, (name, ours[name], built_in[name])
+
+
+def test_the_follower_hands_the_detector_the_followed_colour_and_calls_for_relearning(sweep) -> None:
+    # vision.following: a sudden red cast that the first look's blob test refuses (yellow,
+    # as above) is followed from the whole detections the pixel test gives, and the
+    # detector's settings follow; losing both targets three looks in a row calls for
+    # relearning, one look seeing either does not.
+    from vision.following import AppearanceFollower
+
+    things, learned = sweep[YELLOW]
+    cast = LIGHTS["red cast"]
+    follower = AppearanceFollower({"gripper": learned.gripper, "object": learned.object}, {
+        "gripper": learned.base.gripper, "object": learned.base.object})
+    assert follower.target("gripper") == learned.config.gripper
+    updates = []
+    for k in range(FOLLOWED):
+        images = [image(fresh(things), c, light=cast, seed=60 + 2 * k + c)[0] for c in (0, 1)]
+        dets = {name: [detect(img, follower.target(name), sphere=learned.config.sphere) for img in images]
+                for name in ("gripper", "object")}
+        assert all(d.valid for ds in dets.values() for d in ds)
+        updates.append(follower.observed(images, dets))
+    assert any("gripper" in u for u in updates) and follower.state()["gripper"]["moved"] > 0
+    followed = replace(learned.config, gripper=follower.target("gripper"), object=follower.target("object"))
+    assert errors(followed, fresh(things), cast)["gripper"] < MARKER_PX
+    blank = [S.background(), S.background()]
+    lost = {name: [detect(img, follower.target(name)) for img in blank] for name in ("gripper", "object")}
+    for n in range(1, 4):
+        follower.observed(blank, lost)
+        assert follower.relearn_due == (n >= 3)
+    follower.observed(images, dets)
+    assert not follower.relearn_due

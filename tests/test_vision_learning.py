@@ -7,20 +7,21 @@ bad flags are refused before any grasp; a resumed campaign learns again.
 
 from __future__ import annotations
 
+import colorsys
 import json
+import re
 from pathlib import Path
 
 import pytest
 
 from kb.controller import ready_joints
 from movemaster.clock import SimulatedClock
+from sim_twin.twin import get_scene
 from tools.campaign.journal import CampaignJournal
 from tools.campaign.run import CampaignConfig, run_campaign
 from tools.cli import main as rvm2
 from tools.vision_learning import MOTION_BUDGET, SECONDS_BUDGET, learning_looks
 from vision.config import VisionConfig, load_config
-
-pytest.importorskip("pybullet")
 
 SCENES = Path(__file__).resolve().parent.parent / "sim_twin" / "scenes"
 #: Repainted targets under a warm lamp: the built-in colours do not see the object.
@@ -141,3 +142,39 @@ def test_a_hint_in_each_camera_reaches_the_learner() -> None:
     cfg.validate()
     assert [(h.camera, h.u, h.v) for h in cfg.hints()] == [(1, 240.0, 220.0), (2, 343.5, 286.0)]
     assert CampaignConfig().hints() == []
+
+
+#: The hue sweep (issue 21): markers round the colour circle, each object this far round
+#: (the synthetic sweep's offset, tests/test_vision_appearance.py), HSV saturation 0.85 and
+#: value 0.85 like the default paint's.
+SWEEP_MARKER_HUES = (0, 60, 120, 180, 240, 300)
+SWEEP_OBJECT_OFFSET = 150
+
+
+def _painted_scene(tmp_path: Path, marker_hue: float, object_hue: float) -> str:
+    """The default scene with the marker and the object repainted (HSV hue, 0.85, 0.85)."""
+    def paint(hue: float) -> str:
+        return "[" + ", ".join(f"{c:.3f}" for c in colorsys.hsv_to_rgb((hue % 360) / 360.0, 0.85, 0.85)) + "]"
+
+    text = (SCENES / "default.toml").read_text()
+    for table, hue in (("object", object_hue), ("marker", marker_hue)):
+        text, n = re.subn(rf"(\n\[{table}\]\n(?:#[^\n]*\n|[^\[\n][^\n]*\n)*?)colour = \[[^\]]*\]", rf"\g<1>colour = {paint(hue)}",
+                          text, count=1)
+        assert n == 1, table
+    path = tmp_path / f"painted-{marker_hue}.toml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("marker_hue", SWEEP_MARKER_HUES)
+def test_every_painted_pair_round_the_colour_circle_is_learned_and_grasped(tmp_path, marker_hue) -> None:
+    object_hue = marker_hue + SWEEP_OBJECT_OFFSET
+    scene = _painted_scene(tmp_path, marker_hue, object_hue)
+    painted = get_scene(scene)
+    assert painted.marker.colour == pytest.approx(colorsys.hsv_to_rgb(marker_hue % 360 / 360, 0.85, 0.85), abs=1e-3)
+    assert painted.object.colour == pytest.approx(colorsys.hsv_to_rgb(object_hue % 360 / 360, 0.85, 0.85), abs=1e-3)
+    result = _campaign(tmp_path, 2, scene=scene, strategies=("trial-and-error",))
+    assert all(r.success for r in result["records"]), (marker_hue, [r.reason for r in result["records"]])
+    learning = result["vision"]["learning"]["trial-and-error"][0]
+    assert learning["within_budget"] and learning["motions"] <= MOTION_BUDGET

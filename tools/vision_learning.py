@@ -145,7 +145,7 @@ def learn_with(arm: Arm, observer: VisionObserver, *, clock: Clock, hint: Hint |
     """:func:`learn_at_ready` through ``observer``'s cameras, which then detect with what
     was learned (over the observer's configuration)."""
     learned, cost = learn_at_ready(arm, observer.look, clock=clock, hint=hint, rule=rule, base=observer.config, ready=ready)
-    observer.use_config(learned.config, learned.ready)
+    observer.use_config(learned.config, learned.ready, {"gripper": learned.gripper, "object": learned.object}, learned.base)
     return learned, cost
 
 

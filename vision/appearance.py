@@ -47,8 +47,8 @@ blob of its colour and size): *still*, *moved* or lost. Then:
 Honest: the learner sees only the images and the motions' labels; the base configuration
 given to it lends its blob checks and other settings, never its colours.
 
-Imports ``appearance_model``, ``config``, ``errors``, ``saturated`` and ``stations`` of this
-package.
+Imports ``appearance_model``, ``config``, ``detect``, ``errors``, ``lookalike``,
+``saturated`` and ``stations`` of this package.
 """
 
 from __future__ import annotations
@@ -66,7 +66,8 @@ import numpy as np
 from .appearance_model import TargetModel, fit_model
 from .config import ChromaRange, VisionConfig, to_toml
 from .errors import VisionError
-from .lookalike import ReadyView
+from .detect import plausible_candidates
+from .lookalike import Appearance, ReadyView
 from .saturated import Blob, View, colour_distance, hue_angle_deg
 from .stations import MATCH_AREA, MOVE_PX, PAIR_TOLERANCE, Look, Station, Track, group, pixel_noise, track_views, tracked
 
@@ -434,30 +435,43 @@ def _object_views(looks: Sequence[Look], stations: Sequence[Station], at: int, f
     return views
 
 
-def _object_blobs(st: Station, found: tuple[Track, Track]) -> list[Blob]:
-    """Station ``st``'s blobs that may be the object found elsewhere (its colour and size,
-    still under the gripper's motions): not look-alikes to remember, whichever it is."""
-    return [t.blob for cam in (0, 1) for t in st.tracks[cam]
-            if colour_distance(t.blob.chroma, found[cam].blob.chroma) <= PAIR_TOLERANCE
-            and max(t.blob.area / found[cam].blob.area, found[cam].blob.area / t.blob.area) <= MATCH_AREA
-            and not t.count("moved", st.gripper)]
+def _object_blobs(st: Station, found: tuple[Track, Track]) -> tuple[list[Blob], list[Blob]]:
+    """Station ``st``'s blobs per camera that may be the object found elsewhere (its
+    colour and size, still under the gripper's motions): not look-alikes to remember,
+    whichever it is."""
+    return tuple([t.blob for t in st.tracks[cam]  # type: ignore[return-value]
+                  if colour_distance(t.blob.chroma, found[cam].blob.chroma) <= PAIR_TOLERANCE
+                  and max(t.blob.area / found[cam].blob.area, found[cam].blob.area / t.blob.area) <= MATCH_AREA
+                  and not t.count("moved", st.gripper)] for cam in (0, 1))
 
 
-def _ready_view(st: Station, marker: tuple[Track, Track] | None, obj: TargetModel, gripper: TargetModel,
-                targets: Sequence[Blob]) -> ReadyView:
-    """What station ``st`` (the ready pose) showed: the marker's place (if found there) and,
-    per target, the still blobs of its hue that are neither target (``targets``)."""
-    homes = {"gripper": tuple(None if marker is None else marker[c].blob.centroid for c in (0, 1))}
-    statics = {}
-    for name, model in (("gripper", gripper), ("object", obj)):
-        per_cam = []
+def _ready_view(looks: Sequence[Look], st: Station, config: VisionConfig, targets: dict[str, Sequence[Sequence[Blob]]]
+                ) -> ReadyView:
+    """What station ``st``'s reference (the ready pose) showed, as the detector with
+    ``config`` sees it: the marker's place and, per target, the candidates it would
+    weigh there that are not the target (``targets``: the target's blobs there per
+    camera; a target not placed in a camera gets no look-alikes there: the detector
+    must not learn the target itself as one)."""
+    homes = {"gripper": tuple(blobs[0].centroid if len(blobs) == 1 else None for blobs in targets["gripper"])}
+    statics: dict = {}
+    for name, per_cam in targets.items():
+        target = getattr(config, name)
+        prior = Appearance(target, config.tracker).prior(first_look=True, last=None)
+        out = []
         for cam in (0, 1):
-            per_cam.append(tuple((*t.blob.centroid, float(t.blob.area)) for t in st.tracks[cam]
-                                 if not t.count("moved", st.gripper) and not t.split
-                                 and all(t.blob is not b for b in targets)
-                                 and hue_angle_deg(t.blob.chroma, model.chroma) <= MARKER_HUE_DEG))
-        statics[name] = tuple(per_cam)
+            if not per_cam[cam]:
+                out.append(())
+                continue
+            cands = plausible_candidates(looks[st.ref].images[cam], target, prior)
+            out.append(tuple((*c.centroid, float(c.area)) for c in cands
+                             if not any(_covers(c.bbox, b.centroid) for b in per_cam[cam])))
+        statics[name] = tuple(out)
     return ReadyView(homes, statics)  # type: ignore[arg-type]
+
+
+def _covers(bbox: tuple[int, int, int, int], point: tuple[float, float]) -> bool:
+    x, y, w, h = bbox
+    return x <= point[0] <= x + w and y <= point[1] <= y + h
 
 
 def _confidence(model: TargetModel) -> float:
@@ -503,8 +517,7 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
     h, w = looks[0].images[0].shape[:2]
     report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
     log.info("appearance learned: %s", report.summary())
-    targets = [p[c].blob for p in list(markers.values()) + [found] for c in (0, 1)]
-    if at != 0:
-        targets += _object_blobs(stations[0], found)
-    ready = _ready_view(stations[0], markers.get(0), obj, gripper, targets)
-    return LearnedAppearance(gripper, obj, base, report, (w, h), ready)
+    learned = LearnedAppearance(gripper, obj, base, report, (w, h))
+    at_ready = {"gripper": tuple([markers[0][c].blob] if 0 in markers else [] for c in (0, 1)),
+                "object": tuple([found[c].blob] for c in (0, 1)) if at == 0 else _object_blobs(stations[0], found)}
+    return dataclasses.replace(learned, ready=_ready_view(looks, stations[0], learned.config, at_ready))

@@ -176,28 +176,10 @@ def detect(
     search = "window" if roi is not None else "full"
     exp = expected_area if expected_area is not None else target.expected_area
 
-    mask = view.mask(target, roi)
-    bx, by, bw, bh = cv2.boundingRect(mask)
-    if bw == 0:
-        return Detection(target.name, "none", f"nothing found: no {target.name} colour in the {_where(search)}", search=search, window=roi)
-    sub = mask[by : by + bh, bx : bx + bw]
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(sub, connectivity=8)
-    labels_ok = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= target.noise_area]
-    if not labels_ok:
-        noise = int(stats[1:, cv2.CC_STAT_AREA].sum())
-        return Detection(target.name, "none", f"nothing found: only {noise} px of noise in the {_where(search)}", search=search, window=roi)
-
-    region = (ox, oy, mask.shape[1], mask.shape[0])
-    origin = (ox + bx, oy + by)
-    cands = [
-        judge(labels, stats, cents, i, origin, target, exp, expected_shape, (width, height), region if roi is not None else None,
-              view.bgr)
-        for i in labels_ok
-    ]
-    cands = [coloured(c, target, prior) for c in cands]
-    if prior is not None and prior.colour is not None:
-        cands += _split_lookalikes(cands, view, labels, stats, cents, origin, target, exp, expected_shape, prior,
-                                   region if roi is not None else None)
+    found = _candidates(view, target, roi, exp, expected_shape, prior)
+    if isinstance(found, str):
+        return Detection(target.name, "none", found, search=search, window=roi)
+    cands, labels, origin = found
     plausible = sorted((c for c in cands if not c.rejected), key=lambda c: c.area, reverse=True)
     metrics: dict = {"expected_area": exp}
     if not plausible:
@@ -265,6 +247,49 @@ def detect(
     metrics["edge_width"] = width
     sigma = math.hypot(target.centroid_sigma, target.centroid_blur * max(width - target.sharp_edge, 0.0))
     return Detection(target.name, "ok", "", uv=uv, area=best.area, bbox=best.bbox, best=best, note=note, sigma=sigma, **common)
+
+
+def _candidates(view: ImageView, target: TargetConfig, roi: Rect | None, exp: float | None,
+                expected_shape: tuple[float, float] | None, prior: TargetPrior | None
+                ) -> tuple[list[Candidate], np.ndarray, tuple[int, int]] | str:
+    """Every candidate of ``target``'s colour in ``view`` (within ``roi``), judged and its
+    colour checked against ``prior``, with the labels and their origin; or why there is
+    none."""
+    search = "window" if roi is not None else "full"
+    ox, oy = (roi[0], roi[1]) if roi is not None else (0, 0)
+    mask = view.mask(target, roi)
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    if bw == 0:
+        return f"nothing found: no {target.name} colour in the {_where(search)}"
+    sub = mask[by : by + bh, bx : bx + bw]
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(sub, connectivity=8)
+    labels_ok = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= target.noise_area]
+    if not labels_ok:
+        noise = int(stats[1:, cv2.CC_STAT_AREA].sum())
+        return f"nothing found: only {noise} px of noise in the {_where(search)}"
+    width, height = view.size
+    region = (ox, oy, mask.shape[1], mask.shape[0])
+    origin = (ox + bx, oy + by)
+    cands = [
+        judge(labels, stats, cents, i, origin, target, exp, expected_shape, (width, height), region if roi is not None else None,
+              view.bgr)
+        for i in labels_ok
+    ]
+    cands = [coloured(c, target, prior) for c in cands]
+    if prior is not None and prior.colour is not None:
+        cands += _split_lookalikes(cands, view, labels, stats, cents, origin, target, exp, expected_shape, prior,
+                                   region if roi is not None else None)
+    return cands, labels, origin
+
+
+def plausible_candidates(image: np.ndarray | ImageView, target: TargetConfig, prior: TargetPrior | None = None) -> list[Candidate]:
+    """The candidates of the full frame that could be ``target`` by colour, size and
+    shape (what :func:`detect` chooses among), largest first: where the appearance
+    learner finds a target's fixed look-alikes as the detector will see them."""
+    found = _candidates(as_view(image), target, None, target.expected_area, None, prior)
+    if isinstance(found, str):
+        return []
+    return sorted((c for c in found[0] if not c.rejected), key=lambda c: c.area, reverse=True)
 
 
 def _grouped(best: Candidate, plausible: Sequence[Candidate], target: TargetConfig, expected_radius: float | None,

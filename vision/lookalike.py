@@ -272,6 +272,12 @@ class Appearance:
         self.epoch += 1
         self._priors.clear()
 
+    def retarget(self, target: TargetConfig) -> None:
+        """The target's settings changed (its colour followed): priors made anew."""
+        self.target = target
+        self._learned = None
+        self._priors.clear()
+
     def seed(self, home: tuple[float, float] | None, statics: Sequence[tuple[float, float, float]]) -> None:
         """Start from what the appearance learning saw at the ready pose, as if earlier
         grasps had: the target there (``home``: the marker, whose ready pose every grasp

@@ -13,15 +13,17 @@ reason there is none::
         if o.gripper.valid:
             u1, v1, u2, v2 = o.gripper.point("gripper")
 
-Imports ``config``, ``detect``, ``frame``, ``lookalike``, ``observation``, ``stereo`` and ``track``:
+Imports ``appearance_model``, ``config``, ``detect``, ``following``, ``frame``, ``lookalike``,
+``observation``, ``stereo`` and ``track``:
 the top of the package's import arrows, with ``record`` and ``opening``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from types import TracebackType
 
 import numpy as np
@@ -29,6 +31,8 @@ import numpy as np
 from .config import VisionConfig
 from .detect import Detection, ImageView
 from .draw import draw_detections
+from .appearance_model import TargetModel
+from .following import AppearanceFollower
 from .frame import Frame, FrameSource
 from .lookalike import ReadyView
 from .observation import N_CAMERAS, TARGETS, Observation, Observer, TargetPoint
@@ -58,6 +62,8 @@ class VisionObserver(Observer):
         self._size = tuple(self.config.image_size)
         self.last_pair: StereoPair | None = None
         self.last: Observation | None = None
+        #: Follows a learned appearance through changes of the light (None: fixed colours).
+        self.follower: AppearanceFollower | None = None
 
     @classmethod
     def from_sources(cls, first: FrameSource, second: FrameSource, config: VisionConfig | None = None, *,
@@ -71,16 +77,23 @@ class VisionObserver(Observer):
                       for name in TARGETS}
                      for cam in self.grabber.names)
 
-    def use_config(self, config: VisionConfig, ready: ReadyView | None = None) -> None:
+    def use_config(self, config: VisionConfig, ready: ReadyView | None = None,
+                   models: Mapping[str, TargetModel] | None = None, base: VisionConfig | None = None) -> None:
         """Detect with ``config`` from the next observation on (an appearance learned with
         these cameras after the observer was built); the trackers start afresh, from
         ``ready`` if given (what the learner saw at the ready pose: the marker's place and
-        the fixed look-alikes, as if a grasp had started there). The grabber keeps its
-        settings: ``config.stereo`` must be the observer's."""
+        the fixed look-alikes, as if a grasp had started there). ``models``: the learned
+        models ``config``'s targets were made from over ``base``'s; given, the appearance
+        follows the light (:mod:`vision.following`). The grabber keeps its settings:
+        ``config.stereo`` must be the observer's."""
         if config.stereo != self.config.stereo:
             raise ValueError("a new vision configuration may not change the stereo grabber's settings")
         self.config = config
         self.trackers = self._trackers()
+        self.follower = None
+        if models:
+            ref = base or config
+            self.follower = AppearanceFollower(models, {name: getattr(ref, name) for name in models})
         if ready is not None:
             for cam, trackers in enumerate(self.trackers):
                 for name, tracker in trackers.items():
@@ -131,7 +144,19 @@ class VisionObserver(Observer):
                 if not d.valid:
                     log.debug("%s in %s: %s", name, self.grabber.names[c], d.reason)
         self.last = obs
+        if self.follower is not None:
+            images = [f.image for f in pair.frames]
+            for name, target in self.follower.observed(images, info["detections"]).items():
+                self.config = dataclasses.replace(self.config, **{name: target})
+                for cam in self.trackers:
+                    cam[name].retarget(target)
         return obs
+
+    @property
+    def relearn_due(self) -> bool:
+        """A learned appearance lost both targets in both cameras several observations in
+        a row (a change of the light too sudden to follow): learn it again."""
+        return self.follower is not None and self.follower.relearn_due
 
     def annotated(self, obs: Observation | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Both images of the last pair with the detections drawn."""

@@ -83,6 +83,13 @@ class Tracker:
         # :meth:`expect_rescale`); until its next valid view.
         self._rescale_pending = False
 
+    def retarget(self, target: TargetConfig) -> None:
+        """Detect with ``target`` from now on (the same target's settings, followed: a
+        learned appearance following the light, :mod:`vision.following`); what was
+        learned of where it and its look-alikes stand is kept."""
+        self.target = target
+        self.appearance.retarget(target)
+
     def reset(self) -> None:
         """Forget position and learned area: the next update searches the full frame. What
         the target looks like (:attr:`appearance`) is kept."""

@@ -131,9 +131,14 @@ class CampaignJournal:
         self._write({"kind": "learning", "strategy": strategy, "learning": dict(learning)})
         self.learned.setdefault(strategy, []).append(dict(learning))
 
-    def append(self, record: TrialRecord, kb_stats: Mapping[str, Any] | None = None) -> None:
-        """One finished trial, written whole and flushed before this returns."""
-        self._write({"kind": "trial", "record": record.to_dict(), "kb": None if kb_stats is None else dict(kb_stats)})
+    def append(self, record: TrialRecord, kb_stats: Mapping[str, Any] | None = None,
+               appearance: Mapping[str, Any] | None = None) -> None:
+        """One finished trial, written whole and flushed before this returns; with a
+        learned appearance, where following the light has taken it (``appearance``)."""
+        entry = {"kind": "trial", "record": record.to_dict(), "kb": None if kb_stats is None else dict(kb_stats)}
+        if appearance is not None:
+            entry["appearance"] = dict(appearance)
+        self._write(entry)
         self.done.setdefault(record.strategy, {})[record.index] = (record, None if kb_stats is None else dict(kb_stats))
 
     def _write(self, entry: Mapping[str, Any]) -> None:

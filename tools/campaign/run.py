@@ -265,7 +265,9 @@ class StrategyRun:
     learning: dict | None = None
 
 
-RecordSink = Callable[[TrialRecord, "dict | None"], None]
+#: Where each finished trial goes: its record, its memory's statistics and, with a learned
+#: appearance, where following the light has taken it (None where not).
+RecordSink = Callable[[TrialRecord, "dict | None", "dict | None"], None]
 #: Where a strategy's learning goes as it ends (strategy, :func:`_learn`'s record).
 LearningSink = Callable[[str, dict], None]
 
@@ -357,8 +359,14 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
             records.append(rec)
             if stats is not None:
                 fill.append({"index": i, **stats})
+            follower = cameras.follower if isinstance(cameras, VisionObserver) else None
             if sink is not None:
-                sink(rec, stats)
+                sink(rec, stats, None if follower is None else {**follower.state(), "relearn_due": follower.relearn_due})
+            if cfg.vision == LEARN and isinstance(cameras, VisionObserver) and cameras.relearn_due and i < cfg.trials:
+                log.warning("%s: the learned appearance lost both targets after trial %d: learning it again", strategy, i)
+                learning = _learn(cfg, twin, session, cameras, i + 1)
+                if on_learning is not None:
+                    on_learning(strategy, learning)
             if not out.success:
                 log.info("%s trial %d failed: %s", strategy, i, out.reason)
             if progress:
@@ -399,8 +407,8 @@ def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, filled: int
 def _strategy_job(post: Post, cfg: CampaignConfig, strategy: str, start_after: int, kb_path: Path | None) -> StrategyRun:
     """A worker process's job: one strategy, each finished trial posted to the parent."""
 
-    def sink(rec: TrialRecord, stats: dict | None) -> None:
-        post((rec, stats))
+    def sink(rec: TrialRecord, stats: dict | None, appearance: dict | None) -> None:
+        post((rec, stats, appearance))
 
     def learned(name: str, info: dict) -> None:
         post(info)  # a dict: the parent tells it from a trial's (record, stats)
@@ -437,9 +445,9 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     errors: dict[str, str] = {}
     image_size: tuple[int, int] | None = None
 
-    def sink(rec: TrialRecord, stats: dict | None) -> None:
+    def sink(rec: TrialRecord, stats: dict | None, appearance: dict | None = None) -> None:
         if journal is not None:
-            journal.append(rec, stats)
+            journal.append(rec, stats, appearance)
         if bar:
             bar.update(1, rec.strategy)
 

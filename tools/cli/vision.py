@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tools.vision_learning import LEARNING_SPOT_MM
 from vision.appearance import RULES, parse_hint
 from vision.camera import find_cameras
 from vision.config import HUE_MAX, SV_MAX, ChromaRange, HSVRange, TargetConfig, VisionConfig, load_config, to_toml
@@ -96,7 +97,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = vs.add_parser("learn", help="learn the marker's and the object's colours from small arm motions at the ready pose",
                       description="Home the arm, make a dozen small motions from the ready pose with a stereo look after "
                                   "each, learn what the gripper's marker and the object look like, and write it as a "
-                                  "vision configuration TOML (rvm2 campaign --vision FILE, rvm2 grasp --vision FILE).")
+                                  "vision configuration TOML (rvm2 campaign --vision FILE, rvm2 grasp --vision FILE). Stand the "
+                                  "object below the ready pose (on the twin it is put within "
+                                  f"{LEARNING_SPOT_MM:g} mm of it): look-alikes farther away are not taken for it.")
     q.add_argument("port", nargs="?", help="serial port of a real arm (with two --camera); or --twin")
     q.add_argument("--twin", action="store_true", help="learn on the twin's rendered cameras instead")
     q.add_argument("--scene", help="with --twin: scene TOML file (default: the built-in scene)")

@@ -1,0 +1,100 @@
+"""Learned appearances that follow the light while the cameras watch
+(:class:`AppearanceFollower`), and a call for relearning when a sudden change loses
+both targets.
+
+:class:`~vision.pipeline.VisionObserver` runs one when it detects with a learned
+appearance (:meth:`~vision.pipeline.VisionObserver.use_config` with ``models``): after
+each observation every target seen whole in a camera lends its blob's interior pixels
+to :func:`vision.appearance_model.follow`, which moves the model's colour and
+brightness a step towards them within bounds; when the followed colour has moved
+``APPLY_STEP`` from the one the detector uses, the detector gets the new one. A lamp
+dimming, an exposure drift or a white-balance shift is followed this way; a change too
+sudden to follow loses both targets, and after ``RELEARN_AFTER`` such observations in a
+row :attr:`AppearanceFollower.relearn_due` says to learn again.
+
+Imports ``appearance_model``, ``config``, ``detect`` (the detection type) and
+``saturated`` of this package.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from .appearance_model import LossWatch, TargetModel, detection_pixels, follow
+from .config import TargetConfig
+from .detect import Detection
+from .saturated import colour_distance
+
+log = logging.getLogger(__name__)
+
+#: A detection lends its pixels only when the marker's outline says at most this much of
+#: it is hidden (a finger or the object in front mixes other pixels in).
+CONFIDENT_HIDDEN = 0.1
+#: The detector gets the followed colour once it lies this far (colour_distance) from the
+#: one in use, or its brightness floor this many grey levels: rebuilding the detector's
+#: settings every frame would buy nothing.
+APPLY_STEP = 0.01
+APPLY_FLOOR = 0.5
+
+
+class AppearanceFollower:
+    """The learned models of the targets (``models``, by target name) over the detector
+    settings they were made from (``base``), followed observation by observation."""
+
+    def __init__(self, models: Mapping[str, TargetModel], base: Mapping[str, TargetConfig]) -> None:
+        self.models = dict(models)
+        self.base = dict(base)
+        self.applied = {name: model for name, model in self.models.items()}
+        self.watch = LossWatch()
+        self.followed = 0
+        self.applied_count = 0
+
+    def target(self, name: str) -> TargetConfig:
+        """The detector's settings for ``name`` from its model as last applied."""
+        return self.applied[name].target_config(self.base[name])
+
+    def observed(self, images: Sequence[np.ndarray], detections: Mapping[str, Sequence[Detection]]) -> dict[str, TargetConfig]:
+        """Follow one observation (``images`` per camera, ``detections`` per target and
+        camera); the targets whose detector settings changed, with the new ones."""
+        self.watch = self.watch.seen(*[[d.valid for d in detections.get(name, ())] for name in ("gripper", "object")])
+        if self.watch.due:
+            log.warning("both targets lost in both cameras %d observations in a row: the light changed too much to "
+                        "follow; relearn the appearance", self.watch.lost)
+        changed: dict[str, TargetConfig] = {}
+        for name, model in self.models.items():
+            target = self.target(name)
+            pixels = [detection_pixels(img, d, target) for img, d in zip(images, detections.get(name, ()))
+                      if d.valid and d.bbox is not None and d.hidden <= CONFIDENT_HIDDEN]
+            if not pixels:
+                continue
+            step = follow(model, np.concatenate(pixels))
+            if not step.moved:
+                continue
+            self.models[name] = step.model
+            self.followed += 1
+            if step.reason:
+                log.info("%s: %s", name, step.reason)
+            used = self.applied[name]
+            if (colour_distance(step.model.chroma, used.chroma) >= APPLY_STEP
+                    or abs(step.model.brightness_floor - used.brightness_floor) >= APPLY_FLOOR):
+                self.applied[name] = step.model
+                self.applied_count += 1
+                changed[name] = self.target(name)
+                log.debug("%s: the detector follows to chromaticity (%.4f, %.4f), floor %.1f", name, *step.model.chroma,
+                          step.model.brightness_floor)
+        return changed
+
+    @property
+    def relearn_due(self) -> bool:
+        """Both targets were lost in both cameras ``RELEARN_AFTER`` observations in a row."""
+        return self.watch.due
+
+    def state(self) -> dict:
+        """The followed colours (and how far they moved from the learned ones) for logs and
+        records."""
+        return {name: {"chroma": [round(c, 4) for c in m.chroma],
+                       "moved": round(colour_distance(m.chroma, m.learned_chroma), 4),
+                       "floor": round(m.brightness_floor, 2)} for name, m in self.models.items()}
