@@ -68,7 +68,7 @@ from .config import ChromaRange, VisionConfig, to_toml
 from .errors import VisionError
 from .detect import plausible_candidates
 from .lookalike import Appearance, ReadyView
-from .saturated import Blob, View, colour_distance, hue_angle_deg
+from .saturated import Blob, View, chroma_offset, colour_distance, hue_angle_deg
 from .stations import MATCH_AREA, MOVE_PX, PAIR_TOLERANCE, Look, Station, Track, group, pixel_noise, track_views, tracked
 
 log = logging.getLogger(__name__)
@@ -103,6 +103,12 @@ MARKER_HUE_DEG = 30.0
 #: Distances to the reference point under this (px) count as this much: the point below
 #: the tool is extrapolated from the marker, some tens of px off where the object stands.
 NEAR_FLOOR_PX = 30.0
+#: A blob is a look-alike of a target's hue, paler, when its colour lies within this to
+#: the side of the target's and at least LOOKALIKE_ALONG of its way from grey: a blob
+#: mixing the marker with a look-alike's pixels reads 0.5 of the way and says nothing of
+#: either.
+LOOKALIKE_SIDE = 0.1
+LOOKALIKE_ALONG = 0.6
 #: Confidence grows with the views used up to this many per target: two stations, two
 #: cameras, three looks each.
 FULL_VIEWS = 12
@@ -474,6 +480,22 @@ def _covers(bbox: tuple[int, int, int, int], point: tuple[float, float]) -> bool
     return x <= point[0] <= x + w and y <= point[1] <= y + h
 
 
+def _lookalike_gap(stations: Sequence[Station], chroma: tuple[float, float], own: set[int]) -> float | None:
+    """How far short of ``chroma`` (the fraction of its way from grey) the nearest paler
+    blob of its hue lies, among the stations' reference blobs that are not a target's
+    (``own``: ids of the targets' blobs); None if there is none."""
+    gaps = []
+    for st in stations:
+        for cam in (0, 1):
+            for t in st.tracks[cam]:
+                if id(t.blob) in own or t.split or t.count("moved", st.gripper):
+                    continue  # a target, or on the gripper
+                along, side = chroma_offset(t.blob.chroma, chroma)
+                if side <= LOOKALIKE_SIDE and LOOKALIKE_ALONG <= along < 1.0:
+                    gaps.append(1.0 - along)
+    return round(min(gaps), 4) if gaps else None
+
+
 def _confidence(model: TargetModel) -> float:
     """0..1: more views count more (up to FULL_VIEWS), views that scatter in colour up to
     the model's tolerance count half."""
@@ -517,6 +539,11 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
     h, w = looks[0].images[0].shape[:2]
     report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
     log.info("appearance learned: %s", report.summary())
+    own = {id(b) for p in list(markers.values()) + [found] for c in (0, 1) for b in p[c].sightings()}
+    own |= {id(b) for st in stations for blobs in _object_blobs(st, found) for b in blobs}
+    gripper = dataclasses.replace(gripper, lookalike_gap=_lookalike_gap(stations, gripper.chroma, own))
+    obj = dataclasses.replace(obj, lookalike_gap=_lookalike_gap(stations, obj.chroma, own))
+    report = dataclasses.replace(report, gripper=gripper, object=obj)
     learned = LearnedAppearance(gripper, obj, base, report, (w, h))
     at_ready = {"gripper": tuple([markers[0][c].blob] if 0 in markers else [] for c in (0, 1)),
                 "object": tuple([found[c].blob] for c in (0, 1)) if at == 0 else _object_blobs(stations[0], found)}

@@ -103,6 +103,14 @@ TOLERANCE_MIN = 0.15
 #: from it by the detector (``split_contrast``), lie 0.2-0.25 paler than the marker's
 #: colour and became its rival at 0.2; its whole look-alikes lie 0.33 paler.
 TOLERANCE_MAX = 0.18
+#: Where the learner saw look-alikes of a target's hue, paler than it by a gap (their
+#: blobs' colours, in the fraction of the way from grey), the tolerance stops this share of
+#: the way to them: the harsh lab's marker reads 0.97-0.99 of the way to its colour, its
+#: look-alikes 0.79-0.83, the default tolerance (0.15) stops at 0.85, within their noise.
+LOOKALIKE_SHARE = 0.5
+#: ... but never below this: the views of one target differ by up to ~0.05 (two stations'
+#: light, both cameras).
+TOLERANCE_FLOOR = 0.07
 #: A detection's colour moves the model this fraction of the way: one noisy frame moves it
 #: little, a changed light is followed within ~10 detections.
 FOLLOW_RATE = 0.2
@@ -145,10 +153,19 @@ class TargetModel:
     extent: float
     solidity: float
     views: int
+    #: How far short of the target's colour (fraction of its distance from grey) the
+    #: nearest look-alike of its hue the learner saw lies (None: none seen).
+    lookalike_gap: float | None = None
 
     @property
     def colour_tolerance(self) -> float:
-        return min(max(TOLERANCE_MARGIN * self.scatter, TOLERANCE_MIN), TOLERANCE_MAX)
+        """How far a candidate's blob colour may lie off the target's (see TOLERANCE_*):
+        from the views' scatter, and kept within halfway to the nearest look-alike seen
+        (LOOKALIKE_SHARE of the gap; not below TOLERANCE_FLOOR)."""
+        tol = min(max(TOLERANCE_MARGIN * self.scatter, TOLERANCE_MIN), TOLERANCE_MAX)
+        if self.lookalike_gap is not None:
+            tol = min(tol, max(LOOKALIKE_SHARE * self.lookalike_gap, TOLERANCE_FLOOR))
+        return tol
 
     def chroma_range(self) -> ChromaRange:
         """The chroma model's pixel test for this target."""
@@ -171,7 +188,8 @@ class TargetModel:
         return (f"{self.name}: chromaticity ({self.chroma[0]:.4f}, {self.chroma[1]:.4f}) scatter {self.scatter:.3f}, spread "
                 f"{self.spread:.2f}, edge at {self.chroma_min:.2f} of the way, brightness {self.brightness[0]:.0f}-"
                 f"{self.brightness[1]:.0f} (floor {self.brightness_floor:.1f}), area {self.area[0]}-{self.area[1]} px, "
-                f"{self.shape}, {self.views} views")
+                f"{self.shape}, {self.views} views, colour tolerance {self.colour_tolerance:.3f}"
+                + ("" if self.lookalike_gap is None else f" (a look-alike {self.lookalike_gap:.2f} paler seen)"))
 
 
 def _interior(view: View) -> np.ndarray:

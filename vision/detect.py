@@ -181,6 +181,15 @@ def detect(
         return Detection(target.name, "none", found, search=search, window=roi)
     cands, labels, origin = found
     plausible = sorted((c for c in cands if not c.rejected), key=lambda c: c.area, reverse=True)
+    aside = ""
+    if prior is not None and (prior.statics or prior.seeded):
+        # A first look: a fixed look-alike (where one stood at earlier first looks, or
+        # where appearance learning saw one) does not hide the target by being larger.
+        moving = [c for c in plausible if not prior.is_static(c)]
+        if moving and len(moving) < len(plausible):
+            aside = (f"chose among look-alikes: {len(plausible) - len(moving)} set aside, not where a look-alike stood at "
+                     "earlier grasps' first looks")
+            plausible = moving
     metrics: dict = {"expected_area": exp}
     if not plausible:
         largest = max(cands, key=lambda c: c.area)
@@ -225,6 +234,8 @@ def detect(
     note = f"{len(cands) - len(group)} other candidate(s) ignored" if len(cands) > len(group) else ""
     if decided:
         note = _join_note(f"chose among look-alikes: {decided}", note)
+    if aside:
+        note = _join_note(aside, note)
     if best.note:
         note = _join_note(best.note, note)
     if len(group) > 1:
@@ -277,8 +288,11 @@ def _candidates(view: ImageView, target: TargetConfig, roi: Rect | None, exp: fl
     ]
     cands = [coloured(c, target, prior) for c in cands]
     if prior is not None and prior.colour is not None:
-        cands += _split_lookalikes(cands, view, labels, stats, cents, origin, target, exp, expected_shape, prior,
+        splits = _split_lookalikes(cands, view, labels, stats, cents, origin, target, exp, expected_shape, prior,
                                    region if roi is not None else None)
+        # Where the target is expected (tracked or predicted), a part split from a
+        # look-alike far from there is the look-alike's lit side, not the target.
+        cands += [c for c in splits if prior.may_be_here(c)]
     return cands, labels, origin
 
 

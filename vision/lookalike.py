@@ -39,7 +39,8 @@ is, in this order:
      ``area / width**2``) lie within ``shape_tolerance`` of the ones learned from earlier
      sightings (not for spheres: their outline fit judges the shape).
 
-   Left with more than one, the detection is ``ambiguous`` (never a guess).
+   Left with more than one, the one clearly nearest the last sighting or the predicted
+   place (``ANCHOR_MARGIN``) is it; else the detection is ``ambiguous`` (never a guess).
 
 **The first grasp**, with nothing learned: the configured colour rejects look-alikes of
 another hue; two candidates of the target's colour and similar size stay ambiguous.
@@ -134,6 +135,20 @@ def _erode(mask: np.ndarray) -> np.ndarray:
     return cv2.erode(mask, _KERNEL, borderType=cv2.BORDER_CONSTANT, borderValue=0)
 
 
+#: A look-alike appearance learning saw at the ready pose matches a candidate within this
+#: (px) and this area factor: one learning look, not a running mean over grasps, and a
+#: shaded look-alike's mask grows and shrinks with the exposure (the harsh lab's: 170 to
+#: 600 px, its centroid 4 px off, between two looks of one pose).
+SEEDED_STATIC_PX = 8.0
+#: Candidates of the target's colour and size left after the other rules: the one nearest
+#: the target's last sighting or predicted place is it when the next is this many times as
+#: far and at least ANCHOR_FLOOR_PX away (a motion moves the marker up to some tens of px
+#: between two looks; a look-alike standing that near stays ambiguous).
+ANCHOR_MARGIN = 2.5
+ANCHOR_FLOOR_PX = 20.0
+SEEDED_STATIC_AREA = 4.0
+
+
 @dataclass(frozen=True)
 class ReadyView:
     """What a learner saw at the ready pose, per target name and camera (index 0, 1):
@@ -166,6 +181,9 @@ class TargetPrior:
     statics: tuple[tuple[float, float, float], ...] = ()
     static_px: float = 3.0
     static_area: float = 1.25
+    #: ... and those appearance learning saw at the ready pose (:meth:`Appearance.seed`),
+    #: matched within SEEDED_STATIC_PX and SEEDED_STATIC_AREA.
+    seeded: tuple[tuple[float, float, float], ...] = ()
     #: (u, v) of earlier first looks' choices, and how near a candidate must be.
     homes: tuple[tuple[float, float], ...] = ()
     home_px: float = 48.0
@@ -199,7 +217,7 @@ class TargetPrior:
             where = "its last position" if self.seen is None else "where it was last seen or is expected"
             out.append((f"within {self.continuity_px:.0f} px of {where}",
                         lambda c: min(math.dist(c.centroid, p) for p in anchors) <= self.continuity_px))
-        if self.statics:
+        if self.statics or self.seeded:
             out.append(("not where a look-alike stood at earlier grasps' first looks", lambda c: not self._static(c)))
         if self.homes:
             out.append((f"within {self.home_px:.0f} px of where earlier grasps first found it",
@@ -208,9 +226,34 @@ class TargetPrior:
             out.append(("of its learned shape", self._shaped))
         return out
 
+    def may_be_here(self, c: Blob) -> bool:
+        """Whether ``c`` lies where the target may be: within ``continuity_px`` of its last
+        sighting or predicted place; anywhere when nothing says where it is (a first look:
+        the object stands somewhere new every grasp)."""
+        anchors = [p for p in (self.last, self.seen) if p is not None]
+        return not anchors or any(math.dist(c.centroid, p) <= self.continuity_px for p in anchors)
+
+    def nearest_anchor(self, rivals: Sequence[Blob]) -> Blob | None:
+        """The one of ``rivals`` nearest where the target was last seen or is expected,
+        when every other one is ``ANCHOR_MARGIN`` times as far (and farther than
+        ``ANCHOR_FLOOR_PX``): what the last motion should have done, when each is within
+        the window's reach; None without an anchor or a clear nearest."""
+        anchors = [p for p in (self.last, self.seen) if p is not None]
+        if not anchors or len(rivals) < 2:
+            return None
+        ranked = sorted(rivals, key=lambda c: min(math.dist(c.centroid, p) for p in anchors))
+        near, next_ = (min(math.dist(c.centroid, p) for p in anchors) for c in ranked[:2])
+        return ranked[0] if next_ >= max(ANCHOR_MARGIN * near, ANCHOR_FLOOR_PX) else None
+
+    def is_static(self, c: Blob) -> bool:
+        """Whether ``c`` stands where a fixed look-alike stood (position and size)."""
+        return self._static(c)
+
     def _static(self, c: Blob) -> bool:
-        return any(math.dist(c.centroid, (u, v)) <= self.static_px and max(c.area / a, a / c.area) <= self.static_area
-                   for u, v, a in self.statics)
+        return (any(math.dist(c.centroid, (u, v)) <= self.static_px and max(c.area / a, a / c.area) <= self.static_area
+                    for u, v, a in self.statics)
+                or any(math.dist(c.centroid, (u, v)) <= SEEDED_STATIC_PX and max(c.area / a, a / c.area) <= SEEDED_STATIC_AREA
+                       for u, v, a in self.seeded))
 
     def _shaped(self, c: Blob) -> bool:
         assert self.shape is not None
@@ -232,6 +275,11 @@ def choose(rivals: Sequence[Blob], prior: TargetPrior | None) -> tuple[list[Blob
             used.append(name)
         if len(kept) == 1:
             break
+    if len(kept) > 1:
+        nearest = prior.nearest_anchor(kept)
+        if nearest is not None:
+            kept = [nearest]
+            used.append("clearly nearest where it was or is expected")
     return kept, "; ".join(used)
 
 
@@ -257,6 +305,7 @@ class Appearance:
     shapes: deque = field(default_factory=deque)
     spots: list[_Spot] = field(default_factory=list)
     homes: deque = field(default_factory=deque)
+    seeded: list = field(default_factory=list)  # (u, v, area) of look-alikes from appearance learning
     epoch: int = 0
     _learned: tuple | None = field(default=None, repr=False)  # (colour, source, shape): cached
     _priors: dict = field(default_factory=dict, repr=False)  # first_look -> TargetPrior: cached
@@ -286,9 +335,7 @@ class Appearance:
         self._priors.clear()
         if home is not None:
             self.homes.append(tuple(home))
-        for u, v, area in statics:
-            self.spots.append(_Spot(float(u), float(v), float(area), grasps=self.config.static_grasps))
-        del self.spots[:-self.config.spots_kept]
+        self.seeded += [(float(u), float(v), float(area)) for u, v, area in statics]
 
     def colour(self) -> tuple[tuple[float, float] | None, str]:
         """The target's chromaticity: learned (median of recent grasps' first sightings)
@@ -329,13 +376,15 @@ class Appearance:
         cfg = self.config
         statics: tuple[tuple[float, float, float], ...] = ()
         homes: tuple[tuple[float, float], ...] = ()
+        seeded: tuple[tuple[float, float, float], ...] = ()
         if first_look:
+            seeded = tuple(self.seeded)
             # Spots counted at earlier grasps only (this grasp's own looks do not count).
             statics = tuple((s.u, s.v, s.area) for s in self.spots
                             if s.grasps - (s.epoch == self.epoch) >= cfg.static_grasps and s.chosen == 0)
             homes = tuple(self.homes)
         return TargetPrior(colour, self.target.colour_tolerance, self.target.colour_purer, source, self.target.colour_min_px, None,
-                           cfg.margin, statics, cfg.static_px, cfg.static_area, homes, cfg.home_px, shape, cfg.shape_tolerance)
+                           cfg.margin, statics, cfg.static_px, cfg.static_area, seeded, homes, cfg.home_px, shape, cfg.shape_tolerance)
 
     def learn(self, chosen: Blob | None, chroma: tuple[float, float] | None, whole: bool, others: Sequence[Blob],
               first_look: bool) -> None:
