@@ -224,8 +224,8 @@ class GraspController:
 
     def _first_sighting(self) -> tuple[GraspContext, Observation, int]:
         """From the ready pose, the gripper open, the first look at the object: the
-        grasp's context, the observation, and the motions made to see the object
-        (a lift out of the line of sight if the gripper hid it)."""
+        grasp's context, the observation, and the motions made to see both targets
+        (a lift if the gripper hid the object or its marker was not seen)."""
         cfg = self.config
         if cfg.ready_joints is not None and tuple(self.arm.joints) != tuple(cfg.ready_joints):
             self.arm.move_to_joints(cfg.ready_joints)
@@ -237,8 +237,12 @@ class GraspController:
                 break
             obs = self.observer.observe()
         motions = 0
-        if not obs.object.valid and cfg.look_again_mm > 0:
-            log.info("object not seen at the start (%s): lifting the gripper out of the way", "; ".join(r for r in obs.object.reasons if r))
+        if not (obs.object.valid and obs.gripper.valid) and cfg.look_again_mm > 0:
+            # The gripper hid the object, or the marker is hidden or stands before a
+            # look-alike from here: another pose, a little higher, is another view.
+            lost = obs.object if not obs.object.valid else obs.gripper
+            log.info("%s not seen at the start (%s): lifting the gripper and looking again",
+                     "object" if lost is obs.object else "gripper", "; ".join(r for r in lost.reasons if r))
             self.arm.move_straight(0.0, 0.0, cfg.look_again_mm)
             motions = 1
             obs = self.observer.observe()
