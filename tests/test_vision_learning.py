@@ -109,7 +109,8 @@ def test_vision_learn_refuses_an_ambiguous_object_with_the_learners_reason(tmp_p
 @pytest.mark.parametrize("args, message", [
     (["--vision", "/no/such/vision.toml"], "--vision /no/such/vision.toml: cannot read"),
     (["--vision", "learn", "--cameras", "geometric"], "needs --cameras rendered"),
-    (["--object-hint", "1:200,300", "--cameras", "rendered"], "needs --vision learn"),
+    (["--vision", "builtin", "--object-hint", "1:200,300", "--cameras", "rendered"], "needs --vision learn"),
+    (["--object-hint", "1:200,300"], "needs --vision learn"),  # the geometric cameras read no colours
     (["--vision", "learn", "--object-hint", "3:200,300", "--cameras", "rendered"], "camera is 1 or 2"),
     (["--vision", "learn", "--object-hint", "1:200,300", "--object-hint", "3:1,1", "--cameras", "rendered"],
      "camera is 1 or 2"),  # the second of two hints is read too
@@ -118,6 +119,12 @@ def test_bad_vision_flags_are_refused_before_any_grasp(tmp_path, capsys, args, m
     code = rvm2(["campaign", "--trials", "1", "--out", str(tmp_path / "out"), "--no-plots", *args])
     assert code == 1 and message in capsys.readouterr().err
     assert not (tmp_path / "out" / "campaign.jsonl").exists()
+
+
+def test_rendered_campaigns_learn_the_colours_unless_told_otherwise() -> None:
+    assert CampaignConfig(cameras="rendered").vision == "learn"
+    assert CampaignConfig(cameras="geometric").vision == "builtin"
+    assert CampaignConfig(cameras="rendered", vision="builtin").vision == "builtin"
 
 
 def test_a_bad_vision_file_is_refused_naming_it(tmp_path) -> None:

@@ -54,14 +54,20 @@ log = logging.getLogger(__name__)
 SPREAD_MARGIN = 1.5
 #: ... but at least this: a white-balance shift of 10 % on one channel moves a saturated
 #: colour up to 0.17 of its distance from grey sideways (yellow under a red cast), and a
-#: shaded pixel's noise adds ~0.1 ...
-SPREAD_MIN = 0.3
+#: shaded pixel's noise adds ~0.1. 0.35, the built-in detector's: at 0.3 the held-out
+#: lab's marker lost shaded edge pixels and its centre 30 mm over the object erred 0.88 px
+#: median, 1.41 px at the 90th percentile (0.68 and 1.18 at 0.35 with the edge floor
+#: below; built-in colours 0.64 and 1.01) ...
+SPREAD_MIN = 0.35
 #: ... and at most this (~29 degrees about grey): targets and look-alikes 60 degrees
 #: apart in hue stay out of each other's masks.
 SPREAD_MAX = 0.55
 #: The edge threshold (see the module's description) is kept within this range: below
-#: it a tinted table's pixels pass, above it a dark target's shaded edge is lost.
-CHROMA_MIN_RANGE = (0.25, 0.6)
+#: it a tinted table's pixels pass and, measured from a learned colour paler than the
+#: paint (lit and shaded views' median), the mask takes the blurred rim the sphere fit
+#: then misplaces (the held-out lab's learned 0.33-0.39 put the marker's centre further
+#: off than the built-in 0.4, above); above it a dark target's shaded edge is lost.
+CHROMA_MIN_RANGE = (0.4, 0.6)
 #: The brightness floor is this many times the pixel noise: the default's 6 grey levels
 #: over the twin's 2 ...
 FLOOR_NOISE = 3.0

@@ -62,7 +62,7 @@ from sim_twin.twin.scene import Scene
 from sim_twin.twin.truth import ground_truth
 from sim_twin.twin.urdf import ARM_DARK, ARM_LIGHT
 from vision.calibrate import FITTED, fit_sigma_model, honesty, negative_log_likelihood
-from vision.config import GRIPPER_RGB, OBJECT_RGB, VisionConfig
+from vision.config import GRIPPER_RGB, OBJECT_RGB, VisionConfig, load_config
 from vision.detect import Detection
 from vision.track import Tracker
 
@@ -558,9 +558,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="a small set (about a fifth)")
     ap.add_argument("--no-lab", action="store_true", help="skip the views under the realistic scene's lamp")
     ap.add_argument("--fit", action="store_true", help="fit the marker's uncertainty model to the valid estimates")
+    ap.add_argument("--vision", metavar="FILE", help="detect with this vision configuration (e.g. one that rvm2 vision "
+                    "learn --twin wrote) instead of the built-in colours")
     args = ap.parse_args(argv)
     poses = max(4, args.poses // 5) if args.quick else args.poses
-    cfg = VisionConfig()
+    cfg = VisionConfig() if args.vision is None else load_config(args.vision)
+    print(f"vision: {'the built-in colours' if args.vision is None else args.vision}")
     t0 = time.perf_counter()
     views = render_views(poses, args.seed)
     t_render = time.perf_counter() - t0

@@ -67,14 +67,14 @@ log = logging.getLogger(__name__)
 STRATEGIES = (*memory_names(), NO_MEMORY, "oracle")
 #: Speed level of the campaign's motions (SP 0..9); the paper gives none.
 DEFAULT_SPEED = 5
-#: ``--vision``: the built-in colours (the twin's own: the default for now), or learned
-#: from the ready pose before the first trial of each strategy's run, or any other value:
-#: a vision configuration TOML file. The default goes to ``learn`` on the rendered
-#: cameras once its acceptance figures are measured.
-BUILTIN, LEARN = "builtin", "learn"
+#: ``--vision``: the built-in colours (the twin's own), or learned from the ready pose
+#: before the first trial of each strategy's run, or any other value: a vision
+#: configuration TOML file; ``auto`` (the default): ``learn`` on the rendered cameras,
+#: ``builtin`` on the geometric ones (which read no colours).
+BUILTIN, LEARN, AUTO = "builtin", "learn", "auto"
 #: Several ``--object-hint`` values (one per camera) in the one ``object_hint`` setting.
 HINT_SEPARATOR = ";"
-DEFAULT_VISION = BUILTIN
+DEFAULT_VISION = AUTO
 #: The learning placement's index in the placements' seed ``(seed, i)``: trial numbers
 #: start at 1, so learning's object never stands where a trial's does by construction.
 LEARNING_PLACEMENT = 0
@@ -116,6 +116,8 @@ class CampaignConfig:
 
     def __post_init__(self) -> None:
         self.strategies = tuple(strategy_name(s) for s in self.strategies)  # a former name: the new one, noted
+        if self.vision == AUTO:
+            self.vision = LEARN if self.cameras == "rendered" else BUILTIN
 
     def validate(self) -> None:
         """:class:`ValueError` for a config that cannot run (before any grasp); a logged
@@ -531,5 +533,5 @@ def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str
     }
 
 
-__all__ = ["BUILTIN", "CampaignConfig", "DEFAULT_SPEED", "DEFAULT_VISION", "LEARN", "STRATEGIES", "StrategyRun", "format_table", "plot", "run_campaign",
+__all__ = ["AUTO", "BUILTIN", "CampaignConfig", "DEFAULT_SPEED", "DEFAULT_VISION", "LEARN", "STRATEGIES", "StrategyRun", "format_table", "plot", "run_campaign",
            "run_strategy", "write_outputs"]

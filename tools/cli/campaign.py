@@ -24,12 +24,11 @@ def parse_strategies(text: str) -> tuple[str, ...]:
 
 def add_vision_options(p: argparse.ArgumentParser, where: str = "") -> None:
     """``--vision builtin|learn|FILE`` and ``--object-hint CAM:U,V`` (campaign, grasp)."""
-    p.add_argument("--vision", default="builtin", metavar="builtin|learn|FILE",
-                   help=where + "the colours the cameras' images are read with: builtin (the default for now: the "
-                        "twin's own colours; learn becomes the rendered twin's default once its acceptance figures "
-                        "are measured), learn (learned from a dozen small motions at the ready pose before the "
-                        "first grasp; a resumed campaign learns again), or a vision configuration TOML "
-                        "(rvm2 vision learn, rvm2 vision tune)")
+    p.add_argument("--vision", default="auto", metavar="builtin|learn|FILE",
+                   help=where + "the colours the cameras' images are read with: learn (the default with rendered "
+                        "cameras: learned from a dozen small motions at the ready pose before the first grasp, the "
+                        "object standing below it; a resumed campaign learns again), builtin (the twin's own "
+                        "colours), or a vision configuration TOML (rvm2 vision learn, rvm2 vision tune)")
     p.add_argument("--object-hint", action="append", metavar="CAM:U,V",
                    help="with --vision learn: a pixel on the object in camera 1 or 2 at the ready pose, "
                         "when several things could be it (repeatable: one per camera)")

@@ -44,7 +44,8 @@ class SweepSpec:
     wire: bool = setting(True, doc="count the 9600-baud wire time")
     update_rule: Literal["paper", "always"] = setting("paper", doc="when eq. 6 relearns")
     faults: str = setting("", doc='line faults, e.g. "drop=0.005" (rvm2sim:// option names)')
-    vision: str = setting("builtin", doc="rendered cameras' colours: builtin, learn, or a vision configuration TOML")
+    vision: str = setting("auto", doc="rendered cameras' colours: learn (what auto means with rendered cameras), builtin, "
+                                      "or a vision configuration TOML")
 
     def campaign(self) -> CampaignConfig:
         """The campaign settings every cell shares, with all the sweep's strategies: the
