@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import colorsys
 import json
+import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from kb.controller import ready_joints
@@ -185,3 +187,36 @@ def test_every_painted_pair_round_the_colour_circle_is_learned_and_grasped(tmp_p
     assert all(r.success for r in result["records"]), (marker_hue, [r.reason for r in result["records"]])
     learning = result["vision"]["learning"]["trial-and-error"][0]
     assert learning["within_budget"] and learning["motions"] <= MOTION_BUDGET
+
+
+@pytest.mark.slow
+def test_a_light_change_too_sudden_to_follow_calls_for_relearning_and_a_failed_relearning_is_recorded(tmp_path) -> None:
+    # The lamp nearly off before trial 2: both targets lost, the campaign learns again
+    # after it; in the dark that fails, is journalled with its reason, and the campaign
+    # goes on with the appearance it had.
+    cfg = CampaignConfig(trials=3, strategies=("trial-and-error",), seed=7, cameras="rendered", vision="learn",
+                         events=["light.level=0.02@2"], workers=1)
+    result = run_campaign(cfg, out=tmp_path / "out", fresh=True, show_progress=False)
+    records = result["records"]
+    assert records[0].success and not records[1].success and len(records) == 3
+    learning = result["vision"]["learning"]["trial-and-error"]
+    assert learning[0]["before_trial"] == 1 and "error" not in learning[0]
+    assert learning[1]["before_trial"] == 3 and "MarkerNotFoundError" in learning[1]["error"]
+    trials = [e for e in _journal(tmp_path) if e["kind"] == "trial"]
+    assert trials[1]["appearance"]["relearn_due"] and not trials[0]["appearance"]["relearn_due"]
+
+
+def test_the_learning_spot_stands_below_the_ready_pose_and_passes_the_placement_checks() -> None:
+    from sim_twin.twin import Twin
+    from sim_twin.twin.placement import object_position_near, placement_problem
+    from tools.vision_learning import LEARNING_SPOT_MM, learning_spot
+    from kb.controller import READY_XYZ_MM
+
+    with Twin(None, None, seed=3) as twin:
+        spots = [learning_spot(twin, [seed, 0]) for seed in range(1, 21)]
+        assert all(math.dist(xy, READY_XYZ_MM[:2]) <= LEARNING_SPOT_MM + 1e-9 for xy in spots)
+        assert all(placement_problem(twin, *xy) == "" for xy in spots)
+        assert len(set(spots)) == len(spots)  # drawn from the seed
+        # Nowhere near is allowed (off the table): a random placement of the region instead.
+        far = object_position_near(twin, (5000.0, 5000.0), 10.0, np.random.default_rng(1))
+        assert placement_problem(twin, *far) == ""

@@ -55,7 +55,7 @@ from tools.campaign.journal import CampaignJournal
 from tools.campaign.report import format_table, plot, write_outputs
 from tools.processes import Job, JobOutcome, Post, ProcessRunner, ProgressBar
 from tools.rundir import RunDir, check_writable
-from vision.appearance import Hint, parse_hint
+from vision.appearance import Hint, LearningError, parse_hint
 from vision.config import VisionConfig, load_config
 from vision.observation import Observer
 from vision.pipeline import VisionObserver
@@ -366,7 +366,11 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 sink(rec, stats, None if follower is None else {**follower.state(), "relearn_due": follower.relearn_due})
             if cfg.vision == LEARN and isinstance(cameras, VisionObserver) and cameras.relearn_due and i < cfg.trials:
                 log.warning("%s: the learned appearance lost both targets after trial %d: learning it again", strategy, i)
-                learning = _learn(cfg, twin, session, cameras, i + 1)
+                try:
+                    learning = _learn(cfg, twin, session, cameras, i + 1)
+                except LearningError as exc:  # the old appearance stays; the next loss asks again
+                    log.warning("%s: relearning before trial %d failed: %s", strategy, i + 1, exc)
+                    learning = {"before_trial": i + 1, "error": f"{type(exc).__name__}: {exc}"}
                 if on_learning is not None:
                     on_learning(strategy, learning)
             if not out.success:
