@@ -220,3 +220,14 @@ def test_the_learning_spot_stands_below_the_ready_pose_and_passes_the_placement_
         # Nowhere near is allowed (off the table): a random placement of the region instead.
         far = object_position_near(twin, (5000.0, 5000.0), 10.0, np.random.default_rng(1))
         assert placement_problem(twin, *far) == ""
+
+
+@pytest.mark.slow
+def test_the_rv_m1_learns_too_from_its_own_reachable_stations() -> None:
+    # The RV-M1's vertical wrist cannot take the second station's first place (its pitch
+    # would pass -89 deg): the alternative is taken, and learning works from its ready pose.
+    from tools.vision_learning import learn_on_twin
+
+    learned, cost = learn_on_twin(HELDOUT, 5, model="RV-M1", speed=5)
+    assert cost.within_budget and learned.report.marker_stations == 2
+    assert min(learned.report.confidence.values()) > 0.8

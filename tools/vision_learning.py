@@ -41,10 +41,16 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: The learning stations: the tool point's offsets (mm) from the ready pose. The second
-#: stands 50 mm to the left, 30 mm nearer and 40 mm lower, where the twin's lamp lights
-#: the marker from another side and both cameras still see it.
-STATIONS_MM: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (60.0, 0.0, 20.0))
+#: The learning stations: the tool point's offsets (mm) from the ready pose, each the
+#: first of its alternatives whose poses (with the lifts and the turn) the arm can take
+#: with its gripper vertical. The second stands 60 mm to the right and 20 mm higher: the
+#: marker lit from another side, and clear of the object below the ready pose in both
+#: images (on the held-out lab, 50 mm to the left, 30 mm nearer and 40 mm lower, it
+#: stood before the object in camera 1 and the marker was found at no station in 4 of 12
+#: seeds). The RV-M1's vertical wrist cannot stand there (pitch beyond -89 deg): the
+#: alternative is that first place.
+STATIONS_MM: tuple[tuple[tuple[float, float, float], ...], ...] = (((0.0, 0.0, 0.0),),
+                                                                  ((60.0, 0.0, 20.0), (-50.0, -30.0, -40.0)))
 #: The gripper looks' wrist pitch (deg) and tool-point rise and fall (mm): the marker
 #: moves some pixels in both images, well within what a look follows a blob over.
 PITCH_DEG = 4.0
@@ -95,6 +101,37 @@ class _Mover:
             self.motions += 1
 
 
+def _station(arm: Arm, ready_xyz: Sequence[float], alternatives: Sequence[tuple[float, float, float]]
+             ) -> tuple[float, float, float]:
+    """The first of a station's ``alternatives`` (offsets from ``ready_xyz``) whose pose,
+    lifts and waist turn lie within the arm's limits; the last one if none does (its
+    motion is then refused with the reason)."""
+    for dx, dy, dz in alternatives:
+        x, y, z = ready_xyz[0] + dx, ready_xyz[1] + dy, ready_xyz[2] + dz
+        try:
+            poses = [ready_joints(arm.model, (x, y, z + lift)) for lift in (0.0, LIFT_MM, -LIFT_MM)]
+        except ValueError:  # out of reach
+            continue
+        base = poses[0]
+        if all(arm.model.within_limits(q) for q in poses + [(base[0] + TURN_DEG, *base[1:])]):
+            return x, y, z
+    dx, dy, dz = alternatives[-1]
+    return ready_xyz[0] + dx, ready_xyz[1] + dy, ready_xyz[2] + dz
+
+
+def _pitches(arm: Arm, base: Sequence[float]) -> list[float]:
+    """The gripper looks' wrist pitches from ``base``: +-``PITCH_DEG``; one that would
+    leave the pitch's limits (the RV-M1's vertical wrist stands near -90 deg at the second
+    station) is made to the other side instead, twice as far."""
+    out = []
+    for pitch in (PITCH_DEG, -PITCH_DEG):
+        for p in (pitch, -2.0 * pitch):
+            if arm.model.within_limits((*base[:3], base[3] + p, base[4])):
+                out.append(p)
+                break
+    return out
+
+
 def learning_looks(arm: Arm, grab: Grab, *, ready: Sequence[float] | None = None) -> tuple[list[Look], int]:
     """The labelled looks of the learning motions (see the module's description) from the
     ready pose, and the motions made; the arm ends at the ready pose (also when a motion
@@ -104,12 +141,11 @@ def learning_looks(arm: Arm, grab: Grab, *, ready: Sequence[float] | None = None
     mover = _Mover(arm)
     looks: list[Look] = []
     try:
-        for dx, dy, dz in STATIONS_MM:
-            x, y, z = ready_xyz[0] + dx, ready_xyz[1] + dy, ready_xyz[2] + dz
+        for x, y, z in (_station(arm, ready_xyz, alternatives) for alternatives in STATIONS_MM):
             base = ready_joints(arm.model, (x, y, z))
             mover.to(base)
             looks.append(Look(grab(), "none", height_mm=z))
-            for pitch in (PITCH_DEG, -PITCH_DEG):
+            for pitch in _pitches(arm, base):
                 mover.to((*base[:3], base[3] + pitch, base[4]))
                 looks.append(Look(grab(), "gripper"))
             for lift in (LIFT_MM, -LIFT_MM):
