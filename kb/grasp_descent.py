@@ -193,6 +193,12 @@ class Descent:
         res = servo.run(FixedGoal(gp.goal), obs, jac, track=track)
         result.motions += res.motions
         result.grasp_error_px = res.error_px
+        near = (res.observation is not None and res.error_px is not None and res.error_px <= self.config.close_anyway_px
+                and "convergence" in (res.reason or ""))
+        if not res.success and near:
+            log.info("grasp servo stopped %.1f px from the grasp point (%s): closing there, the lift check decides",
+                     res.error_px, res.reason)
+            return res.observation
         if not res.success:
             result.reason = f"gripper not brought onto the grasp point: {res.reason or f'{res.error_px:.1f} px off'}"
             return None

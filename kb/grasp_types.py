@@ -61,6 +61,12 @@ class GraspConfig:
     #: Frames averaged per point of the descent line (no motion, 40 ms each on the
     #: twin): the line's perspective is a small effect and image noise blurs it.
     descent_frames: int = 3
+    #: A grasp servo that ran out of motions this close to the grasp point (px, the larger
+    #: camera's) still closes there: the fingers open 40 mm wider than the object, the
+    #: lift check says whether it was held, and stopping is a failed grasp for sure. On
+    #: harsh labs (JPEG 60, defocus, a side lamp) the servo ended 2-9 px off in 1 to 10 %
+    #: of grasps, the object's blob bitten into by the fingers as they close round it.
+    close_anyway_px: float = 10.0
     #: After the first descent step the gripper must be this close to the object's vertical (px).
     align_tolerance_px: float = 10.0
     #: The two cameras' estimates of the remaining height must agree this well (mm).

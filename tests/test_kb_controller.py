@@ -304,3 +304,23 @@ def test_no_step_of_the_grasp_imports_the_controller_not_even_for_annotations():
         tree = ast.parse((kb_dir / f"{name}.py").read_text(encoding="utf-8"))
         imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
         assert not {"controller", "kb.controller"} & imported, f"kb/{name}.py imports the controller"
+
+
+def test_a_grasp_servo_that_runs_out_of_motions_near_the_grasp_point_closes_there():
+    # A grasp servo made to aim at 0.01 px with two motions never converges; within
+    # close_anyway_px of the grasp point it closes there and the check decides (the
+    # fingers straddle the object); with close_anyway_px 0 the grasp ends as before.
+    servo = ServoConfig(tolerance_px=0.01, accept_px=0.01, test_step_deg=(1.0, 1.0, 1.0), max_step_deg=(4.0, 4.0, 4.0),
+                        max_motions=2, roll_turns_deg=(), set_aside_unreachable=False)
+    for close_anyway in (10.0, 0.0):
+        arm, cams, ctl = rig(kb=None, grasp_servo=servo, close_anyway_px=close_anyway)
+        outs = []
+        for obj in placements(6, seed=3):
+            cams.object_xyz = obj
+            outs.append(ctl.grasp(check=over_object(cams)))
+        if close_anyway:
+            assert all(o.success for o in outs), [o.reason for o in outs]
+            assert all(o.grasp_error_px is not None and 0.01 < o.grasp_error_px <= close_anyway for o in outs)
+        else:
+            assert not any(o.success for o in outs)
+            assert all("not brought onto the grasp point: no convergence" in o.reason for o in outs)
