@@ -22,13 +22,15 @@ def parse_strategies(text: str) -> tuple[str, ...]:
     return _strategy_names() if names == ("all",) else names
 
 
-def add_vision_options(p: argparse.ArgumentParser, where: str = "") -> None:
-    """``--vision builtin|learn|FILE`` and ``--object-hint CAM:U,V`` (campaign, grasp)."""
-    p.add_argument("--vision", default="auto", metavar="builtin|learn|FILE",
-                   help=where + "the colours the cameras' images are read with: learn (the default with rendered "
-                        "cameras: learned from a dozen small motions at the ready pose before the first grasp, the "
-                        "object standing below it; a resumed campaign learns again), builtin (the twin's own "
-                        "colours), or a vision configuration TOML (rvm2 vision learn, rvm2 vision tune)")
+def add_vision_options(p: argparse.ArgumentParser, where: str = "", *, default: str = "auto") -> None:
+    """``--vision builtin|learn|FILE`` and ``--object-hint CAM:U,V`` (campaign, grasp).
+    ``default``: ``auto`` (a campaign: learn with rendered cameras) or ``builtin``."""
+    said = ("learn (the default with rendered cameras: " if default == "auto" else "learn (")
+    p.add_argument("--vision", default=default, metavar="builtin|learn|FILE",
+                   help=where + "the colours the cameras' images are read with: " + said + "learned from a dozen small "
+                        "motions at the ready pose before the first grasp, the object standing below it; a resumed "
+                        "campaign learns again), builtin (the twin's own colours" + (", the default" if default == "builtin" else "")
+                        + "), or a vision configuration TOML (rvm2 vision learn, rvm2 vision tune)")
     p.add_argument("--object-hint", action="append", metavar="CAM:U,V",
                    help="with --vision learn: a pixel on the object in camera 1 or 2 at the ready pose, "
                         "when several things could be it (repeatable: one per camera)")
@@ -149,7 +151,9 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=int, default=1, help="grasps to make (default 1)")
     p.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
     p.add_argument("--speed", type=int, default=None, help="SP level (default 3; a level above the model's cap is refused)")
-    add_vision_options(p)
+    # A real arm's cameras: its colours come from rvm2 vision learn / tune (a file) or are
+    # learned here when asked; the built-in ones stay the default of a session with them.
+    add_vision_options(p, default="builtin")
     p.add_argument("--vision-config", dest="vision", help=argparse.SUPPRESS)  # the former spelling of --vision FILE
     p.add_argument("--yes", action="store_true", help="do not ask before homing and before each grasp")
     add_log_option(p)

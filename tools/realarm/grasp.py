@@ -80,12 +80,12 @@ def main_grasp(args) -> int:
     model = get_model(args.model)
     arm = open_arm(args.port, model, **({"log": args.log} if getattr(args, "log", None) else {}))
     check_speed(arm, args.speed)  # refused here, before the user is asked to stand clear
-    learn = args.vision in ("learn", "auto")  # auto: learned, as on the rendered twin
+    learn = args.vision == "learn"
     if args.object_hint is not None and not learn:
         raise ValueError("--object-hint helps learning the object: it needs --vision learn")
     hint = [parse_hint(h) for h in args.object_hint] if args.object_hint is not None else None
     try:
-        vcfg = VisionConfig() if args.vision in ("builtin", "learn", "auto") else load_config(args.vision)
+        vcfg = VisionConfig() if args.vision in ("builtin", "learn") else load_config(args.vision)
     except ValueError as exc:
         raise ValueError(f"--vision {args.vision}: {exc}") from exc
     sources = [open_source(spec, camera=i) for i, spec in enumerate(args.camera)]
