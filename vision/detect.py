@@ -331,7 +331,10 @@ def _split_lookalikes(cands: list[Candidate], view: ImageView, labels: np.ndarra
     assert prior.colour is not None
     out: list[Candidate] = []
     for c in cands:
-        if not (c.rejected and c.problems and c.problems[0][0] == "colour" and c.area >= 2 * t.min_area):
+        # Refused for its colour, or too big for the target (a learned maximum area: the
+        # marker merged with a look-alike disc behind it is larger than the marker alone).
+        too_big = c.problems and c.problems[0][0] == "size" and c.area > t.max_area
+        if not (c.rejected and c.problems and (c.problems[0][0] == "colour" or too_big) and c.area >= 2 * t.min_area):
             continue
         x, y, w, h = c.bbox
         lx, ly = x - origin[0], y - origin[1]
