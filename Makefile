@@ -30,13 +30,15 @@ test: $(CLUSTER_STAMP)
 	$(BIN)/python -m pytest -q
 
 ## Benchmarks (print figures; no pass/fail). tools.bench.speed: campaign grasps/s (geometric
-## and rendered, fast path on and off, before), the profile split and the KB save time.
+## and rendered, fast path on and off, before), the profile split and the KB save time;
+## tools.bench.learning: appearance learning per scene against the twin's truth.
 bench: $(STAMP)
 	$(BIN)/python -m tools.bench.speed
 	$(BIN)/python -m tools.bench.driver
 	$(BIN)/python -m tools.bench.twin
 	$(BIN)/python -m tools.bench.vision
 	$(BIN)/python -m tools.bench.kb
+	$(BIN)/python -m tools.bench.learning --seeds 1-5
 
 clean:
 	rm -rf $(VENV) results .pytest_cache
