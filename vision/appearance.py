@@ -430,10 +430,7 @@ def _object_views(looks: Sequence[Look], stations: Sequence[Station], at: int, f
             if n == at:
                 track: Track | None = found[cam]
             else:
-                ref = found[cam].blob
-                like = [t for t in st.tracks[cam] if t.blob.whole and not t.count("moved", st.gripper)
-                        and colour_distance(t.blob.chroma, ref.chroma) <= PAIR_TOLERANCE
-                        and max(t.blob.area / ref.area, ref.area / t.blob.area) <= MATCH_AREA
+                like = [t for t in st.tracks[cam] if t.blob.whole and _like_still(st, t, found[cam].blob)
                         and (n not in markers or t is not markers[n][cam])]
                 track = like[0] if len(like) == 1 else None
             if track is not None:
@@ -445,10 +442,16 @@ def _object_blobs(st: Station, found: tuple[Track, Track]) -> tuple[list[Blob], 
     """Station ``st``'s blobs per camera that may be the object found elsewhere (its
     colour and size, still under the gripper's motions): not look-alikes to remember,
     whichever it is."""
-    return tuple([t.blob for t in st.tracks[cam]  # type: ignore[return-value]
-                  if colour_distance(t.blob.chroma, found[cam].blob.chroma) <= PAIR_TOLERANCE
-                  and max(t.blob.area / found[cam].blob.area, found[cam].blob.area / t.blob.area) <= MATCH_AREA
-                  and not t.count("moved", st.gripper)] for cam in (0, 1))
+    return tuple([t.blob for t in st.tracks[cam] if _like_still(st, t, found[cam].blob)]  # type: ignore[return-value]
+                 for cam in (0, 1))
+
+
+def _like_still(st: Station, t: Track, ref: Blob) -> bool:
+    """Whether station ``st``'s track ``t`` is of ``ref``'s colour and size and did not move
+    with the gripper: the object ``ref`` is, seen from that station."""
+    return (colour_distance(t.blob.chroma, ref.chroma) <= PAIR_TOLERANCE
+            and max(t.blob.area / ref.area, ref.area / t.blob.area) <= MATCH_AREA
+            and not t.count("moved", st.gripper))
 
 
 def _ready_view(looks: Sequence[Look], st: Station, config: VisionConfig, targets: dict[str, Sequence[Sequence[Blob]]]
@@ -535,15 +538,16 @@ def learn_appearance(looks: Sequence[Look], *, hint: Hint | Sequence[Hint] | Non
         notes.append("the marker was seen at one station only: lit and shaded views may not both be covered")
     if colour_distance(obj.chroma, gripper.chroma) <= PAIR_TOLERANCE:
         notes.append("the marker and the object are of one colour: only their motion told them apart")
+    # Confidence in each target's own colour: its views' scatter against the tolerance they
+    # ask for, before that is capped by the look-alikes seen.
     conf = {"gripper": _confidence(gripper), "object": _confidence(obj)}
-    h, w = looks[0].images[0].shape[:2]
-    report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
-    log.info("appearance learned: %s", report.summary())
     own = {id(b) for p in list(markers.values()) + [found] for c in (0, 1) for b in p[c].sightings()}
     own |= {id(b) for st in stations for blobs in _object_blobs(st, found) for b in blobs}
     gripper = dataclasses.replace(gripper, lookalike_gap=_lookalike_gap(stations, gripper.chroma, own))
     obj = dataclasses.replace(obj, lookalike_gap=_lookalike_gap(stations, obj.chroma, own))
-    report = dataclasses.replace(report, gripper=gripper, object=obj)
+    h, w = looks[0].images[0].shape[:2]
+    report = LearnReport(len(looks), len(stations), len(kept), gripper, obj, conf, tuple(notes))
+    log.info("appearance learned: %s", report.summary())
     learned = LearnedAppearance(gripper, obj, base, report, (w, h))
     at_ready = {"gripper": tuple([markers[0][c].blob] if 0 in markers else [] for c in (0, 1)),
                 "object": tuple([found[c].blob] for c in (0, 1)) if at == 0 else _object_blobs(stations[0], found)}

@@ -47,14 +47,17 @@ class AppearanceFollower:
     def __init__(self, models: Mapping[str, TargetModel], base: Mapping[str, TargetConfig]) -> None:
         self.models = dict(models)
         self.base = dict(base)
-        self.applied = {name: model for name, model in self.models.items()}
+        self.applied = dict(self.models)
+        #: The detector's settings made from ``applied``: rebuilt only when it changes
+        #: (every observation asks for them).
+        self.targets = {name: model.target_config(self.base[name]) for name, model in self.applied.items()}
         self.watch = LossWatch()
         self.followed = 0
         self.applied_count = 0
 
     def target(self, name: str) -> TargetConfig:
         """The detector's settings for ``name`` from its model as last applied."""
-        return self.applied[name].target_config(self.base[name])
+        return self.targets[name]
 
     def observed(self, images: Sequence[np.ndarray], detections: Mapping[str, Sequence[Detection]]) -> dict[str, TargetConfig]:
         """Follow one observation (``images`` per camera, ``detections`` per target and
@@ -81,8 +84,9 @@ class AppearanceFollower:
             if (colour_distance(step.model.chroma, used.chroma) >= APPLY_STEP
                     or abs(step.model.brightness_floor - used.brightness_floor) >= APPLY_FLOOR):
                 self.applied[name] = step.model
+                self.targets[name] = step.model.target_config(self.base[name])
                 self.applied_count += 1
-                changed[name] = self.target(name)
+                changed[name] = self.targets[name]
                 log.debug("%s: the detector follows to chromaticity (%.4f, %.4f), floor %.1f", name, *step.model.chroma,
                           step.model.brightness_floor)
         return changed

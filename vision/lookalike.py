@@ -218,7 +218,7 @@ class TargetPrior:
             out.append((f"within {self.continuity_px:.0f} px of {where}",
                         lambda c: min(math.dist(c.centroid, p) for p in anchors) <= self.continuity_px))
         if self.statics or self.seeded:
-            out.append(("not where a look-alike stood at earlier grasps' first looks", lambda c: not self._static(c)))
+            out.append(("not where a look-alike stood at earlier grasps' first looks", lambda c: not self.is_static(c)))
         if self.homes:
             out.append((f"within {self.home_px:.0f} px of where earlier grasps first found it",
                         lambda c: min(math.dist(c.centroid, h) for h in self.homes) <= self.home_px))
@@ -247,9 +247,6 @@ class TargetPrior:
 
     def is_static(self, c: Blob) -> bool:
         """Whether ``c`` stands where a fixed look-alike stood (position and size)."""
-        return self._static(c)
-
-    def _static(self, c: Blob) -> bool:
         return (any(math.dist(c.centroid, (u, v)) <= self.static_px and max(c.area / a, a / c.area) <= self.static_area
                     for u, v, a in self.statics)
                 or any(math.dist(c.centroid, (u, v)) <= SEEDED_STATIC_PX and max(c.area / a, a / c.area) <= SEEDED_STATIC_AREA
