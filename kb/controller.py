@@ -225,32 +225,57 @@ class GraspController:
     def _first_sighting(self) -> tuple[GraspContext, Observation, int]:
         """From the ready pose, the gripper open, the first look at the object: the
         grasp's context, the observation, and the motions made to see both targets
-        (a lift if the gripper hid the object or its marker was not seen)."""
+        (looks from other poses if the first one missed a target)."""
         cfg = self.config
         if cfg.ready_joints is not None and tuple(self.arm.joints) != tuple(cfg.ready_joints):
             self.arm.move_to_joints(cfg.ready_joints)
         self.arm.open_gripper()
         self.observer.reset()  # a new grasp, a new object: trackers start with a full search
-        obs = self.observer.observe()
-        for _ in range(cfg.servo.relooks):  # a dropped or glitched frame is not the end
-            if obs.gripper.valid and obs.object.valid:
-                break
-            obs = self.observer.observe()
+        obs = self._look()
         motions = 0
-        if not (obs.object.valid and obs.gripper.valid) and cfg.look_again_mm > 0:
-            # The gripper hid the object, or the marker is hidden or stands before a
-            # look-alike from here: another pose, a little higher, is another view.
-            lost = obs.object if not obs.object.valid else obs.gripper
-            log.info("%s not seen at the start (%s): lifting the gripper and looking again",
-                     "object" if lost is obs.object else "gripper", "; ".join(r for r in lost.reasons if r))
-            self.arm.move_straight(0.0, 0.0, cfg.look_again_mm)
-            motions = 1
-            obs = self.observer.observe()
+        if not (obs.object.valid and obs.gripper.valid) and cfg.start_looks_mm:
+            obs, motions = self._look_from_elsewhere(obs)
         o = obs.object.point("object")
         obs.gripper.point("gripper")
         track = ObjectMemory()
         track.object_point(obs, self.arm.joints[0], None)  # the first sighting
         return GraspContext(track, o, self.key_point(obs), self.arm.joints[0]), obs, motions
+
+    def _look(self) -> Observation:
+        """An observation, looked at again (``relooks``) until both targets are seen: a
+        dropped or glitched frame is not the end."""
+        obs = self.observer.observe()
+        for _ in range(self.config.servo.relooks):
+            if obs.gripper.valid and obs.object.valid:
+                break
+            obs = self.observer.observe()
+        return obs
+
+    def _look_from_elsewhere(self, obs: Observation) -> tuple[Observation, int]:
+        """The first look from the ready pose missed a target (``obs``): look from the
+        ``start_looks_mm`` poses in turn until one sees both (the grasp starts there).
+        The last look and the motions made."""
+        x, y = self.arm.model.forward(self.arm.joints)[:2]
+        reach = float(np.hypot(x, y))
+        out_dir = np.array([x, y]) / reach if reach > 0 else np.zeros(2)
+        at = np.zeros(3)
+        motions = 0
+        for out_mm, up_mm in self.config.start_looks_mm:
+            lost = obs.object if not obs.object.valid else obs.gripper
+            goal = np.array([out_mm * out_dir[0], out_mm * out_dir[1], up_mm])
+            try:
+                self.arm.move_straight(*(goal - at))
+            except LimitError:
+                continue
+            log.info("%s not seen at the start (%s): looking from %+.0f mm out, %+.0f mm up", "object" if lost is obs.object else "gripper",
+                     "; ".join(r for r in lost.reasons if r), out_mm, up_mm)
+            at = goal
+            motions += 1
+            self.observer.moved_unseen()  # nobody knows where the marker went in the images
+            obs = self._look()
+            if obs.object.valid and obs.gripper.valid:
+                break
+        return obs, motions
 
     def _descend(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, jacobian: np.ndarray,
                  check: GraspCheck | None) -> DescentResult:

@@ -261,11 +261,13 @@ class Descent:
 
     def _seen_gripper(self, obs: Observation, where: str, result: DescentResult) -> np.ndarray:
         """:meth:`_mean_gripper` where the descent cannot do without the point; a marker
-        hidden there is looked for with the wrist roll turned (the servo's
-        ``roll_turns_deg``: the marker, on the roll axis, stays where it is)."""
+        hidden there, or seen but not trusted (a finger over part of it), is looked for
+        with the wrist roll turned (the servo's ``roll_turns_deg``: the marker, on the
+        roll axis, stays where it is)."""
         g = self._mean_gripper(obs)
         roll0, done = float(self.arm.joints[4]), 0
-        while g is None and hidden_not_ambiguous(obs):
+        trust = self.config.servo.trust_sigma_px
+        while g is None and (hidden_not_ambiguous(obs) or (obs.gripper.valid and untrusted(obs, trust, ("gripper",)))):
             tried = turn_roll(self.arm, self.config.servo, roll0, done)
             if tried is None:
                 break
@@ -274,7 +276,7 @@ class Descent:
             obs = self.observer.observe()
             g = self._mean_gripper(obs)
         if g is None:
-            doubt = untrusted(obs, self.config.servo.trust_sigma_px, ("gripper",))
+            doubt = untrusted(obs, trust, ("gripper",))
             why = "; ".join(r for r in obs.gripper.reasons if r) or (f"not trusted ({doubt})" if doubt else "not seen in enough frames")
             raise NotVisibleError(f"gripper not seen {where}: {why}")
         return g

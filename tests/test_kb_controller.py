@@ -242,9 +242,12 @@ def test_object_out_of_sight_fails_cleanly_and_learns_nothing():
     out = ctl.grasp()
     assert not out.success and "object" in out.reason and "not visible" in out.reason
     assert kb.n_filled == 0
-    # The only motion: lifting the gripper out of the line of sight to look again.
-    lifted = np.array(arm.model.tool_point(arm.joints)) - arm.model.tool_point(READY)
-    assert np.allclose(lifted, [0.0, 0.0, ctl.config.look_again_mm], atol=1e-6)
+    # The only motions: the looks from the other start poses, the last one's where it ends.
+    out_mm, up_mm = ctl.config.start_looks_mm[-1]
+    x, y, z = arm.model.tool_point(READY)
+    radial = np.array([x, y]) / np.hypot(x, y)
+    moved = np.array(arm.model.tool_point(arm.joints)) - (x, y, z)
+    assert np.allclose(moved, [out_mm * radial[0], out_mm * radial[1], up_mm], atol=0.2)
 
 
 def test_directed_recall_is_closer_than_eq5_on_the_same_base():
@@ -324,3 +327,36 @@ def test_a_grasp_servo_that_runs_out_of_motions_near_the_grasp_point_closes_ther
         else:
             assert not any(o.success for o in outs)
             assert all("not brought onto the grasp point: no convergence" in o.reason for o in outs)
+
+
+def test_a_target_missed_at_the_ready_pose_is_looked_for_from_the_other_start_poses():
+    """The marker before a look-alike at the ready pose and 80 mm above it (camera 1), in
+    the clear 40 mm above it: the grasp starts from there, the trackers told of the
+    unpredicted motion before each look."""
+    from vision.observation import Observation, TargetPoint
+
+    hints = []
+
+    class Hiding(PinholeTurretCameras):
+        def observe(self):
+            obs = super().observe()
+            z = self.gripper_world()[2] - self.ready_z
+            if min(abs(z), abs(z - 80.0)) < 1.0:
+                g = obs.gripper
+                obs = Observation(TargetPoint((None, g.uv[1]), ("ambiguous: 2 candidates", ""), kinds=("ambiguous", "")),
+                                  obs.object, obs.timestamps, obs.image_size)
+            return obs
+
+        def moved_unseen(self):
+            hints.append(self.gripper_world()[2] - self.ready_z)
+
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = Hiding(arm)
+    cams.ready_z = arm.model.tool_point(READY)[2]
+    cams.object_xyz = next(placements(1, seed=3))
+    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
+    out = ctl.grasp(check=over_object(cams))
+    assert out.success, out.reason
+    assert np.allclose(hints, [80.0, 40.0], atol=0.2)  # the 80 mm look missed too; 40 mm saw both

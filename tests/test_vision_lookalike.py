@@ -265,3 +265,47 @@ def test_a_flat_look_alike_is_split_off_even_where_otsu_lands_on_its_value() -> 
     core = colour_core(crop, comp, colour, CFG.gripper.split_contrast)
     assert core is not None
     assert core[:, 16:19].all() and not core[:, :12].any()
+
+
+def test_a_tracked_target_may_read_purer_or_off_to_the_side_but_never_paler() -> None:
+    """Where the target is tracked, a colour read off by JPEG's ringing at a saturated
+    neighbour still fits (TRACKED_COLOUR_SLACK); elsewhere, or paler, it does not."""
+    from vision.config import GREY_CHROMA
+    from vision.lookalike import TRACKED_COLOUR_SLACK
+
+    prior = TargetPrior(colour=(0.23, 0.65), colour_tolerance=0.08, colour_purer=0.3, colour_source="learned",
+                        last=(100.0, 100.0), continuity_px=30.0)
+    e = np.subtract(prior.colour, GREY_CHROMA)
+    side = np.array([-e[1], e[0]])
+
+    def at(along: float, off: float) -> tuple[float, float]:
+        return tuple(np.add(GREY_CHROMA, along * e + off * side))
+
+    purer, aside, paler = at(1.36, 0.0), at(1.0, 0.1), at(0.85, 0.0)
+    for chroma in (purer, aside):
+        assert prior.colour_problem(chroma, "gripper")  # anywhere: refused
+        assert prior.colour_problem(chroma, "gripper", tracked=True) == ""
+    assert "where it is tracked" in prior.colour_problem(paler, "gripper", tracked=True)
+    assert prior.colour_problem(at(1.0 + 0.3 * TRACKED_COLOUR_SLACK + 0.02, 0.0), "gripper", tracked=True)
+
+    class Blob:
+        area, per_length, per_width = 100, 1.0, 1.0
+
+        def __init__(self, uv):
+            self.centroid = uv
+
+    assert prior.tracked_here(Blob((110.0, 110.0))) and not prior.tracked_here(Blob((150.0, 100.0)))
+    assert not TargetPrior().tracked_here(Blob((0.0, 0.0)))  # nothing says where it is
+
+
+def test_forgetting_the_position_searches_the_full_frame_and_keeps_the_first_look() -> None:
+    tracker = Tracker(CFG.gripper, CFG.tracker)
+    img, _ = _scene(obj=None)
+    assert tracker.update(img).valid
+    assert tracker.update(img).search == "window"
+    tracker.forget_position()
+    img, truth = _scene(obj=None, gripper=(300.0, 150.0, 8.0), seed=3)  # moved far: beyond any window
+    d = tracker.update(img)
+    assert d.search == "full" and d.valid, d.reason
+    assert math.dist(d.uv, truth["gripper"].centroid) < 0.5
+    assert tracker.appearance.epoch == 0  # the same grasp: no new first look

@@ -114,13 +114,27 @@ def test_a_depth_change_is_relearned_after_consistent_flags(caplog) -> None:
     kinds = []
     with caplog.at_level(logging.WARNING, logger="vision.track"):
         for k in range(4):
-            d = tr.update(_frame((250.0, 250.0, 7.0), seed=10 + k)[0])  # moved away: half the area
+            d = tr.update(_frame((250.0, 250.0, 6.0), seed=10 + k)[0])  # moved away: a third of the area
             kinds.append(d.kind)
-    # The outline fit finds a round blob of 70 % the learned radius: a size flag (a
-    # look-alike or a jump in depth), not an occlusion; re-learned when it persists.
+    # The outline fit finds a round blob of 60 % the learned radius: a size flag (a
+    # look-alike or a jump in depth), not an occlusion, even where it is tracked
+    # (beyond TRACKED_RADIUS_SLACK); re-learned when it persists.
     assert kinds[:2] == ["size", "size"]
     assert kinds[2:] == ["ok", "ok"]
     assert any("new size" in r.getMessage() for r in caplog.records)
+
+
+def test_a_whole_marker_read_smaller_where_it_is_tracked_is_still_the_marker() -> None:
+    """Before the saturated object the marker's mask loses its edge (TRACKED_RADIUS_SLACK):
+    70 % of the learned radius is taken where it is tracked, flagged anywhere else."""
+    tr = Tracker(CFG.gripper, CFG.tracker)
+    for k in range(4):
+        assert tr.update(_frame((250.0, 250.0, 10.0), seed=k)[0]).valid
+    d = tr.update(_frame((251.0, 250.0, 7.0), seed=20)[0])
+    assert d.valid and d.search == "window", d.reason
+    assert abs(d.uv[0] - 251.0) < 0.5 and abs(d.uv[1] - 250.0) < 0.5
+    tr.forget_position()  # nothing says where it is: the learned radius's own tolerance
+    assert tr.update(_frame((251.0, 250.0, 7.0), seed=21)[0]).kind == "size"
 
 
 def test_reset_forgets_position_and_area() -> None:

@@ -70,7 +70,7 @@ class Candidate:
 
 def coloured(c: Candidate, t: TargetConfig, prior: TargetPrior | None) -> Candidate:
     """``c``, rejected if its interior's chromaticity is not the target's."""
-    why = prior.colour_problem(c.chroma, t.name) if prior is not None and not c.rejected else ""
+    why = prior.colour_problem(c.chroma, t.name, prior.tracked_here(c)) if prior is not None and not c.rejected else ""
     return dataclasses.replace(c, problems=(("colour", why),), rejected=True) if why else c
 
 

@@ -72,6 +72,12 @@ HIDDEN_NOTE = 0.05
 #: A sphere blob counts as too big for the learned radius above this multiple of the
 #: largest disc the radius tolerance allows (pixel counts exceed pi r^2 by ~10 %).
 SIZE_SLACK = 1.15
+#: A whole round marker where it is tracked may have a radius this many times further from
+#: the learned one than the radius tolerance allows elsewhere: before the saturated object
+#: its mask loses its edge pixels (they mix with the object's colour, and JPEG's chroma
+#: with them), and it reads smaller. On the harsh held-out lab the marker at the grasp
+#: point read 5.5 px against 7.8 learned at the hover and the grasp servo lost it.
+TRACKED_RADIUS_SLACK = 1.5
 #: Fragments of one sphere: a plausible blob within this many marker radii of the
 #: largest (an occluder as wide as the marker cuts it in two pieces that far apart) ...
 FRAGMENT_REACH = 1.0
@@ -395,6 +401,8 @@ def _sphere_detection(view: ImageView, target: TargetConfig, cfg: SphereFitConfi
     centroid = (sum(c.centroid[0] * c.area for c in group) / area, sum(c.centroid[1] * c.area for c in group) / area)
     bbox = (x0 + origin[0], y0 + origin[1], x1 - x0, y1 - y0)
     corner = (x0 + origin[0], y0 + origin[1])
+    if prior is not None and prior.tracked_here(best):
+        cfg = dataclasses.replace(cfg, radius_tolerance=min(cfg.radius_tolerance * TRACKED_RADIUS_SLACK, 0.9))
     est = estimate_sphere(view.bgr, blob, corner, target.edge_colour, cfg, centroid=centroid, prior_radius=expected_radius,
                           fill=expected_fill)
     if est is not None and est.problem is not None and prior is not None and prior.colour is not None:

@@ -184,6 +184,12 @@ class VisionObserver(Observer):
         for cam in self.trackers:
             cam[target].expect_rescale()
 
+    def moved_unseen(self) -> None:
+        """Every tracker forgets where its target was (see :meth:`Observer.moved_unseen`)."""
+        for cam in self.trackers:
+            for tr in cam.values():
+                tr.forget_position()
+
     def reset(self) -> None:
         """Forget tracked positions and learned areas (next observation searches full frames)."""
         for cam in self.trackers:

@@ -102,6 +102,15 @@ class Tracker:
         self._rescale_pending = False
         self.appearance.new_grasp()
 
+    def forget_position(self) -> None:
+        """Forget where the target was, not what it looks like nor the grasp's first look:
+        the next update searches the full frame with no anchor (the arm moved in a way
+        nobody predicted; see :meth:`vision.observation.Observer.moved_unseen`)."""
+        self._last = None
+        self._last_side = 0
+        self._seen = None
+        self._pending.clear()
+
     def expect_rescale(self) -> None:
         """The target's distance from the camera may have changed since its size was
         learned (the cameras ride on the arm's waist, which turned round the object): a
