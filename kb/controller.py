@@ -271,7 +271,7 @@ class GraspController:
                      "; ".join(r for r in lost.reasons if r), out_mm, up_mm)
             at = goal
             motions += 1
-            self.observer.moved_unseen()  # nobody knows where the marker went in the images
+            self.observer.moved_unseen("gripper")  # nobody knows where the marker went in the images
             obs = self._look()
             if obs.object.valid and obs.gripper.valid:
                 break

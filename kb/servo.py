@@ -377,6 +377,9 @@ class _Run:
         self.settle()
         here = tuple(self.arm.joints)
         keep = before if before is not None and before.gripper.valid else None  # the view to stay with
+        # Where the marker was here: it is there again when the arm comes back (the
+        # trackers are told; up there it is anywhere, and it may stand before a look-alike).
+        back_at = split_uv(keep.gripper.as_list()) if keep is not None else (self.seen_at[0] if self.seen_at else None)
         for up in (up_mm, up_mm / 2) if up_mm > 0 else ():
             try:
                 self.arm.move_straight(0.0, 0.0, up)
@@ -388,7 +391,7 @@ class _Run:
                     return Look(keep, here)
                 self.arm.move_straight(0.0, 0.0, -up)
                 result.motions += 1
-                return Look(self.observer.observe())
+                return Look(self._look_back(back_at))
             log.info("object not seen from %.0f mm above either (%s)", up, "; ".join(r for r in seen.object.reasons if r))
             break
         lookout = self.servo.lookout
@@ -403,12 +406,21 @@ class _Run:
         if tuple(self.arm.joints) != here:
             self.arm.move_to_joints(here)
             result.motions += 1
-        return Look(self.observer.observe())
+        return Look(self._look_back(back_at))
+
+    def _look_back(self, back_at: list[tuple[float, float] | None] | None) -> Observation:
+        """A look back where the arm looked from above from, the marker expected where it
+        was seen there (``back_at``, per camera)."""
+        if back_at is not None:
+            self.observer.predict("gripper", back_at)
+        return self.observer.observe()
 
     def _look_up_there(self) -> Observation:
         """After a motion up out of the line of sight (counted here): a look, the object's
-        sighting kept in the track if it is seen (at rest, at this waist, it stays put)."""
+        sighting kept in the track if it is seen (at rest, at this waist, it stays put);
+        the marker, moved nobody knows where in the images, searched for afresh."""
         self.result.motions += 1
+        self.observer.moved_unseen("gripper")
         seen = self.observer.observe()
         if seen.object.valid:
             self.track.object_point(seen, self.arm.joints[0], None)

@@ -347,7 +347,8 @@ def test_a_target_missed_at_the_ready_pose_is_looked_for_from_the_other_start_po
                                   obs.object, obs.timestamps, obs.image_size)
             return obs
 
-        def moved_unseen(self):
+        def moved_unseen(self, target):
+            assert target == "gripper"  # the object, at rest, stays put in the images
             hints.append(self.gripper_world()[2] - self.ready_z)
 
     arm = FakeArm()

@@ -147,6 +147,30 @@ def test_placement_refuses_unreachable_or_unseen_spots() -> None:
         assert placement_problem(twin, 0.0, 380.0) == ""
 
 
+def test_placement_refuses_an_object_the_image_border_cuts() -> None:
+    """On a wide-angle held-out rig a tall object's centre can lie well inside an image
+    while its lower end is cut by the border: refused, with the reason."""
+    from pathlib import Path
+
+    scene = Path(__file__).resolve().parents[1] / "sim_twin" / "scenes" / "heldout-wide.toml"
+    with Twin(scene=scene, seed=3) as twin:
+        reg = twin.scene.object.region
+        rng = np.random.default_rng(1)
+        cut = None
+        for _ in range(400):
+            r, a = rng.uniform(reg.r_min_mm, reg.r_max_mm), math.radians(rng.uniform(-reg.half_angle_deg, reg.half_angle_deg))
+            why = placement_problem(twin, r * math.sin(a), r * math.cos(a))
+            if why.startswith("not wholly seen"):
+                cut = (r * math.sin(a), r * math.cos(a), why)
+                break
+        assert cut is not None, "no cut placement found"
+        x, y, why = cut
+        assert "camera" in why and "outside the image" in why
+        twin.place_object(x, y)
+        truth = ground_truth(twin)  # its centre is inside both images, margin and all
+        assert truth.object.valid, truth.object.reasons
+
+
 def test_placements_are_seeded() -> None:
     with Twin(seed=7) as a, Twin(seed=7) as b, Twin(seed=8) as c:
         pa = [place_object_random(a) for _ in range(3)]

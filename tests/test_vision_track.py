@@ -233,3 +233,28 @@ def test_valid_detections_carry_a_sigma() -> None:
     for target, scene in ((CFG.gripper, {"gripper": (200.0, 200.0, 8.0)}), (CFG.object, {"obj": (250.0, 250.0, 12.0, 30.0)})):
         d = Tracker(target, CFG.tracker).update(_frame(**scene)[0])
         assert d.valid and d.sigma is not None and 0.0 < d.sigma < 0.3
+
+
+def test_after_the_cameras_turned_an_object_seen_from_a_new_angle_is_learned_anew(caplog) -> None:
+    """The waist turned round the object: its outline of a new viewing angle (squatter)
+    fails the depth-invariant shape check learned at the old one; with the turn told
+    (``expect_rescale``) it is taken (``turned_shape_fraction``) and the shape learned
+    from it, so the views after pass without the hint."""
+    def squat(im):  # the cylinder seen more from above: its body's lower strip greyed out
+        cv2.rectangle(im, (230, 262), (270, 300), (128, 128, 128), -1)  # 0.8 of its learned shape
+
+    def fresh():
+        tr = Tracker(CFG.object, CFG.tracker)
+        for k in range(3):
+            assert tr.update(_frame(obj=(250.0, 250.0, 12.0, 30.0), seed=k)[0]).valid
+        return tr
+
+    tr = fresh()
+    assert tr.update(_frame(obj=(250.0, 250.0, 12.0, 30.0), extra=squat, seed=7)[0]).kind == "occluded"
+    tr = fresh()
+    tr.expect_rescale()
+    with caplog.at_level(logging.INFO, logger="vision.track"):
+        d = tr.update(_frame(obj=(250.0, 250.0, 12.0, 30.0), extra=squat, seed=7)[0])
+    assert d.valid, d.reason
+    assert any("shape seen anew" in r.getMessage() for r in caplog.records)
+    assert tr.update(_frame(obj=(250.0, 250.0, 12.0, 30.0), extra=squat, seed=8)[0]).valid

@@ -536,6 +536,14 @@ class TrackerConfig:
     #: a change of depth scales all three alike, a partial occlusion does not. 0.08: twice
     #: the spread of whole objects' length/width ratios over the turret's rotation.
     relearn_scale_tolerance: float = setting(0.08, gt=0)
+    #: After the cameras turned round a target at rest (:meth:`vision.track.Tracker.
+    #: expect_rescale`) its depth-invariant shape check (``shape_fraction``) loosens to
+    #: this for the next view, which then teaches the size and shape afresh: the turn
+    #: changes the angle the object is seen from, not only its distance. On the held-out
+    #: labs a cylinder flagged as partly hidden while the waist turned read 0.82-0.90 of
+    #: its old shape from every pose after (the arm well clear, from above and from the
+    #: ready height), and the approach stalled on a carried point 10 to 500 px off.
+    turned_shape_fraction: float = setting(0.75, ge=0, le=1)
     #: A non-sphere's edge width (its sigma's blur term) is measured again after this
     #: many updates: it is the camera's focus and compression, which change slowly (a
     #: scene event), and measuring it every frame would double the object's tracked cost.

@@ -149,12 +149,12 @@ class Observer(ABC):
         as the same target nearer or further, not as a partly hidden one. Only a hint: a
         blob shrunk one way only is still partly hidden. Does nothing unless overridden."""
 
-    def moved_unseen(self) -> None:
-        """A hint before the next :meth:`observe`: the arm made a motion whose effect in
-        the images nobody predicted (a look from another pose), so where the targets were
-        says nothing of where they are: the next observation searches the whole images
-        with no anchor. Unlike :meth:`reset`, the grasp goes on: its first look and what
-        it learned stand. Does nothing unless overridden."""
+    def moved_unseen(self, target: str) -> None:
+        """A hint before the next :meth:`observe`: ``target`` moved in a way nobody
+        predicted in the images (the tool lifted to look from another pose), so where it
+        was says nothing of where it is: the next observation searches the whole images
+        for it with no anchor. Unlike :meth:`reset`, the grasp goes on: its first look and
+        what it learned stand. Does nothing unless overridden."""
 
     def close(self) -> None:
         """Release the cameras. Idempotent."""
@@ -191,8 +191,8 @@ class ObserverWrapper(Observer):
     def depth_changed(self, target: str) -> None:
         self.inner.depth_changed(target)
 
-    def moved_unseen(self) -> None:
-        self.inner.moved_unseen()
+    def moved_unseen(self, target: str) -> None:
+        self.inner.moved_unseen(target)
 
     def close(self) -> None:
         self.inner.close()

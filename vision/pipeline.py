@@ -184,11 +184,11 @@ class VisionObserver(Observer):
         for cam in self.trackers:
             cam[target].expect_rescale()
 
-    def moved_unseen(self) -> None:
-        """Every tracker forgets where its target was (see :meth:`Observer.moved_unseen`)."""
+    def moved_unseen(self, target: str) -> None:
+        """Each camera's tracker of ``target`` forgets where it was (see
+        :meth:`Observer.moved_unseen`)."""
         for cam in self.trackers:
-            for tr in cam.values():
-                tr.forget_position()
+            cam[target].forget_position()
 
     def reset(self) -> None:
         """Forget tracked positions and learned areas (next observation searches full frames)."""

@@ -166,12 +166,28 @@ class Tracker:
     def _detect(self, view: ImageView, roi: Rect | None, expected: float | None, shape: tuple[float, float] | None) -> Detection:
         prior = self.appearance.prior(first_look=self._first_look and roi is None, last=self._last, seen=self._recent_sighting())
         fresh = self._edge_width is None or self._edge_age >= self.config.edge_every
-        det = detect(view, self.target, roi, expected, shape, expected_radius=self.expected_radius, sphere=self.sphere,
+        target = self.target
+        if self._turned():
+            target = dataclasses.replace(target, shape_fraction=min(target.shape_fraction, self.config.turned_shape_fraction))
+        det = detect(view, target, roi, expected, shape, expected_radius=self.expected_radius, sphere=self.sphere,
                      expected_fill=self.expected_fill, prior=prior, edge_width=None if fresh else self._edge_width)
         width = det.metrics.get("edge_width")
         if fresh and width is not None and math.isfinite(width):
             self._edge_width, self._edge_age = width, 0
         return det
+
+    def _turned(self) -> bool:
+        """The cameras turned round this target at rest since it was last seen: its
+        learned shape is of another viewing angle (``turned_shape_fraction``)."""
+        return self._rescale_pending and self.target.at_rest and bool(self._history)
+
+    def _off_shape(self, det: Detection) -> bool:
+        """Whether ``det`` fails the strict depth-invariant shape check (``shape_fraction``)
+        against the learned shape."""
+        shape, b = self.expected_shape, det.best
+        if shape is None or b is None or b.length <= 0:
+            return False
+        return det.area < self.target.shape_fraction * max(shape[0] * b.length**2, shape[1] * b.width**2)
 
     def _recent_sighting(self) -> tuple[float, float] | None:
         """The last sighting, when a prediction has moved the window away from it and it
@@ -281,6 +297,9 @@ class Tracker:
             self.appearance.learn(chosen, det.metrics.get("chroma") if det.valid else None, det.valid,
                                   det.metrics.get("lookalikes", ()), first)
         if det.valid:
+            if self._turned() and self._off_shape(det):  # seen from a new angle: its shape learned from here
+                log.info("%s: shape seen anew after the cameras turned: re-learning its size and shape from this view", self.name)
+                self._history.clear()
             self._first_look = False
             self._rescale_pending = False
         if det.valid and det.metrics.get("arc", 1.0) >= self.sphere.learn_arc and SPLIT_NOTE not in det.note:

@@ -4,7 +4,8 @@ A spot (x, y) is accepted if a vertical gripper reaches it at grasp and at hover
 within the joint limits (less the larger of the model's margin and the region's
 ``joint_margin_deg``), and both cameras see the object now and, not occluded, with the
 gripper hovering above it (object and marker), each image point ``margin_px`` inside the
-image. Random placements are drawn by rejection sampling in the scene's region (radius
+image, and the whole object inside both images now (:data:`SILHOUETTE_MARGIN_PX`).
+Random placements are drawn by rejection sampling in the scene's region (radius
 ``r_min_mm``..``r_max_mm`` from the waist axis, ``half_angle_deg`` about the turret's
 present direction) from the twin's placement generator, so the same seed gives the same
 placements.
@@ -70,6 +71,9 @@ def placement_problem(world: World, x_mm: float, y_mm: float) -> str:
         _, obj = world.targets(margin_px=margin_px)
         if not obj.valid:
             return "not seen by both cameras now: " + _reasons(obj)
+        cut = _silhouette_cut(world, x_mm, y_mm)
+        if cut:
+            return cut
         # The hover pose as a grasp has it: the fingers open, whatever the last grasp left
         # them at (a line fault once ended one with a finger jammed shut, and every
         # placement after it failed on that finger in front of the marker).
@@ -80,6 +84,26 @@ def placement_problem(world: World, x_mm: float, y_mm: float) -> str:
         if not grip.valid:
             return "gripper not seen at the hover pose: " + _reasons(grip)
         return ""
+
+
+#: The whole object must lie this far inside both images (px): the vision refuses a blob
+#: within a pixel of the border as maybe cut off (vision.config border_margin), and a
+#: centre ``margin_px`` inside left a tall object of a wide-angle held-out rig cut by the
+#: image's lower edge.
+SILHOUETTE_MARGIN_PX = 3.0
+
+
+def _silhouette_cut(world: World, x_mm: float, y_mm: float) -> str:
+    """Why the object standing at (x, y) is not wholly inside both images now, or "":
+    the corners of the box round it (its footprint's circle, its height) projected."""
+    spec = world.scene.object
+    r, h = spec.footprint_mm, spec.height_mm
+    corners = np.array([(x_mm + dx, y_mm + dy, z) for dx in (-r, r) for dy in (-r, r) for z in (0.0, h)]) * 1e-3
+    for i, cam in enumerate(world.cameras):
+        why = [w for w in cam.visibility(corners, margin_px=SILHOUETTE_MARGIN_PX) if w]
+        if why:
+            return f"not wholly seen by camera {i + 1} now: part of it {why[0]}"
+    return ""
 
 
 def random_object_position(world: World, rng: np.random.Generator | None = None) -> tuple[float, float]:
