@@ -59,6 +59,14 @@ class ApproachResult:
         """Failed on the joint limits: worth starting again from the ready pose."""
         return not self.servo.success and bool(self.servo.reason) and "joint limit" in self.servo.reason
 
+    @property
+    def worth_restarting(self) -> bool:
+        """Failed where a fresh start from the pose that first saw both targets may not:
+        on the joint limits, or with sight lost (the marker behind the arm, or among
+        look-alikes, at a pose the servo or a recall went to)."""
+        reason = self.servo.reason or ""
+        return not self.servo.success and (self.hit_joint_limits or reason.startswith("lost sight"))
+
 
 class Approach:
     """The approach of every grasp (see the module docstring)."""
@@ -87,11 +95,13 @@ class Approach:
         return self._result(ctx, result, goal, first)
 
     def again_from_ready(self, ctx: GraspContext, result: ServoResult, first: FirstView | None) -> ApproachResult:
-        """After the servo ran into the joint limits: back to the ready pose, look afresh
-        and approach with a Jacobian measured anew, the motions counted on in ``result``."""
+        """After the servo ran into the joint limits or lost sight: back to where the grasp
+        first saw both targets (the ready pose, or the start pose that saw them), look afresh and
+        approach with a Jacobian measured anew, the motions counted on in ``result``."""
         cfg = self.config
-        if cfg.ready_joints is not None:
-            self.arm.move_to_joints(cfg.ready_joints)
+        start = ctx.start_joints if ctx.start_joints is not None else cfg.ready_joints
+        if start is not None:
+            self.arm.move_to_joints(start)
             result.motions += 1
         obs = self._look_afresh(ctx)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)

@@ -190,8 +190,8 @@ class GraspController:
             jacobian, vertical = recall.jacobian, recall.vertical
         approach = self.approach.run(ctx, obs, result, jacobian=jacobian, vertical=vertical, first=first)
         reapproaches = self.config.reapproaches
-        if reapproaches > 0 and approach.hit_joint_limits:
-            log.info("approach ran into the joint limits (%s): again from the ready pose", approach.servo.reason)
+        if reapproaches > 0 and approach.worth_restarting:
+            log.info("approach failed (%s): again from where the grasp started", approach.servo.reason)
             reapproaches -= 1
             approach = self.approach.again_from_ready(ctx, approach.servo, first)
         self._report_approach(out, approach)
@@ -239,7 +239,7 @@ class GraspController:
         obs.gripper.point("gripper")
         track = ObjectMemory()
         track.object_point(obs, self.arm.joints[0], None)  # the first sighting
-        return GraspContext(track, o, self.key_point(obs), self.arm.joints[0]), obs, motions
+        return GraspContext(track, o, self.key_point(obs), self.arm.joints[0], tuple(self.arm.joints)), obs, motions
 
     def _look(self) -> Observation:
         """An observation, looked at again (``relooks``) until both targets are seen: a

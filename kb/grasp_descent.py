@@ -17,6 +17,7 @@ in both images. From there, without calibration:
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,7 +34,7 @@ from .goals import FixedGoal, height_above
 from .grasp_types import GraspCheck, GraspConfig, GraspContext
 from .object_memory import ObjectMemory
 from .servo import TrialAndError, turn_roll
-from .servo_maths import hidden_not_ambiguous, untrusted
+from .servo_maths import hidden_not_ambiguous, split_uv, untrusted
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +125,7 @@ class Descent:
             # of a partly hidden marker's radius against the last whole view allows).
             self.arm.move_straight(0.0, 0.0, -up)
             result.motions += 1
+            self._expect(g0)  # back where it was
             g_back = self._mean_gripper(self.observer.observe())
             if g_back is not None:
                 g0 = (g0 + g_back) / 2.0
@@ -131,6 +133,9 @@ class Descent:
         drop = cfg.first_descent_mm
         self.arm.move_straight(0.0, 0.0, -drop)
         result.motions += 1
+        if pre:  # the lift measured the line's image direction: where the marker is now
+            up, g_up, _ = pre[0]
+            self._expect(g0 - (g_up - g0) / up * drop)
         obs1 = self.observer.observe()
         g1 = self._seen_gripper(obs1, f"{drop:g} mm below the hover", result)
         secant = result.secant = (g0 - g1) / drop  # measured px per mm up, both cameras
@@ -166,6 +171,8 @@ class Descent:
                 step = round(max(step, -cfg.descent_max_step_mm) / RESOLUTION) * RESOLUTION  # what DW sends
                 self.arm.move_straight(0.0, 0.0, step)
                 result.motions += 1
+                (t0, t1), (g0, g1) = line.heights_mm[-2:], line.gripper[-2:]
+                self._expect(g1 + (g1 - g0) / (t1 - t0) * (line.t + step - t1))  # on down the line's last secant
                 line.t += step
                 line.obs_last = self.observer.observe()
                 g = self._mean_gripper(line.obs_last)
@@ -193,12 +200,22 @@ class Descent:
         res = servo.run(FixedGoal(gp.goal), obs, jac, track=track)
         result.motions += res.motions
         result.grasp_error_px = res.error_px
-        near = (res.observation is not None and res.error_px is not None and res.error_px <= self.config.close_anyway_px
+        cfg = self.config
+        near = (res.observation is not None and res.error_px is not None and res.error_px <= cfg.close_anyway_px
                 and "convergence" in (res.reason or ""))
         if not res.success and near:
             log.info("grasp servo stopped %.1f px from the grasp point (%s): closing there, the lift check decides",
                      res.error_px, res.reason)
             return res.observation
+        # The marker lost at the grasp point (before the saturated object, JPEG's chroma
+        # shared over 16 px blocks leaves a sliver of it): close where the servo last saw it
+        # close, or, not seen there at all, where the descent line put it (the line was over
+        # the object within ``close_anyway_px``): the lift check decides.
+        last_near = res.error_px <= cfg.close_anyway_px if math.isfinite(res.error_px) else (
+            result.hover_lateral_px is not None and result.hover_lateral_px <= cfg.close_anyway_px)
+        if not res.success and (res.reason or "").startswith("lost sight") and last_near:
+            log.info("grasp servo lost the marker near the grasp point (%s): closing there, the lift check decides", res.reason)
+            return res.observation if res.observation is not None else obs
         if not res.success:
             result.reason = f"gripper not brought onto the grasp point: {res.reason or f'{res.error_px:.1f} px off'}"
             return None
@@ -243,6 +260,13 @@ class Descent:
         above = [height_above((g1 - o)[2 * c : 2 * c + 2], secant[2 * c : 2 * c + 2]) for c in (0, 1)]
         hs = (t1 - above[0][0], t1 - above[1][0])
         return GraspPoint(hs, float(np.mean(hs)), (above[0][1], above[1][1]), grasp_mm * secant, 0.0)
+
+    def _expect(self, g: np.ndarray) -> None:
+        """Tell the observer where the marker should be after the motion just made (a
+        hint for its trackers, among look-alikes the marker may pass in front of)."""
+        uv = split_uv(g)
+        if uv is not None:
+            self.observer.predict("gripper", uv)
 
     def _mean_gripper(self, obs: Observation) -> np.ndarray | None:
         """The gripper's image point, the mean over ``descent_frames`` frames (``obs`` the

@@ -66,6 +66,9 @@ class GraspConfig:
     #: lift check says whether it was held, and stopping is a failed grasp for sure. On
     #: harsh labs (JPEG 60, defocus, a side lamp) the servo ended 2-9 px off in 1 to 10 %
     #: of grasps, the object's blob bitten into by the fingers as they close round it.
+    #: A grasp servo that lost the marker there closes too, if it last saw it this close
+    #: (or never saw it, the descent line over the object this close): a marker before
+    #: the saturated object left a sliver of 40 px under JPEG 60 in 1 to 5 % of grasps.
     close_anyway_px: float = 10.0
     #: After the first descent step the gripper must be this close to the object's vertical (px).
     align_tolerance_px: float = 10.0
@@ -96,8 +99,8 @@ class GraspConfig:
     #: the arm in camera 1 in 1 to 5 of 60 grasps; half that height, or drawn back, did
     #: not. Empty: don't.
     start_looks_mm: tuple[tuple[float, float], ...] = ((0.0, 80.0), (0.0, 40.0), (-50.0, 40.0))
-    #: Approaches made again before a grasp gives up: from the ready pose after the servo
-    #: ran into the joint limits, or from the hover height when the first descent step
+    #: Approaches made again before a grasp gives up: from where the grasp first saw both
+    #: targets after the servo ran into the joint limits or lost sight, or from the hover height when the first descent step
     #: shows the gripper is not over the object after all (right in the images, wrong in
     #: 3-D: a stale vertical, or the object misjudged).
     reapproaches: int = 1
@@ -137,3 +140,6 @@ class GraspContext:
     #: The waist at the first sighting (deg): the control words are relative to it (the
     #: cameras turn with the waist).
     start_waist: float
+    #: The joints of the first sighting (the ready pose, or the start pose that saw both
+    #: targets: ``GraspConfig.start_looks_mm``): where an approach starts again from.
+    start_joints: tuple[float, ...] | None = None

@@ -361,3 +361,49 @@ def test_a_target_missed_at_the_ready_pose_is_looked_for_from_the_other_start_po
     out = ctl.grasp(check=over_object(cams))
     assert out.success, out.reason
     assert np.allclose(hints, [80.0, 40.0], atol=0.2)  # the 80 mm look missed too; 40 mm saw both
+
+
+def test_the_descent_tells_the_vision_where_the_marker_will_be():
+    """Each descent step is told to the observer (a prediction of the marker, from the
+    line measured so far) before the look: the window follows the marker down past
+    look-alikes. On the pinhole cameras the predictions land within a pixel or two."""
+    errors = []
+
+    class Watching(PinholeTurretCameras):
+        pending = None
+
+        def predict(self, target, uv):
+            if target == "gripper":
+                self.pending = uv
+
+        def observe(self):
+            obs = super().observe()
+            below_hover = self.gripper_world()[2] < self.object_xyz[2] + GraspConfig().hover_mm - 5.0
+            if self.pending is not None and obs.gripper.valid and below_hover:
+                for c in (0, 1):
+                    if self.pending[c] is not None:
+                        errors.append(math.dist(self.pending[c], obs.gripper.uv[c]))
+            self.pending = None
+            return obs
+
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = Watching(arm)
+    cams.object_xyz = next(placements(1, seed=4))
+    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
+    out = ctl.grasp(check=over_object(cams))
+    assert out.success, out.reason
+    assert len(errors) >= 4  # the first step down and the next ones, both cameras
+    assert np.median(errors) < 2.0, errors
+
+
+def test_an_approach_that_lost_sight_or_hit_the_limits_is_worth_restarting():
+    from kb.approach import ApproachResult
+    from kb.goals import HoverGoal
+
+    goal = HoverGoal(75.0, 30.0, 15.0, None)
+    for reason, again in (("lost sight: gripper is not visible in both images", True), ("joint limit: no room", True),
+                          ("no convergence within 40 motions (error 9.0 px)", False), ("", False)):
+        assert ApproachResult(ServoResult(success=False, reason=reason), goal).worth_restarting is again
+    assert not ApproachResult(ServoResult(success=True, reason=""), goal).worth_restarting
