@@ -136,7 +136,7 @@ class RegionSpec:
     r_min_mm: float = setting(250.0, ge=0.0, unit="mm", doc="least distance from the waist axis")
     r_max_mm: float = setting(450.0, gt=0.0, unit="mm", doc="greatest distance from the waist axis (> r_min_mm)")
     half_angle_deg: float = setting(35.0, gt=0.0, le=180.0, unit="deg", doc="half-angle about the turret's forward direction")
-    margin_px: float = setting(25.0, ge=0.0, unit="px", doc="the object's image point must lie this far inside each image")
+    margin_px: float = setting(25.0, ge=0.0, unit="px", doc="the object's image point must lie this far inside each image (and the whole object inside it)")
     joint_margin_deg: float = setting(6.0, ge=0.0, unit="deg",
                                       doc="grasp and hover poses keep this far from every joint limit (room for trial and error)")
     max_tries: int = setting(500, ge=1, doc="rejection-sampling attempts before giving up")
