@@ -56,7 +56,9 @@ from .grasp_descent import Descent, DescentResult
 from .grasp_types import GraspCheck, GraspConfig, GraspContext
 from .memory import Lesson, Memory, Recalled
 from .object_memory import ObjectMemory
+from .goals import vertical_image_velocity
 from .servo import ServoResult
+from .servo_maths import split_uv
 from .turret import TurretObserver
 
 log = logging.getLogger(__name__)
@@ -98,6 +100,10 @@ class GraspOutcome:
     unreachable_px: float | None = None  # the approach's last error's part set aside (ServoResult.unreachable_px)
 
 
+#: The ready pose's key among the start poses (the others: indices of ``start_looks_mm``).
+READY = -1
+
+
 class GraspController:
     """Grasps with a memory (a strategy of ``kb.strategies``: whoever holds a bare
     ``KnowledgeBase`` wraps it in ``PaperMemory``) or, without one, by trial and error only."""
@@ -126,6 +132,12 @@ class GraspController:
         #: Jacobian from grasp to grasp; the descent makes a grasp servo per grasp).
         self.approach = Approach(arm, self.observer, self.config)
         self.descent = Descent(arm, self.observer, self.config)
+        #: The ``start_looks_mm`` pose that last showed the marker clear of look-alikes
+        #: (tried first next time), if any.
+        self._clear_start: int | None = None
+        #: Per start pose (``READY`` or an index of ``start_looks_mm``): where the marker
+        #: was last seen from there, per camera (a hint for the trackers).
+        self._start_seen: dict[int, list[tuple[float, float] | None]] = {}
 
     # -- the approach target -------------------------------------------------------------
     def key_point(self, obs: Observation) -> np.ndarray:
@@ -182,9 +194,11 @@ class GraspController:
         result = ServoResult(success=False, motions=motions)
         jacobian = vertical = None
         first: FirstView | None = None
+        waist = self.arm.joints[0]
         if recall is not None and self._recall_motion(recall, ctx.start_waist):
             out.used_kb = True
             result.motions += 1
+            self._expect_after_recall(ctx, recall, self.arm.joints[0] - waist)
             obs = self.observer.observe()
             first = FirstView(obs, self.arm.joints[0])
             jacobian, vertical = recall.jacobian, recall.vertical
@@ -231,51 +245,105 @@ class GraspController:
             self.arm.move_to_joints(cfg.ready_joints)
         self.arm.open_gripper()
         self.observer.reset()  # a new grasp, a new object: trackers start with a full search
-        obs = self._look()
+        obs = self._look(READY)
+        self._remember_start(READY, obs)
         motions = 0
         if not (obs.object.valid and obs.gripper.valid) and cfg.start_looks_mm:
             obs, motions = self._look_from_elsewhere(obs)
+        elif any(obs.gripper.crowded) and cfg.start_looks_mm:
+            obs, motions = self._look_from_elsewhere(obs, clear=True)
         o = obs.object.point("object")
         obs.gripper.point("gripper")
         track = ObjectMemory()
         track.object_point(obs, self.arm.joints[0], None)  # the first sighting
         return GraspContext(track, o, self.key_point(obs), self.arm.joints[0], tuple(self.arm.joints)), obs, motions
 
-    def _look(self) -> Observation:
+    def _look(self, pose: int | None = None) -> Observation:
         """An observation, looked at again (``relooks``) until both targets are seen: a
-        dropped or glitched frame is not the end."""
+        dropped or glitched frame is not the end. At start pose ``pose`` each look is
+        told where the marker stood there before (:meth:`_predict_start`): a tracker
+        drops its window on an ambiguous view."""
+        if pose is not None:
+            self._predict_start(pose)
         obs = self.observer.observe()
         for _ in range(self.config.servo.relooks):
             if obs.gripper.valid and obs.object.valid:
                 break
+            if pose is not None and pose in self._start_seen:
+                self._predict_start(pose)
             obs = self.observer.observe()
         return obs
 
-    def _look_from_elsewhere(self, obs: Observation) -> tuple[Observation, int]:
-        """The first look from the ready pose missed a target (``obs``): look from the
-        ``start_looks_mm`` poses in turn until one sees both (the grasp starts there).
-        The last look and the motions made."""
+    def _look_from_elsewhere(self, obs: Observation, clear: bool = False) -> tuple[Observation, int]:
+        """The first look from the ready pose missed a target (``obs``), or (``clear``) saw
+        the marker crowded by a look-alike: look from the ``start_looks_mm`` poses in turn
+        until one sees both (and, if ``clear``, the marker clear of look-alikes); the grasp
+        starts there. The pose that was clear last time is tried first (the look-alikes
+        stand still; only the object moves between grasps). With ``clear`` and no clear
+        pose, the grasp starts at the clearest other pose that saw both (the ready pose
+        if none did). The last look and the motions made."""
+        # (With ``clear`` and no clear pose: the other pose that saw both with the marker
+        # farthest from a look-alike, over their radii, before the ready pose.)
         x, y = self.arm.model.forward(self.arm.joints)[:2]
         reach = float(np.hypot(x, y))
         out_dir = np.array([x, y]) / reach if reach > 0 else np.zeros(2)
         at = np.zeros(3)
         motions = 0
-        for out_mm, up_mm in self.config.start_looks_mm:
-            lost = obs.object if not obs.object.valid else obs.gripper
+        fallback, fallback_pose, clearance = None, READY, 0.0  # the clearest start pose that saw both, crowded
+        order = sorted(range(len(self.config.start_looks_mm)), key=lambda i: i != self._clear_start)
+        for i in order:
+            out_mm, up_mm = self.config.start_looks_mm[i]
             goal = np.array([out_mm * out_dir[0], out_mm * out_dir[1], up_mm])
             try:
                 self.arm.move_straight(*(goal - at))
             except LimitError:
                 continue
-            log.info("%s not seen at the start (%s): looking from %+.0f mm out, %+.0f mm up", "object" if lost is obs.object else "gripper",
-                     "; ".join(r for r in lost.reasons if r), out_mm, up_mm)
+            if clear:
+                why = "crowded by a look-alike in camera(s) " + ", ".join(str(c + 1) for c in (0, 1) if obs.gripper.crowded[c])
+                log.info("gripper %s at the start: looking from %+.0f mm out, %+.0f mm up", why if any(obs.gripper.crowded) else "crowded",
+                         out_mm, up_mm)
+            else:
+                lost = obs.object if not obs.object.valid else obs.gripper
+                log.info("%s not seen at the start (%s): looking from %+.0f mm out, %+.0f mm up", "object" if lost is obs.object else "gripper",
+                         "; ".join(r for r in lost.reasons if r), out_mm, up_mm)
             at = goal
             motions += 1
-            self.observer.moved_unseen("gripper")  # nobody knows where the marker went in the images
-            obs = self._look()
+            obs = self._look(i)
+            self._remember_start(i, obs)
             if obs.object.valid and obs.gripper.valid:
-                break
+                if not any(obs.gripper.crowded):
+                    self._clear_start = i
+                    break
+                if fallback is None or min(obs.gripper.clearance) > clearance:
+                    fallback, fallback_pose, clearance = goal, i, min(obs.gripper.clearance)
+                if not clear:
+                    break
+        else:
+            if fallback is None and clear:
+                fallback = np.zeros(3)  # the ready pose, crowded there too
+            if fallback is not None and not np.array_equal(fallback, at):
+                log.info("the marker stands crowded by look-alikes from every start pose: starting from the clearest")
+                self.arm.move_straight(*(fallback - at))
+                motions += 1
+                obs = self._look(fallback_pose)
         return obs, motions
+
+    def _predict_start(self, pose: int) -> None:
+        """Before a look from start pose ``pose`` (an index of ``start_looks_mm``, or
+        ``READY``): where the marker was seen from there last (the same joints,
+        the same place in the images while the cameras stay put), else the trackers are
+        told it moved unseen (after an arm motion) or left as they are."""
+        seen = self._start_seen.get(pose)
+        if seen is not None:
+            self.observer.predict("gripper", seen)
+        elif pose != READY:
+            self.observer.moved_unseen("gripper")  # nobody knows where the marker went in the images
+
+    def _remember_start(self, pose: int, obs: Observation) -> None:
+        """After a look from start pose ``pose``: where the marker stood, if it was seen
+        in both cameras (crowded or not: a look-alike beside it does not move it)."""
+        if obs.gripper.valid:
+            self._start_seen[pose] = list(obs.gripper.uv)
 
     def _descend(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, jacobian: np.ndarray,
                  check: GraspCheck | None) -> DescentResult:
@@ -342,6 +410,22 @@ class GraspController:
     def _phase(self, name: str, out: GraspOutcome) -> None:
         if self.on_phase is not None:
             self.on_phase(name, out)
+
+    def _expect_after_recall(self, ctx: GraspContext, recall: Recalled, turn: float) -> None:
+        """Tell the observer where the recall motion (a waist ``turn``, deg) should have
+        put the targets: the object moved by the waist column of the recalled Jacobian
+        (the cameras turn with the waist), the gripper at the hover goal above it. A
+        hint for the trackers among look-alikes (the motion is a long one); nothing is
+        said without a recalled Jacobian."""
+        if recall.jacobian is None:
+            return
+        j = np.asarray(recall.jacobian, dtype=float)
+        o = np.asarray(ctx.object_px, dtype=float) - j[:, 0] * turn
+        v = recall.vertical if recall.vertical is not None else vertical_image_velocity(j, self.arm)
+        g = o + self.config.hover_mm * np.asarray(v, dtype=float)
+        if np.all(np.isfinite(g)) and np.all(np.isfinite(o)):
+            self.observer.predict("gripper", split_uv(g))
+            self.observer.predict("object", split_uv(o))
 
     def _recall_motion(self, recall: Recalled, w0: float) -> bool:
         """Move to the recalled control words in one motion; False if they are unusable."""

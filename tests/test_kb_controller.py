@@ -407,3 +407,96 @@ def test_an_approach_that_lost_sight_or_hit_the_limits_is_worth_restarting():
                           ("no convergence within 40 motions (error 9.0 px)", False), ("", False)):
         assert ApproachResult(ServoResult(success=False, reason=reason), goal).worth_restarting is again
     assert not ApproachResult(ServoResult(success=True, reason=""), goal).worth_restarting
+
+
+def test_a_marker_crowded_by_a_look_alike_at_the_ready_pose_starts_from_a_clear_pose_remembered():
+    """The marker seen at the ready pose and 80 mm above it but with a look-alike close
+    beside it in camera 2, clear 40 mm above it: the grasp starts from there; the next
+    grasp goes there first, and each look at a start pose is told where the marker stood
+    there last time (the same joints, the same place in the images)."""
+    from dataclasses import replace
+
+    unseen, predicted = [], []
+
+    class Crowded(PinholeTurretCameras):
+        def observe(self):
+            obs = super().observe()
+            z = self.gripper_world()[2] - self.ready_z
+            if min(abs(z), abs(z - 80.0)) < 1.0:
+                obs = replace(obs, gripper=replace(obs.gripper, clearance=(math.inf, 0.8)))
+            if self.pending is not None:
+                predicted.append((round(z), max(math.dist(p, q) for p, q in zip(self.pending, obs.gripper.uv))))
+                self.pending = None
+            return obs
+
+        pending = None
+
+        def predict(self, target, uv):
+            if target == "gripper":
+                self.pending = uv
+
+        def moved_unseen(self, target):
+            unseen.append(round(self.gripper_world()[2] - self.ready_z))
+            self.pending = None
+
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = Crowded(arm)
+    cams.ready_z = arm.model.tool_point(READY)[2]
+    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
+    outs = []
+    for obj in placements(2, seed=5):
+        cams.object_xyz = obj
+        before = len(predicted)
+        outs.append((ctl.grasp(check=over_object(cams)), predicted[before:]))
+        if len(outs) == 1:
+            assert unseen == [80, 40]  # nothing known of either pose yet
+    assert all(o.success for o, _ in outs), [o.reason for o, _ in outs]
+    assert unseen == [80, 40]  # the second grasp: no unpredicted look
+    starts = [(z, err) for z, err in outs[1][1] if z in (0, 40)]
+    assert [z for z, _ in starts[:2]] == [0, 40]  # the ready pose, then straight to the clear one
+    assert all(err < 0.5 for _, err in starts[:2]), starts
+
+
+def test_the_recall_motion_tells_the_vision_where_the_targets_will_be():
+    """After the recall motion the observer is told where the gripper should be (over
+    the object moved by the recalled waist column): about as far from where it is seen
+    as the recall is from its goal."""
+    errors = []
+
+    class Watching(PinholeTurretCameras):
+        pending = None
+        looks = 0
+
+        def predict(self, target, uv):
+            if target == "gripper":
+                self.pending = uv
+
+        def observe(self):
+            obs = super().observe()
+            self.looks += 1
+            if self.looks == 2:  # the grasp's second look: after the recall motion (a clear ready pose)
+                errors.append(None if self.pending is None or not obs.gripper.valid
+                              else max(math.dist(p, q) for p, q in zip(self.pending, obs.gripper.uv)))
+            self.pending = None
+            return obs
+
+    arm = FakeArm()
+    arm.connect()
+    arm.home()
+    cams = Watching(arm)
+    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
+    outs = []
+    for obj in placements(30, seed=6):
+        cams.object_xyz = obj
+        cams.looks = 0
+        n = len(errors)
+        out = ctl.grasp(check=over_object(cams))
+        outs.append((out, errors[n] if out.used_kb else None))
+    assert all(o.success for o, _ in outs)
+    late = [(e, o.first_error_px) for o, e in outs[10:] if o.used_kb and o.first_error_px is not None]
+    assert len(late) >= 10 and all(e is not None for e, _ in late), late
+    # As good as the recall itself (its own error: d after the motion against the goal),
+    # give or take the object's shift extrapolated over the waist turn.
+    assert np.median([e for e, _ in late]) <= 1.3 * np.median([f for _, f in late]) + 5.0, late

@@ -579,3 +579,21 @@ def test_the_follower_hands_the_detector_the_followed_colour_and_calls_for_relea
         assert follower.relearn_due == (n >= 3)
     follower.observed(images, dets)
     assert not follower.relearn_due
+
+
+def test_the_nearest_rule_measures_in_the_one_image_that_has_a_reference() -> None:
+    """A station whose marker was found in camera 1 only (a look-alike behind it in camera
+    2): the "nearest" rule sums the distances in camera 1 alone; the candidate nearest
+    there is taken when the others are NEAREST_MARGIN times as far, else none."""
+    from types import SimpleNamespace
+
+    from vision.appearance import NEAREST_MARGIN, _nearest
+
+    def pair(uv1, uv2):
+        return tuple(SimpleNamespace(blob=SimpleNamespace(centroid=uv)) for uv in (uv1, uv2))
+
+    near, far = pair((220.0, 310.0), (260.0, 240.0)), pair((160.0, 210.0), (250.0, 245.0))
+    ref = ((225.0, 300.0), None)  # camera 2's candidates would tie: it has no say
+    assert _nearest([far, near], ref) == [near]
+    close = pair((230.0 + 40.0 * NEAREST_MARGIN / 2, 300.0), (0.0, 0.0))
+    assert _nearest([near, close], ((225.0, 300.0), None)) is None

@@ -309,3 +309,29 @@ def test_forgetting_the_position_searches_the_full_frame_and_keeps_the_first_loo
     assert d.search == "full" and d.valid, d.reason
     assert math.dist(d.uv, truth["gripper"].centroid) < 0.5
     assert tracker.appearance.epoch == 0  # the same grasp: no new first look
+
+
+def test_a_marker_with_a_look_alike_close_beside_it_is_crowded_and_one_far_off_is_not() -> None:
+    """A small cylinder of the marker's own green standing 30 px from it: the marker is
+    found (tracked), and crowded (its clearance, centre distance over the radii summed,
+    below CROWDED_SPAN); a pale-green one touching it, split off, crowded too; the
+    cylinder 120 px off leaves it clear, and with no look-alike in view its clearance
+    is infinite."""
+    from vision.observation import CROWDED_SPAN
+
+    prior = Appearance(CFG.gripper, CFG.tracker).prior(first_look=False, last=(200.0, 260.0))
+    clearances = {}
+    for name, offset in (("near", 30.0), ("touching", 8.5 + 14.0 - 6.0), ("far", 120.0), ("none", None)):
+        img = S.background()
+        if name == "touching":
+            S.draw_cylinder(img, (200.3 + offset, 260.7), 14.0, 22.0, rgb=PALE_GREEN)
+        elif offset is not None:
+            S.draw_cylinder(img, (200.3 + offset, 260.7), 7.0, 14.0, rgb=GRIPPER_RGB)
+        S.draw_sphere(img, (200.3, 260.7), 8.5)
+        img = S.add_noise(S.blur(img, 1.0), 3.0, np.random.default_rng(1))
+        det = detect(img, CFG.gripper, expected_radius=8.8, sphere=CFG.sphere, prior=prior)
+        assert det.valid, (name, det.reason)
+        clearances[name] = det.clearance
+        assert det.crowded == (det.clearance < CROWDED_SPAN)
+    assert clearances["near"] < CROWDED_SPAN and clearances["touching"] < CROWDED_SPAN, clearances
+    assert CROWDED_SPAN < clearances["far"] < math.inf and clearances["none"] == math.inf, clearances

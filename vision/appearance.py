@@ -33,8 +33,9 @@ blob of its colour and size): *still*, *moved* or lost. Then:
    saturation (its look-alikes: the detector could not tell the two targets apart by
    colour). Several candidates: a :class:`Hint` (a point in one image, ``CAM:U,V``; one per camera if
    need be) picks among them, or the rule ``"nearest"`` (the default): the candidate
-   nearest the point of the table below the tool in both images (summed), taken only
-   when every other one is ``NEAREST_MARGIN`` times as far. That point is the marker's
+   nearest the point of the table below the tool in both images (summed; in the one
+   image where a station's marker was found only there, a look-alike behind it in the
+   other), taken only when every other one is ``NEAREST_MARGIN`` times as far. That point is the marker's
    image velocity over the lift looks (``Look.lift_mm``) extrapolated down the tool's
    height (``Look.height_mm``, the arm's own kinematics); without them, the marker. Put
    the object below the ready pose for learning (the campaign does) and it is clearly
@@ -379,8 +380,10 @@ def _object_at(looks: Sequence[Look], st: Station, n: int, markers: dict[int, tu
         pairs = [p for p in pairs if p[h.camera - 1] is pick]
     if not pairs:
         raise ObjectNotFoundError("the hints point at candidates that are not one thing in both images")
-    if len(pairs) > 1 and rule == "nearest" and n in markers:
-        pairs = _nearest(pairs, _reference(looks, st, markers[n])) or pairs
+    if len(pairs) > 1 and rule == "nearest":
+        ref = _reference(looks, st, markers[n]) if n in markers else _one_camera_reference(looks, st, markers)
+        if ref is not None:
+            pairs = _nearest(pairs, ref) or pairs
     if len(pairs) > 1:
         cands = [_candidate(a, b) for a, b in pairs]
         if hints:
@@ -392,7 +395,7 @@ def _object_at(looks: Sequence[Look], st: Station, n: int, markers: dict[int, tu
     return pairs[0]
 
 
-def _reference(looks: Sequence[Look], st: Station, marker: tuple[Track, Track]) -> tuple[tuple[float, float], ...]:
+def _reference(looks: Sequence[Look], st: Station, marker: Sequence[Track]) -> tuple[tuple[float, float], ...]:
     """Where the "nearest" rule measures from, per camera: the point of the table below the
     tool (the marker's image velocity over the station's lift looks, extrapolated down the
     reference's height), or, without heights or lifts, the marker itself."""
@@ -410,11 +413,31 @@ def _reference(looks: Sequence[Look], st: Station, marker: tuple[Track, Track]) 
     return tuple(out)  # type: ignore[return-value]
 
 
-def _nearest(pairs: Sequence[tuple[Track, Track]], ref: Sequence[tuple[float, float]]) -> list[tuple[Track, Track]] | None:
-    """The one candidate nearest ``ref`` in both images (summed), when every other one is
-    ``NEAREST_MARGIN`` times as far; None when none is clearly nearest."""
+def _one_camera_reference(looks: Sequence[Look], st: Station, markers: dict[int, tuple[Track, Track]]
+                          ) -> tuple[tuple[float, float] | None, ...] | None:
+    """Where the "nearest" rule measures from at a station whose marker was not found in
+    both images (a look-alike behind it in one): in each camera where exactly one blob of
+    the marker's colour (as found at the other stations) moved with the gripper and not
+    with the turret, as :func:`_reference` does; None in the other camera, and None in
+    all when no camera has one."""
+    if not markers or not st.gripper:
+        return None
+    colours = [p[c].blob.chroma for p in markers.values() for c in (0, 1)]
+    colour = (float(np.median([c[0] for c in colours])), float(np.median([c[1] for c in colours])))
+    out: list[tuple[float, float] | None] = []
+    for cam in (0, 1):
+        moving = [t for t in st.tracks[cam] if t.count("moved", st.gripper) and not t.count("moved", st.turret)
+                  and colour_distance(t.blob.chroma, colour) <= PAIR_TOLERANCE]
+        out.append(_reference(looks, st, (moving[0],))[0] if len(moving) == 1 else None)
+    return tuple(out) if any(r is not None for r in out) else None
+
+
+def _nearest(pairs: Sequence[tuple[Track, Track]], ref: Sequence[tuple[float, float] | None]) -> list[tuple[Track, Track]] | None:
+    """The one candidate nearest ``ref`` in both images (summed over the cameras that have
+    a reference), when every other one is ``NEAREST_MARGIN`` times as far; None when none
+    is clearly nearest."""
     def far(p: tuple[Track, Track]) -> float:
-        return sum(max(math.dist(p[c].blob.centroid, ref[c]), NEAR_FLOOR_PX) for c in (0, 1))
+        return sum(max(math.dist(p[c].blob.centroid, r), NEAR_FLOOR_PX) for c, r in enumerate(ref) if r is not None)
 
     ranked = sorted(pairs, key=far)
     return [ranked[0]] if far(ranked[1]) >= NEAREST_MARGIN * far(ranked[0]) else None

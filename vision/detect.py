@@ -57,6 +57,7 @@ import numpy as np
 from .candidates import _KERNEL3, Candidate, chroma_centroid, coloured, judge, measure_edge_width
 from .config import SphereFitConfig, TargetConfig
 from .lookalike import TargetPrior, choose, colour_core
+from .observation import CROWDED_SPAN
 from .sphere import SphereEstimate, estimate_sphere
 from .view import ImageView, Rect, as_view, clip_rect
 
@@ -127,6 +128,26 @@ class Detection:
     @property
     def occluded(self) -> bool:
         return self.kind == "occluded"
+
+    @property
+    def clearance(self) -> float:
+        """Valid: the least distance from its centre to a look-alike's, over their radii
+        summed (0 when split from one; inf with none in view); invalid: 0."""
+        if not self.valid:
+            return 0.0
+        if SPLIT_NOTE in self.note:
+            return 0.0
+        r = self.radius if self.radius is not None else math.sqrt(self.area / math.pi)
+        assert self.uv is not None
+        return min((math.dist(c.centroid, self.uv) / (r + math.sqrt(c.area / math.pi)) for c in self.metrics.get("lookalikes", ())),
+                   default=math.inf)
+
+    @property
+    def crowded(self) -> bool:
+        """Valid, but split from a look-alike of its colour or with one close beside it
+        (:attr:`clearance` below ``CROWDED_SPAN``): a small motion may merge the two, so
+        sight of it is fragile here."""
+        return self.valid and self.clearance < CROWDED_SPAN
 
     @property
     def position(self) -> tuple[float, float] | None:
@@ -222,6 +243,14 @@ def detect(
         # them apart (vision.lookalike); else the view is ambiguous, never guessed.
         rivals = [best] + [c for c in others if c.area >= target.ambiguity_ratio * total]
         kept, decided = choose(rivals, prior)
+        if len(kept) > 1 and target.shape == "sphere":
+            # Still undecided: a look-alike's face or lit side (a box's, a cylinder's) is
+            # not round, and the marker's outline fit says so.
+            cfg = sphere or SphereFitConfig()
+            round_ = [c for c in kept if _roundish(view, labels, origin, c, target, cfg, expected_radius)]
+            if round_ and len(round_) < len(kept):
+                decided = _join_note(decided, f"{len(kept) - len(round_)} not round")
+                kept = round_
         if len(kept) > 1:
             other = next(c for c in kept if c is not kept[0])
             metrics["lookalikes"] = [c for c in plausible if c.fits]
@@ -321,6 +350,17 @@ def _grouped(best: Candidate, plausible: Sequence[Candidate], target: TargetConf
         group = _fragments(best, [c for c in plausible if c is not best], expected_radius)
     others = [c for c in plausible if not _among(c, group) and (c.area <= limit or best.area > limit)]
     return best, group, others
+
+
+def _roundish(view: ImageView, labels: np.ndarray, origin: tuple[int, int], c: Candidate, target: TargetConfig,
+              cfg: SphereFitConfig, expected_radius: float | None) -> bool:
+    """Whether candidate ``c``'s outline may be the marker's: its sphere fit does not find
+    it "not round" (partly hidden, merged with another blob or of another size still may)."""
+    x, y, w, h = c.bbox
+    lx, ly = x - origin[0], y - origin[1]
+    blob = (labels[ly : ly + h, lx : lx + w] == c.label).astype(np.uint8)
+    est = estimate_sphere(view.bgr, blob, (x, y), target.edge_colour, cfg, centroid=c.centroid, prior_radius=expected_radius)
+    return est is not None and (est.problem is None or not est.problem[1].startswith("not round"))
 
 
 def _among(c: Candidate, group: Sequence[Candidate]) -> bool:

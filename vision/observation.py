@@ -32,6 +32,11 @@ TARGETS = ("gripper", "object")
 #: (width, height) of each camera's image, px: the paper's 512x512 images. The size an
 #: observation or the vision configuration assumes until frames say otherwise.
 NOMINAL_IMAGE_SIZE = (512, 512)
+#: A valid position is *crowded* when a look-alike's centre lies within this many times
+#: the two radii summed (a gap of less than the two radii): the held-out lab's marker at
+#: the ready pose stood 8 px from a green cube behind it in camera 2, and the first test
+#: motion merged them.
+CROWDED_SPAN = 2.0
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,16 @@ class TargetPoint:
     #: says (the vision's :attr:`~vision.detect.Detection.kind`: "ambiguous",
     #: "occluded", "size", ...); "" where valid or not said.
     kinds: tuple[str, str] = ("", "")
+    #: Per camera, for a valid position: the least distance to a look-alike of its
+    #: colour over their radii summed (0: split from one; inf: none in view, or the
+    #: observer cannot tell). Below ``CROWDED_SPAN`` a small motion may merge the two: the
+    #: controller may start its grasp from a pose where the marker stands clear.
+    clearance: tuple[float, float] = (math.inf, math.inf)
+
+    @property
+    def crowded(self) -> tuple[bool, bool]:
+        """Per camera: valid but with a look-alike close beside it (:attr:`clearance`)."""
+        return tuple(self.uv[c] is not None and self.clearance[c] < CROWDED_SPAN for c in (0, 1))  # type: ignore[return-value]
 
     @classmethod
     def from_point(cls, point: Sequence[float], sigma: Sequence[float | None] | None = None) -> TargetPoint:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Mapping, Sequence
 from types import TracebackType
@@ -218,4 +219,5 @@ def _target_point(dets: list[Detection]) -> TargetPoint:
     cands = tuple(d.best.centroid if (not d.valid and d.best is not None) else None for d in dets)
     sigma = tuple(d.sigma if d.valid else None for d in dets)
     kinds = tuple("" if d.valid else d.kind for d in dets)
-    return TargetPoint(uv, reasons, cands, sigma, kinds)  # type: ignore[arg-type]
+    clearance = tuple(d.clearance if d.valid else math.inf for d in dets)
+    return TargetPoint(uv, reasons, cands, sigma, kinds, clearance)  # type: ignore[arg-type]

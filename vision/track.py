@@ -294,7 +294,11 @@ class Tracker:
         first = self._first_look and det.search == "full"
         if det.valid or det.kind == "ambiguous":
             chosen = det.best if det.valid else None
-            self.appearance.learn(chosen, det.metrics.get("chroma") if det.valid else None, det.valid,
+            # A part split from a look-alike reads purer than the whole marker (the split
+            # keeps the pixels nearest the learned colour): learning its colour would
+            # make the next split cut deeper, a runaway (seen on the held-out lab).
+            split = SPLIT_NOTE in det.note
+            self.appearance.learn(chosen, det.metrics.get("chroma") if det.valid and not split else None, det.valid and not split,
                                   det.metrics.get("lookalikes", ()), first)
         if det.valid:
             if self._turned() and self._off_shape(det):  # seen from a new angle: its shape learned from here
