@@ -54,7 +54,7 @@ from vision.observation import Observation, Observer
 from .approach import Approach, ApproachResult, FirstView
 from .grasp_descent import Descent, DescentResult
 from .grasp_types import GraspCheck, GraspConfig, GraspContext
-from .memory import Lesson, Memory, Recalled
+from .memory import DescentRecall, Lesson, Memory, Recalled
 from .object_memory import ObjectMemory
 from .goals import vertical_image_velocity
 from .servo import ServoResult
@@ -98,6 +98,10 @@ class GraspOutcome:
     grasp_error_px: float | None = None
     errors_px: list[float] = field(default_factory=list)
     unreachable_px: float | None = None  # the approach's last error's part set aside (ServoResult.unreachable_px)
+    #: Stereo looks the grasp took (each a frame time on a real arm), and whether its
+    #: descent went straight down to the depth the memory recalled.
+    looks: int = 0
+    straight_descent: bool = False
 
 
 #: The ready pose's key among the start poses (the others: indices of ``start_looks_mm``).
@@ -120,7 +124,7 @@ class GraspController:
         on_phase: Callable[[str, GraspOutcome], None] | None = None,
     ) -> None:
         self.arm = arm
-        self.observer: Observer = TurretObserver(observer, arm)
+        self.observer: TurretObserver = TurretObserver(observer, arm)
         self.config = config or GraspConfig()
         self.memory: Memory | None = memory
         self.clock = clock or RealClock()
@@ -149,6 +153,7 @@ class GraspController:
         """One whole grasp cycle. ``check`` (optional) decides success after the lift."""
         out = GraspOutcome()
         t0 = self.clock.now()
+        looks0 = self.observer.looks
         try:
             self._grasp(out, check, t0)
         except NotVisibleError as exc:
@@ -163,6 +168,7 @@ class GraspController:
             out.reason = out.reason or f"arm: {exc}"
         finally:
             out.sim_seconds = self.clock.now() - t0
+            out.looks = self.observer.looks - looks0
         return out
 
     def _grasp(self, out: GraspOutcome, check: GraspCheck | None, t0: float) -> None:
@@ -179,12 +185,18 @@ class GraspController:
         out.recall_close = out.used_kb and approach.servo.motions == 1
         out.approach_seconds = self.clock.now() - t0
         self._phase("approached", out)
-        result, control, descent = self._descend_over_the_object(out, ctx, approach.servo, reapproaches, check)
+        straight = None
+        goal_vertical = approach.goal.vertical if approach.goal.measured or approach.goal.recalled else None
+        if self.memory is not None and self.config.straight_after > 0:
+            straight = self.memory.recall_descent(ctx.key_px, self.config.straight_after, goal_vertical)
+        result, control, descent = self._descend_over_the_object(out, ctx, approach.servo, reapproaches, check, straight)
         # Learned once the descent has measured the vertical at the target (or, if it did
         # not get that far, with the approach's own measurement).
         goal = approach.goal
         vertical = descent.secant if descent.secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
         self._learn(out, ctx.key_px, control, recall, result.jacobian, vertical)
+        if self.memory is not None and out.success and descent.closed_depth_mm is not None and descent.closed_offset_px is not None:
+            self.memory.learn_descent(ctx.key_px, descent.closed_depth_mm, descent.closed_offset_px, goal_vertical)
 
     def _approach(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, motions: int,
                   recall: Recalled | None) -> tuple[ApproachResult, int]:
@@ -212,9 +224,11 @@ class GraspController:
         return approach, reapproaches
 
     def _descend_over_the_object(self, out: GraspOutcome, ctx: GraspContext, result: ServoResult, reapproaches: int,
-                                 check: GraspCheck | None) -> tuple[ServoResult, tuple[float, float, float], DescentResult]:
-        """The descent from the hover ``result`` reached; approached again from above (at
-        most ``reapproaches`` times) while the descent finds the gripper beside the object.
+                                 check: GraspCheck | None, straight: DescentRecall | None = None
+                                 ) -> tuple[ServoResult, tuple[float, float, float], DescentResult]:
+        """The descent from the hover ``result`` reached (straight down to the recalled
+        depth if ``straight``, the first time); approached again from above (at most
+        ``reapproaches`` times) while the descent finds the gripper beside the object.
         The last approach, its control words (the hover, relative to the start waist) and
         the last descent."""
         while True:
@@ -222,7 +236,16 @@ class GraspController:
             control = (q[0] - ctx.start_waist, q[1], q[2])
             if result.observation is None or result.jacobian is None:  # a successful servo always has both
                 raise RuntimeError("the servo reported success without an observation and a Jacobian")
-            descent = self._descend(out, ctx, result.observation, result.jacobian, check)
+            descent = self._descend(out, ctx, result.observation, result.jacobian, check, straight)
+            if straight is not None and descent.straight and not out.success and descent.closed_depth_mm is not None:
+                # The straight descent closed where the recall said and the object did not
+                # come up: back to the hover and measure the descent, as without the recall.
+                log.info("straight descent missed (%s): back to the hover to measure the descent", out.reason)
+                self.arm.move_to_joints(q)
+                out.grasp_motions += 1
+                out.reason = ""
+                descent = self._descend(out, ctx, self.observer.observe(), result.jacobian, check)
+            straight = None
             if not descent.misaligned:
                 break
             if reapproaches <= 0:
@@ -346,7 +369,7 @@ class GraspController:
             self._start_seen[pose] = list(obs.gripper.uv)
 
     def _descend(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, jacobian: np.ndarray,
-                 check: GraspCheck | None) -> DescentResult:
+                 check: GraspCheck | None, straight: DescentRecall | None = None) -> DescentResult:
         """The descent from the hover the approach reached (its last view and Jacobian).
         Its figures go into ``out`` before each phase callback and at its end, an error's
         included."""
@@ -368,8 +391,9 @@ class GraspController:
             self._phase(name, out)
 
         try:
-            self.descent.run(result, ctx, obs, jacobian, check, phase)
+            self.descent.run(result, ctx, obs, jacobian, check, phase, recalled=straight)
         finally:
+            out.straight_descent = result.straight
             report()
         return result
 

@@ -32,9 +32,10 @@ from vision.observation import Observation, Observer
 from .descent import GraspPoint, grasp_point
 from .goals import FixedGoal, height_above
 from .grasp_types import GraspCheck, GraspConfig, GraspContext
+from .memory import DescentRecall
 from .object_memory import ObjectMemory
 from .servo import TrialAndError, turn_roll
-from .servo_maths import hidden_not_ambiguous, split_uv, untrusted
+from .servo_maths import hidden_not_ambiguous, max_camera_error, split_uv, untrusted
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +61,14 @@ class DescentResult:
     #: it is ``depth_mm`` below the hover now, where an approach again would start.
     misaligned: bool = False
     depth_mm: float = 0.0
+    #: The descent went straight down to the recalled grasp height (``Descent.run``'s
+    #: ``recalled``), measuring nothing on the way.
+    straight: bool = False
+    #: Where the gripper closed: the tool's depth below the hover (mm, the arm's own
+    #: kinematics) and the image offset G - O aimed at there (px): what the memory learns
+    #: of the descent (:meth:`kb.memory.Memory.learn_descent`). None until it closed.
+    closed_depth_mm: float | None = None
+    closed_offset_px: np.ndarray | None = None
 
 
 @dataclass
@@ -81,10 +90,28 @@ class Descent:
         self.arm, self.observer, self.config = arm, observer, config
 
     def run(self, result: DescentResult, ctx: GraspContext, obs: Observation, jac: np.ndarray,
-            check: GraspCheck | None = None, phase: Callable[[str], None] = lambda name: None) -> DescentResult:
+            check: GraspCheck | None = None, phase: Callable[[str], None] = lambda name: None,
+            recalled: DescentRecall | None = None) -> DescentResult:
         """Descend with the arm's straight tool motion, measuring the vertical in the
         images, servo onto the grasp point, close, lift and check; ``result`` is filled
-        (and returned). ``phase`` is called with "at_grasp" and "lifted"."""
+        (and returned). ``phase`` is called with "at_grasp" and "lifted".
+
+        ``recalled``: how grasps near this one ended (the memory's). Then the descent is
+        one straight motion to that depth, a look, at most a small correction onto the
+        recalled offset, close; back at the hover and measured as above when the look
+        disagrees (the gripper not over the object, or not at the height)."""
+        z_hover = self.arm.model.forward(self.arm.joints)[2]
+        if recalled is not None:
+            at = self._straight_down(result, ctx.track, obs, jac, recalled)
+            if at is not None:
+                obs_at, goal = at
+                self._closed(result, z_hover, goal)
+                phase("at_grasp")
+                self._close_lift_and_check(result, ctx.track, obs_at, check, phase)
+                return result
+            if result.reason:  # the correction at the bottom failed (as the measured one would have there)
+                return result
+            obs = self.observer.observe()  # back at the hover: the measured descent from here
         line = self._measure_vertical(result, ctx.track, obs, jac)
         if line is None:
             return result
@@ -94,9 +121,66 @@ class Descent:
         obs_at = self._onto_grasp_point(result, ctx.track, gp, line.obs_last, jac)
         if obs_at is None:
             return result
+        self._closed(result, z_hover, gp.goal)
         phase("at_grasp")
         self._close_lift_and_check(result, ctx.track, obs_at, check, phase)
         return result
+
+    def _closed(self, result: DescentResult, z_hover: float, goal: np.ndarray) -> None:
+        """Where the gripper is about to close: its depth below the hover and the offset
+        aimed at (what the memory learns of a successful descent)."""
+        result.closed_depth_mm = float(z_hover - self.arm.model.forward(self.arm.joints)[2])
+        result.closed_offset_px = np.asarray(goal, dtype=float).copy()
+
+    def _straight_down(self, result: DescentResult, track: ObjectMemory, obs: Observation, jac: np.ndarray,
+                       recalled: DescentRecall) -> tuple[Observation, np.ndarray] | None:
+        """The learned descent: straight down to the recalled depth (never below the
+        fingertips' clearance above the table), a look, and the grasp servo only if the
+        gripper is off the recalled offset G - O by more than its tolerance. The view to
+        close on and the offset aimed at; None, the arm back at the hover, if the look
+        disagrees with the recall (not over the object, not at the height, not seen), or
+        None with ``result.reason`` set if the correction failed."""
+        cfg = self.config
+        g0 = self._one_gripper(obs)
+        if g0 is None:
+            return None
+        z0 = self.arm.model.forward(self.arm.joints)[2]
+        floor = cfg.table_z_mm + cfg.finger_reach_mm + cfg.table_clearance_mm
+        step = round(-min(recalled.depth_mm, z0 - floor) / RESOLUTION) * RESOLUTION  # what DW sends
+        if step >= 0:
+            return None
+        self.arm.move_straight(0.0, 0.0, step)
+        result.motions += 1
+        result.straight = True
+        o0 = track.object_point(obs, self.arm.joints[0], jac)
+        self._expect(o0 + recalled.offset_px)  # where the recall says the gripper is now
+        obs1 = self.observer.observe()
+        g1 = self._one_gripper(obs1)
+        if g1 is None:  # one more look, as the servo's (a dropped frame is not the end)
+            obs1 = self.observer.observe()
+            g1 = self._one_gripper(obs1)
+        why = ""
+        if g1 is None:
+            why = "gripper not seen there"
+        else:
+            e = g1 - track.object_point(obs1, self.arm.joints[0], jac) - recalled.offset_px
+            err = max_camera_error(e)
+            result.hover_lateral_px = err
+            if err > cfg.straight_tolerance_px:
+                why = f"{err:.1f} px off the recalled grasp offset"
+        if why:
+            log.info("straight descent to the recalled depth (%.1f mm): %s; back to the hover to measure it", -step, why)
+            self.arm.move_straight(0.0, 0.0, -step)
+            result.motions += 1
+            result.straight = False
+            self._expect(g0)
+            return None
+        if err <= cfg.grasp_servo.tolerance_px:  # what the grasp servo aims at (its 2 px accepted only when out of motions)
+            result.grasp_error_px = err
+            return obs1, recalled.offset_px
+        gp = GraspPoint((math.nan, math.nan), math.nan, (math.nan, math.nan), recalled.offset_px, 0.0)
+        at = self._onto_grasp_point(result, track, gp, obs1, jac)
+        return None if at is None else (at, recalled.offset_px)  # None: result.reason says why
 
     # -- the steps ------------------------------------------------------------------------
     def _measure_vertical(self, result: DescentResult, track: ObjectMemory, obs: Observation,
@@ -267,6 +351,14 @@ class Descent:
         uv = split_uv(g)
         if uv is not None:
             self.observer.predict("gripper", uv)
+
+    def _one_gripper(self, obs: Observation) -> np.ndarray | None:
+        """The gripper's image point in ``obs`` if seen and trusted, else None: the
+        learned descent decides on single frames, as the grasp servo does (the measured
+        one averages, its line's perspective being a small effect)."""
+        if obs.gripper.valid and not untrusted(obs, self.config.servo.trust_sigma_px, ("gripper",)):
+            return obs.gripper.point("gripper")
+        return None
 
     def _mean_gripper(self, obs: Observation) -> np.ndarray | None:
         """The gripper's image point, the mean over ``descent_frames`` frames (``obs`` the

@@ -72,6 +72,15 @@ class GraspConfig:
     close_anyway_px: float = 10.0
     #: After the first descent step the gripper must be this close to the object's vertical (px).
     align_tolerance_px: float = 10.0
+    #: The learned descent (``kb.grasp_descent``): taken, with a memory, once at least
+    #: ``straight_after`` successful grasps near the index point taught it how deep they
+    #: closed (0: never). At the bottom the gripper must be
+    #: within ``straight_tolerance_px`` of the recalled offset G - O (the larger camera's),
+    #: else the arm goes back up and the descent is measured: a grasp servo corrects a few
+    #: pixels in a motion or two, and 8 px is about 6 mm on the twin, well inside the
+    #: fingers' 40 mm of play and the 10 px the measured descent's first step allows.
+    straight_after: int = 2
+    straight_tolerance_px: float = 8.0
     #: The two cameras' estimates of the remaining height must agree this well (mm).
     height_agreement_mm: float = 15.0
     #: Lift after closing the gripper (mm).

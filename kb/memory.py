@@ -20,6 +20,7 @@ as ``check_arm`` is for arms. The strategies themselves: ``kb.strategies``.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import KW_ONLY, dataclass
@@ -110,8 +111,100 @@ class Lesson:
             raise ValueError(f"a lesson's hover height must be a positive number of mm, got {self.hover_mm!r}")
 
 
+def _finite4(v: Sequence[float] | None) -> np.ndarray | None:
+    """``v`` as a finite 4-vector, else None."""
+    if v is None:
+        return None
+    a = np.asarray(v, dtype=float)
+    return a if a.shape == (N_IMAGE,) and np.all(np.isfinite(a)) else None
+
+
+@dataclass(frozen=True)
+class DescentRecall:
+    """What the memory knows of the descent near an index point (see
+    :meth:`Memory.recall_descent`): how far below the hover the tool closed (mm, the
+    arm's own tool motion) and the image offset ``G - O`` it closed at (px, u1 v1 u2 v2),
+    the medians of the ``count`` nearest successful grasps."""
+
+    depth_mm: float
+    offset_px: np.ndarray
+    count: int
+
+
+#: The descents a memory keeps (the most recent), how near (px, in the 4-D index space)
+#: a kept one must lie to count for a recall (two spacings of the paper's support points:
+#: the grasp's image offset changes by a pixel or two over it, which the look at the
+#: bottom corrects), and how many of the nearest count.
+DESCENTS_KEPT = 4096
+DESCENT_NEAR_PX = 80.0
+DESCENT_NEIGHBOURS = 5
+
+
+class _Descents:
+    """The store behind :meth:`Memory.learn_descent` and :meth:`Memory.recall_descent`.
+
+    Each grasp's offset is kept also in the frame of its vertical (per camera: the part
+    along ``v`` in mm of ``v``, and the part across it in px): the offset at the grasp
+    height is nearly ``grasp_mm * v`` and ``v`` turns over the workspace, so neighbours'
+    offsets carried by this grasp's own vertical fit it better than their raw median."""
+
+    def __init__(self) -> None:
+        self.targets = np.empty((0, N_IMAGE))
+        self.depths = np.empty(0)
+        self.offsets = np.empty((0, N_IMAGE))
+        self.framed = np.empty((0, N_IMAGE))  # per camera (along, across); NaN without a vertical
+
+    def add(self, target: np.ndarray, depth_mm: float, offset_px: np.ndarray, vertical: np.ndarray | None) -> None:
+        framed = np.full(N_IMAGE, np.nan) if vertical is None else _to_frame(offset_px, vertical)
+        self.targets = np.vstack([self.targets, target])[-DESCENTS_KEPT:]
+        self.depths = np.append(self.depths, depth_mm)[-DESCENTS_KEPT:]
+        self.offsets = np.vstack([self.offsets, offset_px])[-DESCENTS_KEPT:]
+        self.framed = np.vstack([self.framed, framed])[-DESCENTS_KEPT:]
+
+    def near(self, target: np.ndarray, min_count: int, vertical: np.ndarray | None) -> DescentRecall | None:
+        if len(self.depths) < min_count:
+            return None
+        dist = np.linalg.norm(self.targets - target, axis=1)
+        close = np.flatnonzero(dist <= DESCENT_NEAR_PX)
+        if len(close) < min_count:
+            return None
+        close = close[np.argsort(dist[close])[:max(DESCENT_NEIGHBOURS, min_count)]]
+        framed = self.framed[close]
+        if vertical is not None and np.all(np.isfinite(framed)):
+            offset = _from_frame(np.median(framed, axis=0), vertical)
+        else:
+            offset = np.median(self.offsets[close], axis=0)
+        return DescentRecall(float(np.median(self.depths[close])), offset, len(close))
+
+
+def _to_frame(offset: np.ndarray, vertical: np.ndarray) -> np.ndarray:
+    """Per camera, ``offset``'s part along ``vertical`` (in units of it) and across it (px)."""
+    out = np.empty(N_IMAGE)
+    for c in (0, 2):
+        v, o = vertical[c : c + 2], offset[c : c + 2]
+        n = float(np.hypot(*v))
+        out[c], out[c + 1] = (float(o @ v) / n**2, float(o[0] * v[1] - o[1] * v[0]) / n) if n > 1e-9 else (np.nan, np.nan)
+    return out
+
+
+def _from_frame(framed: np.ndarray, vertical: np.ndarray) -> np.ndarray:
+    """The offset whose parts along and across ``vertical`` are ``framed`` (:func:`_to_frame`)."""
+    out = np.empty(N_IMAGE)
+    for c in (0, 2):
+        v = vertical[c : c + 2]
+        n = float(np.hypot(*v))
+        across = np.array([v[1], -v[0]]) / n if n > 1e-9 else np.zeros(2)
+        out[c : c + 2] = framed[c] * v + framed[c + 1] * across
+    return out
+
+
 class Memory(ABC):
-    """A strategy's long-term memory. Subclasses name themselves and their source."""
+    """A strategy's long-term memory. Subclasses name themselves and their source.
+
+    Besides the approach (:meth:`recall`, :meth:`learn`), every memory remembers how its
+    grasps ended (:meth:`learn_descent`, :meth:`recall_descent`): the same for every
+    strategy, kept with the memory object (not in its file: a resumed campaign learns it
+    again within a few grasps, measuring the descent meanwhile)."""
 
     #: The name ``--strategies`` knows it by.
     name: ClassVar[str] = ""
@@ -127,6 +220,39 @@ class Memory(ABC):
     @abstractmethod
     def learn(self, lesson: Lesson) -> int:
         """Take in one grasp's :class:`Lesson`; returns how many stored items changed."""
+
+    def learn_descent(self, target: Sequence[float], depth_mm: float, offset_px: Sequence[float],
+                      vertical: Sequence[float] | None = None) -> None:
+        """A successful grasp for index point ``target`` closed ``depth_mm`` below the
+        hover, the gripper at image offset ``offset_px`` (G - O) from the object; its
+        approach's vertical (px per mm up), if known. Values that are not finite are
+        ignored."""
+        t, off = np.asarray(target, dtype=float), np.asarray(offset_px, dtype=float)
+        v = _finite4(vertical)
+        if t.shape != (N_IMAGE,) or off.shape != (N_IMAGE,) or not (np.all(np.isfinite(t)) and np.all(np.isfinite(off))
+                                                                   and math.isfinite(depth_mm) and depth_mm > 0):
+            return
+        self._descent_store().add(t, float(depth_mm), off, v)
+
+    def recall_descent(self, target: Sequence[float], min_count: int = 2, vertical: Sequence[float] | None = None
+                       ) -> DescentRecall | None:
+        """How the grasps nearest ``target`` ended (the ``DESCENT_NEIGHBOURS`` nearest
+        within ``DESCENT_NEAR_PX``; at least ``min_count`` of them), the offset carried
+        by this grasp's ``vertical`` if given; or None."""
+        t = np.asarray(target, dtype=float)
+        if t.shape != (N_IMAGE,) or not np.all(np.isfinite(t)):
+            return None
+        return self._descent_store().near(t, min_count, _finite4(vertical))
+
+    def forget_descents(self) -> None:
+        """Discard what :meth:`learn_descent` was taught."""
+        self.__dict__["_descents"] = _Descents()
+
+    def _descent_store(self) -> _Descents:
+        store = self.__dict__.get("_descents")
+        if store is None:
+            store = self.__dict__["_descents"] = _Descents()
+        return store
 
     def stats(self) -> dict[str, Any]:
         """Figures for reports (plain JSON values), the only way to them: at least ``items``
@@ -200,4 +326,4 @@ def check_memory(memory: Memory, *, hover_mm: float, image_size: tuple[int, int]
         raise AssertionError("forget() left something recallable")
 
 
-__all__ = ["LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Lesson", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]
+__all__ = ["DESCENTS_KEPT", "DESCENT_NEAR_PX", "DESCENT_NEIGHBOURS", "DescentRecall", "LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Lesson", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]

@@ -50,6 +50,8 @@ class TrialRecord:
     #: camera's; kb.servo_maths.reachable_part), set aside: approach_error_px is the rest.
     approach_unreachable_px: float | None = None
     object: str = ""  # the object grasped (scene name), where the scene has several
+    looks: int = 0  # stereo looks of the whole grasp (each a frame time on a real arm)
+    straight_descent: bool = False  # the descent went straight down to the depth the memory recalled
     reason: str = ""
     events: list[str] = field(default_factory=list)
     seed: int = 0
@@ -108,6 +110,9 @@ def window_summary(records: Sequence[TrialRecord]) -> dict:
         "sim_seconds": _mean(r.sim_seconds for r in records),
         "approach_seconds": _mean(r.approach_seconds for r in records),
         "first_error_px": _mean(r.first_error_px for r in records),
+        "grasp_motions": _mean(r.grasp_motions for r in records),
+        "looks": _mean(r.looks for r in records),
+        "straight_descent": _mean(float(r.straight_descent) for r in records),
         "approach_error_px_mean": _mean(r.approach_error_px for r in records if r.success),
         "approach_error_px_max": _max(r.approach_error_px for r in records if r.success),
         **spread("approach_error_mm", [r.approach_error_mm for r in records if r.success]),

@@ -41,6 +41,8 @@ class TurretObserver(ObserverWrapper):
         self.arm, self.waist_deg, self.tool_mm = arm, waist_deg, tool_mm
         self._waist: float | None = None  # the waist at the object's last sighting in both cameras
         self._tool: np.ndarray | None = None  # the tool point (turret frame) at the marker's last sighting
+        #: Observations made through it (the grasp cycle counts its looks by this).
+        self.looks = 0
 
     def _tool_point(self) -> np.ndarray:
         """The tool point in the turret's frame (the waist at 0: the cameras turn with it)."""
@@ -56,6 +58,7 @@ class TurretObserver(ObserverWrapper):
         if self._tool is not None and float(np.linalg.norm(tool - self._tool)) >= self.tool_mm:
             self.inner.depth_changed("gripper")
         obs = self.inner.observe()
+        self.looks += 1
         if obs.object.valid:
             self._waist = waist
         if obs.gripper.valid:

@@ -500,3 +500,66 @@ def test_the_recall_motion_tells_the_vision_where_the_targets_will_be():
     # As good as the recall itself (its own error: d after the motion against the goal),
     # give or take the object's shift extrapolated over the waist turn.
     assert np.median([e for e, _ in late]) <= 1.3 * np.median([f for _, f in late]) + 5.0, late
+
+
+def _grasp_height_error(cams, cfg=GraspConfig()):
+    """The tool point's distance from the grasp point (grasp_mm above the object's point), mm."""
+    return float(np.linalg.norm(cams.gripper_world() - (cams.object_xyz + np.array([0.0, 0.0, cfg.grasp_mm]))))
+
+
+def test_once_learned_the_descent_goes_straight_down_and_closes_where_the_measured_one_did():
+    """The memory recalls how deep grasps near this one closed and at what image offset:
+    after a few grasps the descent is one motion down, a look and at most a small
+    correction (fewer motions and looks than measuring the line), and it closes about as
+    near the grasp point as the measured descent does; one that missed is measured."""
+    closed = []
+    arm, cams, ctl = rig(kb=KnowledgeBase())
+    real_close = arm.close_gripper
+
+    def close():
+        closed.append(_grasp_height_error(cams))
+        real_close()
+
+    arm.close_gripper = close
+    outs, last = [], []
+    for obj in placements(80, seed=8):
+        cams.object_xyz = obj
+        outs.append(ctl.grasp(check=over_object(cams)))
+        last.append(closed[-1])  # where it closed last (a missed straight descent is measured again)
+    assert all(o.success for o in outs), [o.reason for o in outs]
+    measured = [(o, e) for o, e in zip(outs, last) if not o.straight_descent]
+    straight = [(o, e) for o, e in zip(outs, last) if o.straight_descent]
+    assert not outs[0].straight_descent and sum(o.straight_descent for o in outs[40:]) >= 30, len(straight)
+    assert np.mean([o.grasp_motions for o, _ in straight]) < np.mean([o.grasp_motions for o, _ in measured]) - 2
+    assert np.mean([o.looks for o, _ in straight]) < np.mean([o.looks for o, _ in measured])
+    # On these pinhole cameras (about 1.3 px per mm): within half a millimetre of the
+    # measured descent's median, and never off by the fingers' play.
+    assert np.median([e for _, e in straight]) <= np.median([e for _, e in measured]) + 0.5, [round(e, 2) for _, e in straight]
+    assert max(e for _, e in straight) < 5.0, [round(e, 2) for _, e in straight]
+
+
+def test_a_recalled_depth_the_look_disagrees_with_is_measured_instead(caplog):
+    """A memory taught depths 25 mm too shallow (as if a taller object had stood there):
+    the look at the bottom finds the gripper off the recalled offset, and the arm goes
+    back up and measures the descent; no grasp is lost and none closes at the wrong
+    height."""
+    arm, cams, ctl = rig(kb=KnowledgeBase())
+    real = ctl.memory.learn_descent
+    ctl.memory.learn_descent = lambda target, depth, offset, vertical=None: real(target, depth - 25.0, offset, vertical)
+    closed = []
+    real_close = arm.close_gripper
+
+    def close():
+        closed.append(_grasp_height_error(cams))
+        real_close()
+
+    arm.close_gripper = close
+    outs = []
+    with caplog.at_level("INFO", logger="kb.grasp_descent"):
+        for obj in placements(30, seed=9):
+            cams.object_xyz = obj
+            outs.append(ctl.grasp(check=over_object(cams)))
+    assert all(o.success for o in outs), [o.reason for o in outs]
+    assert max(closed) < 5.0, [round(e, 2) for e in closed]
+    back = [r for r in caplog.records if "back to the hover to measure it" in r.getMessage()]
+    assert len(back) >= 10, len(back)  # the recall was there and the look refused it
