@@ -13,11 +13,25 @@ derive from the matching builtin, so callers can catch ``TimeoutError`` or
     +-- LimitError          (also ValueError): a command outside the model's limits,
     |                         refused before anything was sent
     +-- SyncError           : host joint count and the arm's WH disagree
+
+Every one pickles with its fields (``code``, ``history``, ``command`` ...), so an error
+raised in a worker process reaches the parent whole (error mode I's power-cycle
+instruction included).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
+
+
+def _rebuild(cls: type[BaseException], args: tuple[Any, ...]) -> BaseException:
+    """Unpickle an exception without calling its ``__init__`` (whose keyword-only fields,
+    such as :class:`ControllerError`'s ``code``, pickle's default would not pass); the
+    fields come back from the pickled ``__dict__``."""
+    exc = cls.__new__(cls)
+    BaseException.__init__(exc, *args)
+    return exc
 
 
 class MovemasterError(Exception):
@@ -30,6 +44,10 @@ class MovemasterError(Exception):
     def __init__(self, message: str, *, history: Sequence[str] = ()) -> None:
         super().__init__(message)
         self.history: tuple[str, ...] = tuple(history)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickle with every field (a worker's error reaches its parent whole)."""
+        return _rebuild, (type(self), self.args), self.__dict__
 
     def __str__(self) -> str:
         base = super().__str__()

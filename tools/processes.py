@@ -13,6 +13,7 @@ import ctypes
 import ctypes.util
 import multiprocessing as mp
 import os
+import pickle
 import queue as queue_module
 import signal
 import sys
@@ -85,14 +86,26 @@ def _child(job: Job, messages: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
 
     def post(message: Any) -> None:
-        messages.put((_POSTED, job.key, message))
+        messages.put((_POSTED, job.key, _checked(message)))
 
     try:
-        value = job.fn(post, *job.args)
+        value = _checked(job.fn(post, *job.args))
     except BaseException as exc:  # noqa: BLE001 - a job's failure is its outcome, sent to the parent
         messages.put((_RAISED, job.key, (f"{type(exc).__name__}: {exc}", traceback.format_exc())))
     else:
         messages.put((_RETURNED, job.key, value))
+
+
+def _checked(value: Any) -> Any:
+    """``value`` if it pickles; else a ``TypeError`` here, in the job, where it becomes the
+    job's outcome (the queue pickles in a thread of its own, which would drop the message
+    and leave only "the worker process died")."""
+    try:
+        pickle.dumps(value)
+    except Exception as exc:  # noqa: BLE001 - any pickling failure is the same fault
+        raise TypeError(f"the worker's message cannot be sent to the parent ({type(value).__name__}): "
+                        f"{type(exc).__name__}: {exc}") from exc
+    return value
 
 
 class ProcessRunner:
