@@ -17,6 +17,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from movemaster.outfiles import naming, refuse_symlink
+
 #: A temporary file older than this (s) is left over from a crash, not being written.
 STALE_TEMPORARY_S = 60.0
 
@@ -34,19 +36,23 @@ def fsync_folder(folder: str | Path) -> None:
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """A temporary path to write ``path``'s new content to; on leaving the block without
     an exception it is flushed and renamed over ``path`` (and the folder flushed), on an
-    exception it is removed and ``path`` is untouched."""
+    exception it is removed and ``path`` is untouched. A symbolic link at ``path`` is
+    refused (:class:`~movemaster.outfiles.OutputFileError`), not replaced; an ``OSError``
+    that names no file (a full disk) is given ``path``'s name."""
     target = Path(path)
+    refuse_symlink(target)
     fd, name = tempfile.mkstemp(prefix=target.name + ".", suffix=".tmp", dir=target.parent)
     os.close(fd)
     tmp = Path(name)
     try:
-        yield tmp
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, target)
+        with naming(target):
+            yield tmp
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()

@@ -20,16 +20,20 @@ from .errors import KnowledgeBaseLockedError
 
 
 class WriterLock:
-    """The advisory lock of one base's writer: ``flock`` on ``FILE.lock``, which holds the pid.
+    """The advisory lock of one base's writer: ``flock`` on ``FILE.lock`` (or ``lock_path``),
+    which holds the pid.
 
     Released by :meth:`release`, when the object is collected, at interpreter exit, and by
     the kernel when the process dies. A child forked from the holder closes its copy of
     the descriptor (the lock stays the parent's) and may not write.
     """
 
-    def __init__(self, base: str | Path) -> None:
+    #: What a second writer gets (a subclass that locks something else names its own).
+    error: type[Exception] = KnowledgeBaseLockedError
+
+    def __init__(self, base: str | Path, lock_path: str | Path | None = None) -> None:
         self.base = Path(base)
-        self.path = self.base.with_name(self.base.name + ".lock")
+        self.path = Path(lock_path) if lock_path is not None else self.base.with_name(self.base.name + ".lock")
         self._fd: int | None = None
         self._finalizer: weakref.finalize | None = None
         self.inherited = False
@@ -52,7 +56,7 @@ class WriterLock:
                     gc.collect()
                     collected = True
                     continue
-                raise KnowledgeBaseLockedError(self.busy_message(pid)) from None
+                raise self.error(self.busy_message(pid)) from None
             except BaseException:
                 os.close(fd)
                 raise

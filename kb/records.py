@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from movemaster.outfiles import naming, open_output
+
 SCHEMA_VERSION = 2
 #: Fields renamed since schema 1 (read back under their new names).
 RENAMED_FIELDS = {"final_error_px": "approach_error_px"}
@@ -197,11 +199,13 @@ def recovery(records: Sequence[TrialRecord], event_trial: int, *, baseline: int 
 def write_json(path: str | Path, records: Sequence[TrialRecord], meta: dict) -> None:
     """The campaign file: ``{"schema": 1, "meta": ..., "summary": ..., "trials": [...]}``."""
     doc = {"schema": SCHEMA_VERSION, **meta, "trials": [r.to_dict() for r in records]}
-    Path(path).write_text(json.dumps(doc, indent=1, default=json_default), encoding="utf-8")
+    text = json.dumps(doc, indent=1, default=json_default)
+    with naming(path), open_output(path, "w") as fh:
+        fh.write(text)
 
 
 def write_csv(path: str | Path, records: Sequence[TrialRecord]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with naming(path), open_output(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
         for r in records:

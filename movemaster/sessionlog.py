@@ -32,6 +32,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
+from .outfiles import open_output
+
 log = logging.getLogger(__name__)
 
 #: The format's name and version, in every header.
@@ -209,7 +211,7 @@ class SessionLog:
 
     def _open(self) -> TextIO:
         if self._file is None:
-            self._file = open(self.path, "a" if self._started or self.append else "w", encoding="ascii")  # noqa: SIM115
+            self._file = open_output(self.path, "a" if self._started or self.append else "w", encoding="ascii")
             if not self._started:
                 self._started = True
                 header = {"kind": "header", "t": 0.0, "format": LOG_FORMAT, "version": LOG_VERSION,

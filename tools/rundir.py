@@ -7,6 +7,9 @@
 * ``campaign.json`` and ``campaign.csv``: the result, written atomically when it is done;
 * ``learning_curve.png`` and ``kb_fill.png``: the plots;
 * ``error.json``: why a sweep's cell failed (removed when it succeeds);
+* ``campaign.lock``: held (``flock``, with the holder's pid) while a campaign runs in the
+  folder (:meth:`RunDir.hold`): a second campaign on the same folder is refused before it
+  touches the journal, ``--fresh`` or not;
 * ``kb-<strategy>.rvm2kb``: each strategy's memory (``kb.memory.MEMORY_SUFFIX``). A
   folder that holds only the memory's old name (``kb-<strategy>.json``) is read and
   resumed under that name.
@@ -20,9 +23,12 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 from kb.atomicfile import atomic_path, write_atomic
+from kb.filelock import WriterLock
 from kb.memory import LEGACY_MEMORY_SUFFIX, MEMORY_SUFFIX
+from movemaster.outfiles import check_output
 from kb.records import TrialRecord, read_json, write_csv, write_json
 
 def check_writable(folder: Path, what: str) -> None:
@@ -35,6 +41,30 @@ def check_writable(folder: Path, what: str) -> None:
         probe.unlink()
     except OSError as exc:
         raise ValueError(f"{what} {folder} is not a writable folder: {exc.strerror or exc}") from exc
+
+
+def write_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
+    """A matplotlib figure as the PNG file ``path``, atomically (never through a symbolic
+    link, a full disk named); ``path``."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    return path
+
+
+class RunDirBusyError(ValueError):
+    """Another campaign runs in the folder (it holds ``campaign.lock``)."""
+
+
+class FolderLock(WriterLock):
+    """One campaign per folder: ``flock`` on ``campaign.lock`` in it (the holder's pid
+    inside), released when the campaign ends or its process dies."""
+
+    error = RunDirBusyError
+
+    def busy_message(self, pid: int | None) -> str:
+        who = "pid unknown" if pid is None else f"pid {pid}, this process" if pid == os.getpid() else f"pid {pid}"
+        return (f"{self.base} is in use by another campaign ({who}; lock file {self.path}): "
+                "wait for it to end, or choose another --out folder")
 
 
 class _File:
@@ -69,6 +99,21 @@ class RunDir(_Folder):
     error = _File("error.json")
     #: The plots.
     learning_curve, kb_fill = _File("learning_curve.png"), _File("kb_fill.png")
+
+    #: Held while a campaign runs in the folder (:meth:`hold`).
+    lock = _File("campaign.lock")
+
+    def hold(self) -> FolderLock:
+        """Make this process the folder's one campaign until the lock is released (or the
+        process ends); :class:`RunDirBusyError` naming the folder and the holder's pid if
+        another campaign runs in it."""
+        return FolderLock(self.path, self.lock).acquire()
+
+    def check_outputs(self, what: str) -> None:
+        """``ValueError`` naming ``what`` if a file the run will write cannot be (a symbolic
+        link, a folder, read-only), before the run; checks only, creates nothing."""
+        for path in (self.journal, self.result, self.table, self.learning_curve, self.kb_fill):
+            check_output(path, what)
 
     def memory(self, strategy: str) -> Path:
         """``strategy``'s memory file: ``kb-<strategy>.rvm2kb``, or the old ``.json`` name
@@ -120,4 +165,4 @@ class SweepDir(_Folder):
         return RunDir(self.path / name)
 
 
-__all__ = ["RunDir", "SweepDir", "check_writable"]
+__all__ = ["FolderLock", "RunDir", "RunDirBusyError", "SweepDir", "check_writable", "write_figure"]

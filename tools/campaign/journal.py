@@ -17,6 +17,7 @@ records.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -26,6 +27,7 @@ from types import TracebackType
 from typing import Any, TextIO
 
 from kb.records import TrialRecord, json_default, record_from_dict
+from movemaster.outfiles import naming, open_output, refuse_symlink
 from tools.rundir import RunDir
 
 log = logging.getLogger(__name__)
@@ -57,17 +59,18 @@ class CampaignJournal:
         self.learned: dict[str, list[dict]] = {}
         self._fh: TextIO | None = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        refuse_symlink(self.path)  # never written through: a link's target is not ours
         if fresh and self.path.exists():
             self.path.unlink()
         if self.path.exists():
             self._read()
             if self._ends_cut:  # a line cut by a kill: drop its half, so the file stays clean
                 raw = self.path.read_bytes()
-                with open(self.path, "r+b") as fh:
+                with naming(self.path), open_output(self.path, "r+b") as fh:
                     fh.truncate(raw.rfind(b"\n") + 1)
-            self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - held until close()
+            self._fh = open_output(self.path, "a")  # held until close()
         else:
-            self._fh = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - held until close()
+            self._fh = open_output(self.path, "w")  # held until close()
             self._write({"kind": "header", "schema": JOURNAL_SCHEMA, "config": self.config})
 
     # -- reading ----------------------------------------------------------------------
@@ -144,22 +147,25 @@ class CampaignJournal:
     def _write(self, entry: Mapping[str, Any]) -> None:
         if self._fh is None:
             raise ValueError(f"the journal {self.path} is closed")
-        self._fh.write(json.dumps(entry, default=json_default, separators=(",", ":")) + "\n")
-        self._fh.flush()  # in the OS before the next trial starts: a killed process loses nothing
+        with naming(self.path):
+            self._fh.write(json.dumps(entry, default=json_default, separators=(",", ":")) + "\n")
+            self._fh.flush()  # in the OS before the next trial starts: a killed process loses nothing
 
     def sync(self) -> None:
         """fsync: the journal survives a power cut too (called at the end of a campaign)."""
         if self._fh is not None:
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
+            with naming(self.path):
+                self._fh.flush()
+                os.fsync(self._fh.fileno())
 
     def close(self) -> None:
         if self._fh is not None:
             try:
                 self.sync()
             finally:
-                self._fh.close()
-                self._fh = None
+                fh, self._fh = self._fh, None
+                with contextlib.suppress(OSError):  # sync said what failed; the data is what it is
+                    fh.close()
 
     def __enter__(self) -> CampaignJournal:
         return self

@@ -8,7 +8,7 @@ from pathlib import Path
 from kb.knowledge_base import Grid
 from kb.records import moving_average
 from sim_twin.twin import Event
-from tools.rundir import RunDir
+from tools.rundir import RunDir, write_figure
 
 
 # -- output ------------------------------------------------------------------------------
@@ -109,7 +109,7 @@ def plot(result: dict, out: Path, window: int = 10) -> list[Path]:
     fig.suptitle("Learning curve: approach motions and simulated seconds per grasp")
     fig.tight_layout()
     p1 = RunDir(out).learning_curve
-    fig.savefig(p1, dpi=110)
+    write_figure(fig, p1)
     plt.close(fig)
     paths = [p1]
     # The memories' statistics after each trial; the grids among them (the paper's base) report their fill.
@@ -129,7 +129,7 @@ def plot(result: dict, out: Path, window: int = 10) -> list[Path]:
         ax.grid(alpha=0.3)
         fig.tight_layout()
         p2 = RunDir(out).kb_fill
-        fig.savefig(p2, dpi=110)
+        write_figure(fig, p2)
         plt.close(fig)
         paths.append(p2)
     return paths

@@ -44,6 +44,7 @@ from movemaster.errors import (
     SyncError,
 )
 from movemaster.model import check_speed_level
+from movemaster.outfiles import check_output
 from movemaster.sessionlog import SessionLog
 from sim_twin.line import FaultPlan
 from sim_twin.twin import Event, Twin, events_through, get_scene
@@ -139,6 +140,8 @@ class CampaignConfig:
         if self.log and self.backend != "serial":
             raise ValueError("a session log (--log) needs the serial backend: the in-process twin has no line")
         self.fault_plan()  # a bad --faults is refused here
+        for s in self.strategies if self.log else ():
+            check_output(self.log_path(s), "--log")  # a link, a read-only file or folder: refused before any grasp
         if self.record is not None:
             if self.cameras != "rendered":
                 raise ValueError("--record keeps camera frames: it needs --cameras rendered")
@@ -167,6 +170,14 @@ class CampaignConfig:
             if ev.trial is None or not 1 <= ev.trial <= self.trials:
                 when = "names no trial" if ev.trial is None else f"comes before trial {ev.trial}"
                 log.warning("scene event %s %s; the campaign runs trials 1..%d and will not apply it", ev, when, self.trials)
+
+    def log_path(self, strategy: str) -> Path | None:
+        """``strategy``'s session log: ``log`` with its name before the suffix
+        (``lines.jsonl`` -> ``lines-paper.jsonl``); None without ``log``."""
+        if not self.log:
+            return None
+        path = Path(self.log)
+        return path.with_name(f"{path.stem}-{strategy}{path.suffix}")
 
     def memory_options(self, strategy: str) -> dict[str, Any]:
         """What the campaign's settings tell a strategy's memory (the grid and update rule
@@ -300,9 +311,8 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     events = cfg.scene_events()
     clock = SimulatedClock()
     twin = Twin(cfg.model, cfg.scene, clock=clock, seed=cfg.seed)
-    log_file = Path(cfg.log) if cfg.log else None
-    line_log = (SessionLog(log_file.with_name(f"{log_file.stem}-{strategy}{log_file.suffix}"), append=start_after > 0)
-                if log_file else None)
+    log_file = cfg.log_path(strategy)
+    line_log = SessionLog(log_file, append=start_after > 0) if log_file else None
     arm = _make_arm(cfg, twin, f"campaign-{strategy}-{cfg.seed}", line_log)
     observer = _make_observer(cfg, twin, seed=cfg.seed * 1000 + 7)
     cameras = observer
@@ -423,15 +433,28 @@ def _strategy_job(post: Post, cfg: CampaignConfig, strategy: str, start_after: i
 
 
 def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: bool = False,
-                 show_progress: bool = True) -> dict:
+                 show_progress: bool = True, lock: bool = True) -> dict:
     """All strategies (in parallel processes where ``workers`` > 1); the result document.
 
     With ``out``, every finished trial is journaled there at once (``campaign.jsonl``)
     and the memories are kept there (unless ``kb_dir`` says elsewhere), so a re-run
     with the same ``out`` resumes where the last one stopped (``fresh``: start anew).
+    The folder is this campaign's alone while it runs (:meth:`RunDir.hold`; ``lock=False``:
+    the caller holds it): another campaign in it is refused before anything is touched.
     A strategy whose run fails is reported with its error; the others go on.
     """
     cfg.validate()
+    if out is None or not lock:
+        return _run_campaign(cfg, out, fresh, show_progress)
+    check_writable(Path(out), "--out")
+    held = RunDir(out).hold()
+    try:
+        return _run_campaign(cfg, out, fresh, show_progress)
+    finally:
+        held.release()
+
+
+def _run_campaign(cfg: CampaignConfig, out: str | Path | None, fresh: bool, show_progress: bool) -> dict:
     t0 = time.perf_counter()
     journal = None
     memories = RunDir(cfg.kb_dir) if cfg.kb_dir else None
@@ -440,6 +463,7 @@ def run_campaign(cfg: CampaignConfig, *, out: str | Path | None = None, fresh: b
     if out is not None:
         folder = RunDir(out)
         check_writable(folder.path, "--out")
+        folder.check_outputs("--out")
         journal = CampaignJournal(folder.path, {k: v for k, v in dataclasses.asdict(cfg).items() if k != "log"}, fresh=fresh)
         if memories is None:  # the memories beside the journal, so that a re-run resumes them too
             memories = folder

@@ -32,7 +32,9 @@ import numpy as np
 
 from kb.records import TrialRecord, moving_average, recovery, window
 from sim_twin.twin.events import Event
-from tools.rundir import SweepDir
+from kb.atomicfile import atomic_path, write_atomic
+from movemaster.outfiles import open_output
+from tools.rundir import SweepDir, write_figure
 from tools.sweep.spec import Cell
 
 #: Student's t at 97.5 % for 1..30 degrees of freedom (beyond: the normal's 1.96).
@@ -144,7 +146,7 @@ def write_summary(cells: Sequence[Cell], out: Path, *, plots: bool = True,
     columns = ["cell", "strategy", "scene", "events", "seed", "trials", "status", "error",
                *[k for k, _, _ in FIGURES], *recovery_keys]
     out.mkdir(parents=True, exist_ok=True)
-    with open(sweep.summary_csv, "w", newline="", encoding="utf-8") as fh:
+    with atomic_path(sweep.summary_csv) as tmp, open_output(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for r in rows:
@@ -153,7 +155,7 @@ def write_summary(cells: Sequence[Cell], out: Path, *, plots: bool = True,
     for c, r in zip(cells, rows):
         groups.setdefault((c.strategy, c.scene, c.events_label), []).append(r)
     table = _markdown(groups, recovery_keys, rows)
-    sweep.summary_md.write_text(table, encoding="utf-8")
+    write_atomic(sweep.summary_md, table)
     paths = [sweep.summary_csv, sweep.summary_md]
     if plots and runs:
         paths += plot_sweep(cells, runs, out)
@@ -221,7 +223,7 @@ def plot_sweep(cells: Sequence[Cell], runs: dict[str, list[TrialRecord]], out: P
             ax.legend(fontsize=7)
     fig.tight_layout()
     paths = [SweepDir(out).learning_curves]
-    fig.savefig(paths[0], dpi=110)
+    write_figure(fig, paths[0])
     plt.close(fig)
     events = list(dict.fromkeys(ev for c in cells for ev in c.events))
     if events:
@@ -250,7 +252,7 @@ def plot_sweep(cells: Sequence[Cell], runs: dict[str, list[TrialRecord]], out: P
             ax.legend(fontsize=7)
         fig.tight_layout()
         paths.append(SweepDir(out).recovery)
-        fig.savefig(paths[-1], dpi=110)
+        write_figure(fig, paths[-1])
         plt.close(fig)
     return paths
 
