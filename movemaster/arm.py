@@ -216,6 +216,9 @@ class Arm(ABC):
         start = self._require_homed()
         if not all(isinstance(v, int | float) and math.isfinite(v) for v in delta):
             raise LimitError(f"joint increments must be finite numbers, got {tuple(delta)!r}")
+        over = max((abs(float(v)) for v in delta), default=0.0)
+        if over > self.model.max_move_deg + RESOLUTION:  # before rounding: 1e308 deg would overflow it
+            raise LimitError(f"a joint increment of {over:.6g} deg exceeds the {self.model.max_move_deg:g} deg cap of one move")
         d = quantize(delta)
         if len(d) != N_JOINTS:
             raise LimitError(f"a joint move needs {N_JOINTS} increments, got {len(d)}")

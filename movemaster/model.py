@@ -49,6 +49,14 @@ DEFAULT_SPEED_FRACTIONS: tuple[float, ...] = tuple((n + 1) / (SPEED_LEVELS[1] + 
                                                    for n in range(SPEED_LEVELS[1] + 1))
 #: Tool length range of TL, mm [guess, from memory of the RV-M1 manual].
 TOOL_LENGTH_RANGE_MM = (0.0, 300.0)
+#: The longest link a model file may give, mm: the RV-M2's longest is 250 mm; 2 m is no
+#: desk-top arm, and a link of 1e300 mm overflowed the kinematics into a traceback.
+MAX_LINK_MM = 2000.0
+#: Joint speeds, accelerations and limits a model file may give (deg/s, deg/s^2, deg):
+#: well above any Movemaster's, below where the timing and kinematics overflow.
+MAX_JOINT_SPEED_DEG_S = 1.0e4
+MAX_JOINT_ACCEL_DEG_S2 = 1.0e6
+MAX_JOINT_ANGLE_DEG = 720.0
 #: GP ranges: start force and retained force levels, start-force time [multi].
 GRIP_FORCE_RANGE = (0, 15)
 GRIP_TIME_RANGE = (0, 99)
@@ -89,26 +97,30 @@ class RobotModel:
     """Geometry, limits, speeds and serial settings of one Movemaster model."""
 
     name: str = setting(doc="model name shown in messages")
-    base_to_shoulder_mm: float = setting(gt=0, unit="mm", doc="base mounting face to shoulder axis")
-    shoulder_offset_mm: float = setting(ge=0, unit="mm", doc="shoulder axis ahead of the waist axis")
-    upper_arm_mm: float = setting(gt=0, unit="mm")
-    forearm_mm: float = setting(gt=0, unit="mm")
-    wrist_to_flange_mm: float = setting(ge=0, unit="mm")
+    base_to_shoulder_mm: float = setting(gt=0, le=MAX_LINK_MM, unit="mm", doc="base mounting face to shoulder axis")
+    shoulder_offset_mm: float = setting(ge=0, le=MAX_LINK_MM, unit="mm", doc="shoulder axis ahead of the waist axis")
+    upper_arm_mm: float = setting(gt=0, le=MAX_LINK_MM, unit="mm")
+    forearm_mm: float = setting(gt=0, le=MAX_LINK_MM, unit="mm")
+    wrist_to_flange_mm: float = setting(ge=0, le=MAX_LINK_MM, unit="mm")
     tool_length_mm: float = setting(ge=TOOL_LENGTH_RANGE_MM[0], le=TOOL_LENGTH_RANGE_MM[1], unit="mm",
                                     doc="flange to tool point (what TL sets)")
     #: (min, max) in degrees per joint, order of :data:`JOINT_NAMES`.
-    joint_limits_deg: tuple[tuple[float, float], ...] = setting(unit="deg", doc="(min, max) per joint")
+    joint_limits_deg: tuple[tuple[float, float], ...] = setting(ge=-MAX_JOINT_ANGLE_DEG, le=MAX_JOINT_ANGLE_DEG, unit="deg",
+                                                                doc="(min, max) per joint")
     #: Maximum joint speed at SP 9, deg/s.
-    joint_speed_deg_s: tuple[float, ...] = setting(gt=0, unit="deg/s", doc="per joint at the top SP level")
+    joint_speed_deg_s: tuple[float, ...] = setting(gt=0, le=MAX_JOINT_SPEED_DEG_S, unit="deg/s",
+                                                    doc="per joint at the top SP level")
     #: Joint acceleration at high acceleration (SP n,H), deg/s^2 [guess].
-    joint_accel_deg_s2: tuple[float, ...] = setting(gt=0, unit="deg/s^2", doc="per joint, SP n,H")
+    joint_accel_deg_s2: tuple[float, ...] = setting(gt=0, le=MAX_JOINT_ACCEL_DEG_S2, unit="deg/s^2",
+                                                     doc="per joint, SP n,H")
     #: Joint angles after NT (nesting) [guess]: upper arm upright, forearm level,
     #: gripper pointing down.
-    nest_joints_deg: tuple[float, ...] = setting((0.0, 90.0, -90.0, -90.0, 0.0), unit="deg", doc="posture after NT")
+    nest_joints_deg: tuple[float, ...] = setting((0.0, 90.0, -90.0, -90.0, 0.0), ge=-MAX_JOINT_ANGLE_DEG,
+                                              le=MAX_JOINT_ANGLE_DEG, unit="deg", doc="posture after NT")
     #: Kept clear of each joint limit by the driver's safety checks.
     limit_margin_deg: float = setting(1.0, ge=0, unit="deg")
     #: Largest joint change of one relative move the driver sends (safety cap).
-    max_move_deg: float = setting(120.0, gt=0, unit="deg")
+    max_move_deg: float = setting(120.0, gt=0, le=MAX_JOINT_ANGLE_DEG, unit="deg")
     #: Highest SP level the driver sends (within :data:`SPEED_LEVELS`).
     max_speed_level: int = setting(SPEED_LEVELS[1], ge=SPEED_LEVELS[0], le=SPEED_LEVELS[1])
     #: Fraction of :attr:`joint_speed_deg_s` at each SP level 0..9 [guess: (level+1)/10].

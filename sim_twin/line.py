@@ -38,6 +38,9 @@ log = logging.getLogger(__name__)
 LINE_END_BYTES = b"\r\n"
 #: What ends every reply line [multi].
 REPLY_END = b"\r\n"
+#: The longest delay a fault plan may put before a reply, clock seconds: above any host's
+#: reply timeout (the driver's is 2 s), and finite (``delay=inf`` froze the line).
+MAX_REPLY_DELAY_S = 60.0
 
 
 class PortVanishedError(OSError):
@@ -71,8 +74,8 @@ class FaultPlan:
                 raise ValueError(f"fault probability {name}={p!r} is outside 0..1")
         if self.drop + self.garble > 1.0:
             raise ValueError("drop + garble must not exceed 1")
-        if not self.delay >= 0.0:
-            raise ValueError(f"fault delay {self.delay!r} must be >= 0 seconds")
+        if not 0.0 <= self.delay <= MAX_REPLY_DELAY_S:
+            raise ValueError(f"fault delay {self.delay!r} must be 0..{MAX_REPLY_DELAY_S:g} seconds")
         for name in ("vanish_after", "errmode1_after"):
             n = getattr(self, name)
             if n is not None and n < 0:
@@ -140,11 +143,15 @@ def option_flag(name: str, text: str) -> bool:
 
 
 def option_number(name: str, text: str, kind: type = float) -> float:
-    """An option's number (``kind``: float or int); ``ValueError`` naming it."""
+    """An option's finite number (``kind``: float or int); ``ValueError`` naming it
+    (``nan`` and ``inf`` included)."""
     try:
-        return kind(text)
+        value = kind(text)
     except ValueError:
         raise ValueError(f"{name}= must be a {'number' if kind is float else 'whole number'}, got {text!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{name}= must be a finite number, got {text!r}")
+    return value
 
 
 @dataclass

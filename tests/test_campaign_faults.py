@@ -94,9 +94,6 @@ def test_a_noisy_line_costs_at_most_a_trial_not_the_campaign(tmp_path, caplog):
 @pytest.mark.parametrize("argv, words", [
     (["--strategies", ""], "no strategy"),
     (["--strategies", "paper,paper"], "given twice"),
-    (["--workers", "0"], "workers must be at least 1"),
-    (["--trials", "-2"], "at least one trial"),
-    (["--speed", "12"], "speed level 12"),
     (["--faults", "drop=2"], "drop"),
     (["--faults", "shake=0.1"], "unknown"),
     (["--faults", "drop=0.1", "--backend", "inprocess"], "serial backend"),
@@ -104,6 +101,21 @@ def test_a_noisy_line_costs_at_most_a_trial_not_the_campaign(tmp_path, caplog):
 def test_bad_arguments_are_refused_before_the_first_grasp(argv, words, tmp_path, capsys):
     out = tmp_path / "o"
     assert rvm2(["campaign", "--trials", "2", "--out", str(out), *argv]) == 1
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err
+    assert not RunDir(out).journal.exists()  # nothing ran
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--workers", "0"], "argument --workers: '0' is out of range"),
+    (["--trials", "-2"], "argument --trials: '-2' is out of range"),
+    (["--speed", "12"], "argument --speed: '12' is out of range"),
+])
+def test_bad_numbers_are_usage_errors_before_the_first_grasp(argv, words, tmp_path, capsys):
+    out = tmp_path / "o"
+    with pytest.raises(SystemExit) as info:
+        rvm2(["campaign", "--trials", "2", "--out", str(out), *argv])
+    assert info.value.code == 2
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
     assert not RunDir(out).journal.exists()  # nothing ran

@@ -32,6 +32,10 @@ TARGETS = ("gripper", "object")
 #: (width, height) of each camera's image, px: the paper's 512x512 images. The size an
 #: observation or the vision configuration assumes until frames say otherwise.
 NOMINAL_IMAGE_SIZE = (512, 512)
+#: The widest or tallest image a camera, scene or request may ask for, px: 4096 covers a
+#: 4K camera (4096 x 2160); a 4096 x 4096 BGR frame is 48 MiB and the renderer's buffers
+#: a few times that, where 200000 px took 3.3 GB and ended in a numpy traceback.
+MAX_IMAGE_SIDE_PX = 4096
 #: A valid position is *crowded* when a look-alike's centre lies within this many times
 #: the two radii summed (a gap of less than the two radii): the held-out lab's marker at
 #: the ready pose stood 8 px from a green cube behind it in camera 2, and the first test

@@ -219,9 +219,14 @@ class StereoGrabber:
         Raises :class:`CameraTimeout` naming the camera that failed to deliver (or the
         one lagging behind when both deliver but never within the tolerance),
         :class:`EndOfStream` when a finite source has run out, :class:`CameraError` when
-        a source broke.
+        a source broke. A ``timeout`` that is not a finite number of seconds from 0 to
+        ``threading.TIMEOUT_MAX`` is refused with ``ValueError`` (``nan`` spun at 100 % CPU,
+        ``inf`` overflowed the wait).
         """
         timeout = self.config.timeout if timeout is None else timeout
+        if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not 0.0 <= timeout <= threading.TIMEOUT_MAX:
+            raise ValueError(f"grab: timeout must be a finite number of seconds from 0 to {threading.TIMEOUT_MAX:g}, "
+                             f"got {timeout!r}")
         if not self._running:
             self.start()
         pair = self._grab_threaded(timeout, since) if self.threaded else self._grab_sync(timeout)

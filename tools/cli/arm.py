@@ -16,6 +16,7 @@ from collections.abc import Iterator, Sequence
 from typing import Any
 
 from tools.arms import enable_virtual_ports, open_arm
+from tools.cli import options
 
 #: Joint names and 1-based numbers accepted by ``jog``.
 _JOINT_ALIASES = {"waist": 0, "shoulder": 1, "elbow": 2, "pitch": 3, "roll": 4,
@@ -27,21 +28,17 @@ _ERROR_TEXT = {0: "ok", 1: "error mode I (hardware): power-cycle the drive unit"
 ARM_ACTIONS = {"home": 0, "where": 0, "jog": 2, "open": 0, "close": 0, "speed": 1, "errors": 0, "reset": 0}
 
 
-def positive_seconds(text: str) -> float:
-    """An argparse type: a finite number of seconds above zero (``nan``, ``inf`` refused)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of seconds above 0")
-    return value
+#: An argparse type: a finite number of seconds above zero (``nan``, ``inf`` refused).
+positive_seconds = options.wait_seconds
+#: Degrees of one ``jog``: more than a whole turn is no joint's motion (the model's
+#: limits are checked when the arm moves).
+MAX_JOG_DEG = 360.0
 
 
 def _add_line_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("line settings (defaults: the robot model's, 9600 7E2 RTS/CTS)")
     g.add_argument("--model", default=None, help="robot model: RV-M2 (default), RV-M1 or a TOML file")
-    g.add_argument("--baud", type=int, default=None, help="baud rate")
+    g.add_argument("--baud", type=options.number(int, gt=0, le=options.MAX_BAUD, unit="baud"), default=None, help="baud rate")
     g.add_argument("--bytesize", type=int, choices=(7, 8), default=None, help="data bits")
     g.add_argument("--parity", choices=("N", "E", "O"), default=None, help="parity")
     g.add_argument("--stopbits", type=float, choices=(1, 1.5, 2), default=None, help="stop bits")
@@ -218,8 +215,9 @@ def _check_params(name: str, params: tuple[str, ...]) -> None:
             deg = float(params[1])
         except ValueError:
             raise ValueError(f"jog {params[0]}: {params[1]!r} is not a number of degrees") from None
-        if not math.isfinite(deg):
-            raise ValueError(f"jog {params[0]}: {params[1]!r} is not a finite number of degrees")
+        if not math.isfinite(deg) or abs(deg) > MAX_JOG_DEG:
+            raise ValueError(f"jog {params[0]}: {params[1]!r} is not a finite number of degrees within "
+                             f"+-{MAX_JOG_DEG:g}")
     elif name == "speed":
         if not params[0].isdigit():
             raise ValueError(f"speed: {params[0]!r} is not a speed level (a whole number)")

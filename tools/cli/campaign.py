@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from types import FrameType
 
+from tools.cli import options
+
 
 def _strategy_names() -> tuple[str, ...]:
     from tools.campaign.run import STRATEGIES
@@ -49,21 +51,21 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
         description="Grasp objects placed at random (seeded) on the PyBullet twin with the paper's "
         "knowledge base, trial and error alone, or the calibrated oracle, on the same placements.",
     )
-    p.add_argument("--trials", type=int, default=200, help="grasps per strategy (default 200)")
+    p.add_argument("--trials", type=options.trials, default=200, help="grasps per strategy (default 200)")
     p.add_argument("--strategies", default="paper,trial-and-error",
                    help="comma list of strategies, or all: " + ", ".join(_strategy_names()))
-    p.add_argument("--seed", type=int, default=1, help="seed of the placements and image noise")
+    p.add_argument("--seed", type=options.seed, default=1, help="seed of the placements and image noise")
     p.add_argument("--scene", help="scene TOML file (default: the built-in scene)")
     p.add_argument("--model", help="robot model name (RV-M2, RV-M1) or TOML file")
     p.add_argument("--backend", choices=("serial", "inprocess"), default="serial", help="drive the twin through rvm2sim:// (default) or in-process")
     p.add_argument("--cameras", choices=("geometric", "rendered"), default="geometric", help="camera mode (rendered: TinyRenderer frames through the vision pipeline)")
     add_vision_options(p, "rendered mode: ")
     p.add_argument("--event", action="append", default=[], metavar="EVENT", help='scene event, e.g. "camera1.yaw+5@100" (repeatable)')
-    p.add_argument("--speed", type=int, default=None, help="SP level of the motions (default 5)")
+    p.add_argument("--speed", type=options.speed_level, default=None, help="SP level of the motions (default 5)")
     p.add_argument("--no-wire", action="store_true", help="do not count 9600-baud wire time")
     p.add_argument("--update-rule", choices=("paper", "always"), default="paper", help="when eq. 6 relearns")
     p.add_argument("--kb-dir", help="save each base here after every update and resume from it")
-    p.add_argument("--workers", type=int, default=2, help="strategies run in parallel processes (default 2)")
+    p.add_argument("--workers", type=options.workers, default=2, help="strategies run in parallel processes (default 2)")
     p.add_argument("--faults", default="", metavar="OPTS",
                    help='line faults of the virtual port, e.g. "drop=0.005,garble=0.005" (rvm2sim:// option names)')
     p.add_argument("--out", default="results/campaign",
@@ -82,8 +84,9 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from movemaster.outfiles import check_output
     from tools.campaign.run import DEFAULT_SPEED, HINT_SEPARATOR, CampaignConfig, format_table, run_campaign, write_outputs
-    from tools.rundir import RunDir
+    from tools.rundir import RunDir, check_writable
 
     cfg = CampaignConfig(
         trials=args.trials,
@@ -108,21 +111,31 @@ def run(args: argparse.Namespace) -> int:
     )
     if cfg.cameras == "rendered":
         logging.getLogger("rvm2").warning("rendered mode renders two 512x512 images per observation: expect ~0.1 s per observation")
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM ends the campaign like Ctrl-C: records are kept
+    cfg.validate()
+    if args.json_path:  # every output is checked before the first grasp, not after the last
+        check_output(args.json_path, "--json")
+    check_writable(Path(args.out), "--out")
+    held = RunDir(args.out).hold()  # the folder is this campaign's until its files are written
     try:
-        result = run_campaign(cfg, out=args.out, fresh=args.fresh)
-    except KeyboardInterrupt:
-        print(f"rvm2 campaign: interrupted; every finished trial is in {RunDir(args.out).journal}: "
-              "run the same command again to resume", file=sys.stderr)
-        return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    paths = write_outputs(result, args.out, plots=not args.no_plots)
-    if args.json_path:
-        from kb.records import write_json
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # SIGTERM ends the campaign like Ctrl-C: records are kept
+        try:
+            result = run_campaign(cfg, out=args.out, fresh=args.fresh, lock=False)
+        except KeyboardInterrupt:
+            print(f"rvm2 campaign: interrupted; every finished trial is in {RunDir(args.out).journal}: "
+                  "run the same command again to resume", file=sys.stderr)
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+        paths = write_outputs(result, args.out, plots=not args.no_plots)
+        if args.json_path:
+            from kb.atomicfile import atomic_path
+            from kb.records import write_json
 
-        write_json(args.json_path, result["records"], {k: v for k, v in result.items() if k != "records"})
-        paths.append(Path(args.json_path))
+            with atomic_path(args.json_path) as tmp:
+                write_json(tmp, result["records"], {k: v for k, v in result.items() if k != "records"})
+            paths.append(Path(args.json_path))
+    finally:
+        held.release()
     print(format_table(result))
     for strategy, error in result["errors"].items():
         print(f"strategy {strategy} stopped early: {error}", file=sys.stderr)
@@ -148,9 +161,9 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kb", help="the memory's file (created if missing, saved after every update); without it: trial and error only")
     p.add_argument("--strategy", "--strategies", dest="strategy", default="paper", metavar="NAME",
                    help="the memory to learn with (as rvm2 campaign --strategies names them; default paper)")
-    p.add_argument("--trials", type=int, default=1, help="grasps to make (default 1)")
+    p.add_argument("--trials", type=options.trials, default=1, help="grasps to make (default 1)")
     p.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
-    p.add_argument("--speed", type=int, default=None, help="SP level (default 3; a level above the model's cap is refused)")
+    p.add_argument("--speed", type=options.speed_level, default=None, help="SP level (default 3; a level above the model's cap is refused)")
     # A real arm's cameras: its colours come from rvm2 vision learn / tune (a file) or are
     # learned here when asked; the built-in ones stay the default of a session with them.
     add_vision_options(p, default="builtin")

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from movemaster.model import RobotModel
+from tools.cli import options
 from tools.realarm.timing import PROBE_MAX_DEG, base_spec, override_text, probe_plan, report, run_probe
 
 
@@ -39,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="TOML", help="the override file to write")
     p.add_argument("--probe", metavar="PORT", help="record a probe session on PORT first (homes and moves the arm)")
     p.add_argument("--yes-move-the-arm", action="store_true", help="PORT is a real arm: let the probe move it")
-    p.add_argument("--max-deg", type=float, default=PROBE_MAX_DEG, help=f"largest probe move, deg (default {PROBE_MAX_DEG:g})")
-    p.add_argument("--repeat", type=int, default=1, metavar="N", help="run the probe N times (more samples; default 1)")
+    p.add_argument("--max-deg", type=options.number(float, gt=0, le=PROBE_MAX_DEG, unit="degrees"), default=PROBE_MAX_DEG, help=f"largest probe move, deg (default {PROBE_MAX_DEG:g})")
+    p.add_argument("--repeat", type=options.number(int, ge=1, le=options.MAX_PROBE_REPEAT), default=1, metavar="N", help="run the probe N times (more samples; default 1)")
     p.add_argument("--no-wire", action="store_true",
                    help="the line has no wire time (a virtual port without wire emulation)")
     p.add_argument("--name", help="the fitted model's name (default: the base's name with '(fitted timing)')")

@@ -6,6 +6,8 @@ import argparse
 
 import numpy as np
 
+from tools.cli import options
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rvm2 kb``."""
@@ -14,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "support points hold data and how often they were updated. Reads only: it takes no lock and "
                        "works while a session is learning into the file.")
     p.add_argument("file")
-    p.add_argument("--top", type=int, default=5, help="list the most updated support points (default 5)")
+    p.add_argument("--top", type=options.number(int, ge=0, le=options.MAX_COUNT), default=5, help="list the most updated support points (default 5)")
     p.set_defaults(func=run)
 
 

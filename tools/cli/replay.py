@@ -8,6 +8,7 @@ import dataclasses
 import sys
 
 from movemaster.sessionlog import SessionLog
+from tools.cli import options
 from movemaster.transport import REPLY_TIMEOUT_S
 from tools.realarm.exchanges import Session
 from tools.realarm.replay import PACES, is_virtual, run_replay
@@ -31,11 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fast: each line once the previous read-out is answered (default); recorded: as recorded")
     p.add_argument("--yes-move-the-arm", action="store_true",
                    help="PORT is a real arm and it will make every recorded motion again")
-    p.add_argument("--tolerance", type=float, default=POSE_TOLERANCE, metavar="MM",
+    p.add_argument("--tolerance", type=options.number(float, ge=0, le=options.MAX_TOLERANCE_MM, unit="mm"), default=POSE_TOLERANCE, metavar="MM",
                    help=f"pose numbers within this count as equal (mm, deg; default {POSE_TOLERANCE:g})")
-    p.add_argument("--time-tolerance", type=float, default=TIME_REL, metavar="FRAC",
+    p.add_argument("--time-tolerance", type=options.number(float, ge=0, le=options.MAX_FRACTION), default=TIME_REL, metavar="FRAC",
                    help=f"barrier times within this fraction count as equal (default {TIME_REL:g})")
-    p.add_argument("--time-abs", type=float, default=TIME_ABS, metavar="S",
+    p.add_argument("--time-abs", type=options.number(float, ge=0, le=options.MAX_WAIT_S, unit="seconds"), default=TIME_ABS, metavar="S",
                    help=f"... or within this many seconds (default {TIME_ABS:g})")
     p.add_argument("--only-differences", action="store_true", help="list only the motions whose times differ")
     _add_line_options(p)

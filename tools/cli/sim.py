@@ -14,6 +14,8 @@ import sys
 import threading
 from types import FrameType
 
+from tools.cli import options
+
 #: Wall seconds between checks of the stop flag in the main loop.
 _POLL_S = 0.2
 
@@ -29,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="robot model name (RV-M2, RV-M1) or TOML file")
     p.add_argument("--clock", choices=("sim", "real"), default="sim",
                    help="simulated time (instant, default) or real time")
-    p.add_argument("--scale", type=float, default=1.0, help="real clock speed-up factor (with --clock real)")
+    p.add_argument("--scale", type=options.number(float, gt=0, le=options.MAX_CLOCK_SCALE), default=1.0, help="real clock speed-up factor (with --clock real)")
     p.add_argument("--wire", action="store_true", help="emulate the wire's character rate (baud, framing)")
     p.add_argument("--twin", action="store_true", help="drive the registered PyBullet twin backend")
     p.add_argument("--link", metavar="PATH", default=None,
@@ -38,11 +40,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="keep error mode II latched from one client to the next (default: a new client "
                         "starts without the previous client's error mode II)")
     f = p.add_argument_group("fault injection")
-    f.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability a reply byte is lost")
-    f.add_argument("--garble", type=float, default=0.0, metavar="P", help="probability a reply byte is garbled")
-    f.add_argument("--delay", type=float, default=0.0, metavar="S", help="seconds added before each reply")
-    f.add_argument("--seed", type=int, default=None, help="seed of the fault RNG")
-    f.add_argument("--vanish-after", type=int, default=None, metavar="N",
+    f.add_argument("--drop", type=options.number(float, ge=0, le=1), default=0.0, metavar="P", help="probability a reply byte is lost")
+    f.add_argument("--garble", type=options.number(float, ge=0, le=1), default=0.0, metavar="P", help="probability a reply byte is garbled")
+    f.add_argument("--delay", type=options.number(float, ge=0, le=options.MAX_REPLY_DELAY_S, unit="seconds"), default=0.0, metavar="S", help="seconds added before each reply")
+    f.add_argument("--seed", type=options.seed, default=None, help="seed of the fault RNG")
+    f.add_argument("--vanish-after", type=options.number(int, ge=0, le=options.MAX_COUNT), default=None, metavar="N",
                    help="the port disappears after N command lines")
     f.add_argument("--errmode1", action="store_true", help="error mode I latched from power-on")
     p.set_defaults(func=run_virtual_port)

@@ -9,6 +9,8 @@ import sys
 from collections.abc import Iterator
 from types import FrameType
 
+from tools.cli import options
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rvm2 sweep``."""
@@ -22,10 +24,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("file", help="the sweep file (TOML; see sweeps/strategies.toml)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder of the cells and the summary")
-    p.add_argument("--workers", type=int, default=None, help="cells at a time (default: one per core)")
+    p.add_argument("--workers", type=options.workers, default=None, help="cells at a time (default: one per core)")
     p.add_argument("--engine", choices=("local", "dask"), default="local",
                    help="local processes (default) or a Dask cluster (pip install -e '.[cluster]')")
     p.add_argument("--scheduler", metavar="ADDRESS", help="with --engine dask: the scheduler (default: a local cluster)")
+    p.add_argument("--dashboard", action="store_true",
+                   help="with --engine dask and a local cluster: serve Dask's dashboard on 127.0.0.1:8787 "
+                        "(this machine only; without it no dashboard is served)")
     p.add_argument("--fresh", action="store_true", help="run every cell anew instead of skipping and resuming")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=run)
@@ -40,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     with _sigterm_interrupts():  # SIGTERM ends the sweep like Ctrl-C: the cells in progress resume
         try:
             res = run_sweep(args.file, args.out, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
-                            fresh=args.fresh, plots=not args.no_plots)
+                            dashboard=args.dashboard, fresh=args.fresh, plots=not args.no_plots)
         except KeyboardInterrupt:
             print(f"rvm2 sweep: interrupted; finished cells are in {args.out}, cells in progress resume from their "
                   "journals: run the same command again", file=sys.stderr)

@@ -11,6 +11,8 @@ import argparse
 import math
 from pathlib import Path
 
+from tools.cli import options
+
 #: Drawing colours (BGR) and sizes of the annotations.
 TRUTH_BGR = (255, 255, 255)
 GRIPPER_BGR = (60, 220, 60)
@@ -25,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", default=None, help="scene TOML file (default: the packaged default scene)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--model", default=None, help="robot model: RV-M2 (default), RV-M1 or a TOML file")
-    p.add_argument("--seed", type=int, default=1, help="seed of the random object placement (default 1)")
+    p.add_argument("--seed", type=options.seed, default=1, help="seed of the random object placement (default 1)")
     p.add_argument("--joints", default=None,
                    help="arm pose: five joint angles 'w,s,e,p,r' in degrees, or 'hover' (default: above the object)")
     p.add_argument("--no-noise", action="store_true", help="render without pixel noise")

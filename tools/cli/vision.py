@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tools.cli import options
 from tools.vision_learning import LEARNING_SPOT_MM
 from vision.appearance import RULES, parse_hint
 from vision.camera import find_cameras
@@ -34,6 +35,7 @@ from vision.draw import draw_detections
 from vision.errors import EndOfStream
 from vision.lookalike import Appearance
 from vision.opening import open_source
+from vision.observation import MAX_IMAGE_SIDE_PX
 from vision.pipeline import TARGETS, VisionObserver
 from vision.record import is_session, record, session_sources
 from vision.stereo import StereoGrabber
@@ -57,7 +59,7 @@ SPREAD_MARGIN = 1.5
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``cameras`` and ``vision`` to `rvm2`."""
     p = sub.add_parser("cameras", help="list the cameras OpenCV can open")
-    p.add_argument("--max-index", type=int, default=10, help="probe indices 0..N-1 (default 10)")
+    p.add_argument("--max-index", type=options.number(int, ge=1, le=options.MAX_CAMERA_INDEX), default=10, help="probe indices 0..N-1 (default 10)")
     p.add_argument("--resolutions", action="store_true", help="also try common resolutions on each camera")
     p.set_defaults(func=cmd_cameras)
 
@@ -68,24 +70,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     def add_sources(q: argparse.ArgumentParser) -> None:
         q.add_argument("--source", action="append", required=True, metavar="SPEC",
                        help="camera index, /dev/videoN, URL, video file, image folder, or recorded session (give twice for two cameras)")
-        q.add_argument("--fps", type=float, help="frame rate for image folders (timestamps)")
-        q.add_argument("--width", type=int, help="camera resolution to request")
-        q.add_argument("--height", type=int)
-        q.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a frame pair (default 2)")
+        q.add_argument("--fps", type=options.number(float, gt=0, le=options.MAX_FPS), help="frame rate for image folders (timestamps)")
+        q.add_argument("--width", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request")
+        q.add_argument("--height", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"))
+        q.add_argument("--timeout", type=options.wait_seconds, default=2.0, help="seconds to wait for a frame pair (default 2)")
         q.add_argument("--config", type=Path, help="vision configuration TOML")
 
     q = vs.add_parser("view", help="write both images with the detections drawn")
     add_sources(q)
     q.add_argument("--out", type=Path, required=True, help="directory for the annotated PNGs")
-    q.add_argument("--count", type=int, default=1, help="number of frame pairs (default 1)")
+    q.add_argument("--count", type=options.number(int, ge=1, le=options.MAX_COUNT), default=1, help="number of frame pairs (default 1)")
     q.add_argument("--show", action="store_true", help="also show the images (needs a display and a GUI OpenCV)")
     q.set_defaults(func=cmd_view)
 
     q = vs.add_parser("record", help="record a stereo session (images + timestamps)")
     add_sources(q)
     q.add_argument("--out", type=Path, required=True, help="session directory")
-    q.add_argument("--count", type=int, help="pairs to record")
-    q.add_argument("--duration", type=float, help="seconds to record")
+    q.add_argument("--count", type=options.number(int, ge=1, le=options.MAX_COUNT), help="pairs to record")
+    q.add_argument("--duration", type=options.number(float, gt=0, le=options.MAX_RECORD_S, unit="seconds"), help="seconds to record")
     q.add_argument("--format", choices=("png", "jpg"), default="png")
     q.add_argument("--overwrite", action="store_true")
     q.set_defaults(func=cmd_record)
@@ -103,10 +105,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("port", nargs="?", help="serial port of a real arm (with two --camera); or --twin")
     q.add_argument("--twin", action="store_true", help="learn on the twin's rendered cameras instead")
     q.add_argument("--scene", help="with --twin: scene TOML file (default: the built-in scene)")
-    q.add_argument("--seed", type=int, default=1, help="with --twin: seed of the object's placement and image noise")
+    q.add_argument("--seed", type=options.seed, default=1, help="with --twin: seed of the object's placement and image noise")
     q.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
     q.add_argument("--camera", action="append", default=[], help="with PORT: camera 1 then camera 2 (as rvm2 grasp opens them)")
-    q.add_argument("--speed", type=int, default=None, help="SP level of the motions (default: the campaign's on the twin, "
+    q.add_argument("--speed", type=options.speed_level, default=None, help="SP level of the motions (default: the campaign's on the twin, "
                                                            "the grasp's on a real arm)")
     q.add_argument("--object-hint", action="append", default=[], metavar="CAM:U,V",
                    help="a pixel on the object in camera 1 or 2 at the ready pose (one per camera at most)")
