@@ -110,6 +110,8 @@ _SECTOR = 512  # each commit slot in a sector of its own: a torn write of one le
 _SLOT_OFFSETS = (_SECTOR, 2 * _SECTOR)
 _HEADER_OFFSET = 3 * _SECTOR
 _MAX_HEADER_BYTES = 16 * 1024
+#: Objects and lists beyond a version 1 document's own that its strings' braces may add.
+V1_CONTAINER_SLACK = 64
 _FRAME = struct.Struct("<4sI")  # b"KBRC", body length; then the body and sha256(chain + body)
 _FRAME_MAGIC = b"KBRC"
 _BODY = struct.Struct("<QII")  # sequence number, length of the JSON counters, number of support points
@@ -195,6 +197,11 @@ def read_file(path: str | Path, schema: Schema, grid_points: GridCheck) -> Conte
         state.ident = ident
         return Contents(meta, arrays, state)
     if raw[:64].lstrip()[:1] == b"{":
+        containers = raw.count(b"{") + raw.count(b"[")  # counted in the bytes: no object is built
+        if containers > v1_max_containers(schema):
+            raise KnowledgeBaseFileError(
+                f"{path} is not a knowledge-base file: its JSON holds {containers} objects and lists, a version 1 "
+                f"base at most {v1_max_containers(schema)} (its arrays are base64 strings): not parsed")
         try:
             doc = json.loads(raw)
         except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
@@ -388,6 +395,14 @@ class _Reader:
             arrays[name] = np.zeros((n, *shape), dtype=dt)
             arrays[name][last] = values[take]
         return arrays
+
+
+def v1_max_containers(schema: Schema) -> int:
+    """The most JSON objects and lists a version 1 document may hold: the document, its
+    payload, ``image_size``, ``arrays`` and each array's spec and shape, with room for
+    braces in its strings. A file of millions of ``{}`` (63 MiB took 1.75 GB to parse
+    and refuse) is refused from this count, before ``json.loads`` builds anything."""
+    return 4 + 2 * len(schema) + V1_CONTAINER_SLACK
 
 
 def decode_v1(doc: object, origin: str, schema: Schema, grid_points: GridCheck) -> tuple[dict, dict[str, np.ndarray]]:

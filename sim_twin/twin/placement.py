@@ -25,6 +25,7 @@ import numpy as np
 
 from movemaster.errors import LimitError
 from movemaster.model import PITCH_DOWN_DEG, RobotModel
+from movemaster.tomlconf import ConfigError
 from vision.observation import TargetPoint
 
 from .scene import Scene
@@ -122,7 +123,34 @@ def random_object_position(world: World, rng: np.random.Generator | None = None)
             last = placement_problem(world, x, y)
             if not last:
                 return x, y
+        check_cameras_see_region(world)  # a camera that sees none of it is the scene file's fault: say where
     raise RuntimeError(f"no valid object placement found in {reg.max_tries} tries (last: {last})")
+
+
+#: Radii and angles of the placement region sampled by :func:`check_cameras_see_region`.
+REGION_SAMPLES = (7, 9)
+
+
+def check_cameras_see_region(world: World) -> None:
+    """:class:`ConfigError` naming the scene file and the camera's ``[[cameras]]`` table if a
+    camera sees none of the placement region (sampled at the object's mid-height around
+    the turret's present direction): no placement can ever pass, whatever the seed."""
+    scene = world.scene
+    reg = scene.object.region
+    waist = world.physical_joints()[0]
+    radii = np.linspace(reg.r_min_mm, reg.r_max_mm, REGION_SAMPLES[0])
+    angles = np.radians(waist + np.linspace(-reg.half_angle_deg, reg.half_angle_deg, REGION_SAMPLES[1]))
+    z = scene.object.height_mm / 2.0
+    points = np.array([(r * math.sin(a), r * math.cos(a), z) for r in radii for a in angles]) * 1e-3
+    for i, cam in enumerate(world.cameras):
+        seen = cam.visibility(points)
+        if not any(reason == "" for reason in seen):
+            why = max(set(seen), key=seen.count)
+            spec = scene.cameras[i]
+            raise ConfigError(
+                f"{scene.origin}: [cameras #{i + 1}] ({spec.name}): sees none of the placement region "
+                f"([object.region] r {reg.r_min_mm:g}..{reg.r_max_mm:g} mm, +-{reg.half_angle_deg:g} deg; mostly {why}): "
+                "turn it towards the table with look_at_mm, or yaw_deg and pitch_deg, or move position_mm")
 
 
 def object_position_near(world: World, centre_mm: tuple[float, float], within_mm: float,

@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 from movemaster.model import GRIP_FORCE_RANGE, GRIP_TIME_RANGE
 from movemaster.tomlconf import ConfigError, build, check_instance, convert, load_toml, setting
-from vision.observation import NOMINAL_IMAGE_SIZE
+from vision.observation import MAX_IMAGE_SIDE_PX, NOMINAL_IMAGE_SIZE
 
 from .events import SCENE_TARGETS, Event
 
@@ -69,8 +69,8 @@ class CameraSpec:
                              doc="azimuth of the optical axis: 0 = +Y (forward), + toward +X; or give look_at_mm")
     pitch_deg: float = setting(ge=-90.0, le=90.0, unit="deg", doc="elevation of the optical axis, negative looks down; or give look_at_mm")
     roll_deg: float = setting(0.0, ge=-360.0, le=360.0, unit="deg", doc="rotation about the optical axis; 0 keeps image v along world vertical")
-    width: int = setting(NOMINAL_IMAGE_SIZE[0], gt=0, unit="px", doc="image width")
-    height: int = setting(NOMINAL_IMAGE_SIZE[1], gt=0, unit="px", doc="image height")
+    width: int = setting(NOMINAL_IMAGE_SIZE[0], gt=0, le=MAX_IMAGE_SIDE_PX, unit="px", doc="image width")
+    height: int = setting(NOMINAL_IMAGE_SIZE[1], gt=0, le=MAX_IMAGE_SIDE_PX, unit="px", doc="image height")
     fx_px: float = setting(500.0, gt=0.0, unit="px", doc="focal length along u (or give focal_px)")
     fy_px: float = setting(500.0, gt=0.0, unit="px", doc="focal length along v (or give focal_px)")
     cx_px: float | None = setting(None, unit="px", doc="principal point u; none = image centre (W-1)/2 (pixel centres are integers)")
@@ -452,6 +452,17 @@ def _event(item: Any, index: int, origin: str) -> Event:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
+def _scheduled(ev: Event, index: int, origin: str) -> Event:
+    """A scene file's event must name the trial it comes before (1 or later): the
+    campaign applies a scene's events by trial, so one without (or at 0) would never be
+    applied; refused, not warned about."""
+    if ev.trial is None or ev.trial < 1:
+        said = "names no trial" if ev.trial is None else f"comes before trial {ev.trial}"
+        raise ConfigError(f"{origin}: [events #{index + 1}] trial: {ev} {said}; a scene's events are applied "
+                          "before their trial (1 or later): end its string with @TRIAL, or give trial = TRIAL")
+    return ev
+
+
 def scene_from_mapping(data: Mapping[str, Any], *, origin: str = "<mapping>") -> Scene:
     """Build a :class:`Scene` from the parsed TOML content; :class:`ConfigError` (a
     ``ValueError``) naming ``origin`` and the key for anything that does not fit."""
@@ -466,7 +477,7 @@ def scene_from_mapping(data: Mapping[str, Any], *, origin: str = "<mapping>") ->
     entries = data.pop("events", [])
     if not isinstance(entries, list):
         raise ConfigError(f"{origin}: events: expected a list of strings or [[events]] tables, got {entries!r}")
-    events = tuple(_event(e, i, origin) for i, e in enumerate(entries))
+    events = tuple(_scheduled(_event(e, i, origin), i, origin) for i, e in enumerate(entries))
     extra = data.pop("objects", [])
     if not isinstance(extra, list) or not all(isinstance(o, Mapping) for o in extra):
         raise ConfigError(f"{origin}: objects: expected [[objects]] tables, got {extra!r}")
