@@ -170,3 +170,49 @@ def test_rvm2_sweep_prints_the_summary(tmp_path: Path, capsys: pytest.CaptureFix
     assert rvm2(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1", "--no-plots"]) == 0
     printed = capsys.readouterr().out
     assert "| oracle | default | none | 1/1 |" in printed and "1 cells: 1 run now" in printed
+
+
+def _http_status(port: int, path: str) -> int:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=10) as reply:
+            return reply.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_the_dask_engine_serves_no_dashboard_unless_asked_and_then_on_loopback_only() -> None:
+    pytest.importorskip("distributed")
+    from distributed import Client
+
+    from tools.sweep.run import DaskEngine
+
+    cluster = DaskEngine(workers=1).local_cluster()
+    try:
+        http = cluster.scheduler.http_server
+        assert http.address == "127.0.0.1" and http.port != 8787  # not Dask's usual port, not every interface
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        for path in ("/status", "/info/main/workers.html", "/json/identity.json", "/metrics", "/health"):
+            assert _http_status(http.port, path) == 404, path  # nothing served: no dashboard, no /info
+        with Client(cluster) as client:
+            ports = client.run(lambda dask_worker: dask_worker.http_server.port)
+            for port in ports.values():
+                assert _http_status(port, "/metrics") == 404 and _http_status(port, "/health") == 404
+    finally:
+        cluster.close()
+    cluster = DaskEngine(workers=1, dashboard=True).local_cluster()
+    try:
+        assert cluster.scheduler.http_server.address == "127.0.0.1"
+        assert cluster.dashboard_link.startswith("http://127.0.0.1:")
+    finally:
+        cluster.close()
+
+
+def test_a_dashboard_is_for_a_local_dask_cluster_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _sweep_file(tmp_path, 'trials = 2\nstrategies = ["oracle"]\n')
+    assert rvm2(["sweep", str(path), "--out", str(tmp_path / "out"), "--dashboard"]) == 1
+    assert "--dashboard is for --engine dask" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="its own"):
+        make_engine("dask", scheduler="tcp://127.0.0.1:1", dashboard=True)

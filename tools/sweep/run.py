@@ -42,6 +42,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from kb.atomicfile import write_atomic
 from kb.records import json_default, record_from_dict
 from tools.campaign.run import CampaignConfig, run_campaign
 from tools.campaign.journal import RESUMABLE_KEYS
@@ -54,6 +55,14 @@ log = logging.getLogger(__name__)
 
 #: What ``pip install`` brings the Dask engine with.
 CLUSTER_EXTRA = "cluster"
+#: The local Dask cluster listens on this machine only.
+LOOPBACK = "127.0.0.1"
+#: Where the dashboard is served when asked for (``--dashboard``): Dask's usual port, loopback only.
+DASHBOARD_ADDRESS = f"{LOOPBACK}:8787"
+#: Dask's scheduler and workers always start an HTTP server (``dashboard_address=None``
+#: still served the dashboard and /info on port 8787, unauthenticated): without a
+#: dashboard asked for, they serve no routes at all, on a free loopback port.
+NO_HTTP_ROUTES = {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
 
 
 # -- one cell ------------------------------------------------------------------------------------
@@ -174,21 +183,35 @@ def _import_distributed() -> Any:
 
 class DaskEngine:
     """Cells as tasks of a Dask cluster: the scheduler at ``scheduler``, or a local cluster
-    of ``workers`` single-threaded worker processes. Needs the ``cluster`` extra."""
+    of ``workers`` single-threaded worker processes on the loopback interface, with no
+    HTTP routes served unless ``dashboard`` (then the dashboard on
+    :data:`DASHBOARD_ADDRESS`). Needs the ``cluster`` extra."""
 
     name = "dask"
 
-    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, dashboard: bool = False) -> None:
         self.distributed = _import_distributed()
         self.scheduler = scheduler
         self.workers = max(1, workers or os.cpu_count() or 1)
+        self.dashboard = dashboard
 
     def _client(self) -> tuple[Any, Any]:
         d = self.distributed
         if self.scheduler:
             return d.Client(self.scheduler), None
-        cluster = d.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = self.local_cluster()
         return d.Client(cluster), cluster
+
+    def local_cluster(self) -> Any:
+        """The local cluster: loopback only; the dashboard only if asked for."""
+        import dask
+
+        d = self.distributed
+        common = {"n_workers": self.workers, "threads_per_worker": 1, "processes": True, "host": LOOPBACK}
+        if self.dashboard:
+            return d.LocalCluster(**common, dashboard_address=DASHBOARD_ADDRESS)
+        with dask.config.set(NO_HTTP_ROUTES):  # read as the scheduler and the workers start
+            return d.LocalCluster(**common, dashboard_address=None, scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"})
 
     def run(self, cells: list[Cell], out: Path, fresh: bool, on_result: OnResult, tick: Callable[[], None]) -> None:
         d = self.distributed
@@ -250,19 +273,24 @@ class SweepProgress:
             self.stream.flush()
 
 
-def make_engine(engine: str, workers: int | None = None, scheduler: str | None = None) -> LocalEngine | DaskEngine:
+def make_engine(engine: str, workers: int | None = None, scheduler: str | None = None,
+                dashboard: bool = False) -> LocalEngine | DaskEngine:
     if engine == "local":
         if scheduler:
             raise ValueError("--scheduler is for --engine dask")
+        if dashboard:
+            raise ValueError("--dashboard is for --engine dask")
         return LocalEngine(workers)
     if engine == "dask":
-        return DaskEngine(scheduler, workers)
+        if dashboard and scheduler:
+            raise ValueError("--dashboard serves a local cluster's dashboard; a scheduler given with --scheduler serves its own")
+        return DaskEngine(scheduler, workers, dashboard)
     raise ValueError(f"engine {engine!r} is not 'local' or 'dask'")
 
 
 def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", workers: int | None = None,
               scheduler: str | None = None, fresh: bool = False, plots: bool = True, show_progress: bool = True,
-              stream: Any = sys.stderr) -> dict:
+              stream: Any = sys.stderr, dashboard: bool = False) -> dict:
     """Run every cell of the sweep file ``path`` that is not done in ``out``; then the
     summary (:func:`tools.sweep.report.write_summary`). Returns ``{"cells", "ran", "skipped",
     "failed": {cell: error}, "summary", "paths"}``."""
@@ -271,8 +299,8 @@ def run_sweep(path: str | Path, out: str | Path, *, engine: str = "local", worke
     cells = cells_of(spec, path.parent)
     out = Path(out)
     check_writable(out, "--out")
-    runner = make_engine(engine, workers, scheduler)
-    SweepDir(out).sweep_file.write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
+    runner = make_engine(engine, workers, scheduler, dashboard)
+    write_atomic(SweepDir(out).sweep_file, path.read_text(encoding="utf-8"))
     done = set() if fresh else {c.name for c in cells if cell_done(c, out)}
     todo = [c for c in cells if c.name not in done]
     log.info("sweep %s: %d cells, %d done, %d to run (%s engine)", path, len(cells), len(done), len(todo), runner.name)
