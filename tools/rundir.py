@@ -51,6 +51,19 @@ def write_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
     return path
 
 
+def write_image(image: Any, path: str | Path) -> Path:
+    """An image (BGR uint8) as the file ``path``, encoded by its suffix (``.png``, ``.jpg``)
+    and written atomically (never through a symbolic link, a full disk named); ``path``."""
+    import cv2
+
+    target = Path(path)
+    ok, data = cv2.imencode(target.suffix or ".png", image)
+    if not ok:
+        raise ValueError(f"cannot encode an image as {target.suffix or '.png'} for {target}")
+    write_atomic(target, data.tobytes())
+    return target
+
+
 class RunDirBusyError(ValueError):
     """Another campaign runs in the folder (it holds ``campaign.lock``)."""
 
@@ -165,4 +178,4 @@ class SweepDir(_Folder):
         return RunDir(self.path / name)
 
 
-__all__ = ["FolderLock", "RunDir", "RunDirBusyError", "SweepDir", "check_writable", "write_figure"]
+__all__ = ["FolderLock", "RunDir", "RunDirBusyError", "SweepDir", "check_writable", "write_figure", "write_image"]

@@ -20,7 +20,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from kb.atomicfile import write_atomic
 from movemaster.model import RobotModel
+from movemaster.outfiles import check_output
 from tools.cli import options
 from tools.realarm.timing import PROBE_MAX_DEG, base_spec, override_text, probe_plan, report, run_probe
 
@@ -57,6 +59,7 @@ def cmd_fit_timing(args: argparse.Namespace) -> int:
 
     if (args.session is None) == (args.probe is None):
         raise ValueError("give either a session LOG or --probe PORT")
+    check_output(args.out, "--out")  # before the probe moves the arm, not after
     model = get_model(args.model)
     log_path = args.session
     if args.probe is not None:
@@ -64,12 +67,13 @@ def cmd_fit_timing(args: argparse.Namespace) -> int:
             raise ValueError(f"{args.probe} is not the virtual controller: the probe homes the arm and moves every "
                              f"joint up to {args.max_deg:g} deg; keep clear and add --yes-move-the-arm")
         log_path = args.log or str(Path(args.out).with_suffix("")) + "-probe.jsonl"
+        check_output(log_path, "--log")
         _record_probe(args, model, log_path)
         print(f"probe session recorded in {log_path}", file=sys.stderr)
     session = Session.load(log_path)
     fit = fit_session(session, model, wire=not args.no_wire, name=args.name)
     text = override_text(fit, base_spec=base_spec(args.model), source=str(log_path), clock=session.clock)
-    Path(args.out).write_text(text, encoding="utf-8")
+    write_atomic(args.out, text)
     get_model(args.out)  # the file must load as a robot model
     print(report(fit))
     print(f"wrote {args.out}")

@@ -11,7 +11,9 @@ import argparse
 import math
 from pathlib import Path
 
+from kb.atomicfile import write_atomic
 from tools.cli import options
+from tools.rundir import write_image
 
 #: Drawing colours (BGR) and sizes of the annotations.
 TRUTH_BGR = (255, 255, 255)
@@ -82,7 +84,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
         for ci in range(2):
             image = twin.render(ci, noise=not args.no_noise)
             name = twin.scene.cameras[ci].name
-            cv2.imwrite(str(out / f"{name}.png"), image)
+            write_image(image, out / f"{name}.png")
             ann = image.copy()
             texts = []
             for target, truth, colour, config in (
@@ -96,9 +98,9 @@ def run_snapshot(args: argparse.Namespace) -> int:
                 texts.append(_annotate(ann, truth, uv, area, colour, target))
             for k, text in enumerate(texts):
                 cv2.putText(ann, text, (5, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
-            cv2.imwrite(str(out / f"{name}_annotated.png"), ann)
+            write_image(ann, out / f"{name}_annotated.png")
             lines += [f"{name}: {t}" for t in texts]
-        (out / "truth.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
+        write_atomic(out / "truth.txt", "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"images written to {out}")
     return 0

@@ -25,7 +25,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kb.atomicfile import write_atomic
+from movemaster.outfiles import check_output
 from tools.cli import options
+from tools.rundir import write_image
 from tools.vision_learning import LEARNING_SPOT_MM
 from vision.appearance import RULES, parse_hint
 from vision.camera import find_cameras
@@ -138,6 +141,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     hint = hints or None
     if args.twin == (args.port is not None):
         raise ValueError("give either --twin or a PORT (with two --camera)")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    check_output(args.out, "--out")  # before the arm moves and learning runs, not after
     if args.twin:
         if args.camera:
             raise ValueError("--camera is for a real arm's PORT; --twin renders its own cameras")
@@ -167,7 +172,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             arm.move_to_joints(ready_joints(arm.model))
             learned, cost = learn_with(arm, observer, clock=RealClock(), hint=hint, rule=args.rule)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(learned.toml(), encoding="utf-8")
+    write_atomic(args.out, learned.toml())
     print(learned.report.summary())
     print(cost.summary() + ("" if cost.within_budget else " (over the budget)"))
     print(f"wrote {args.out}")
@@ -218,7 +223,7 @@ def cmd_view(args: argparse.Namespace) -> int:
             images = obs.annotated(o)
             for cam, img in enumerate(images):
                 path = args.out / f"view-{n:04d}-cam{cam + 1}.png"
-                cv2.imwrite(str(path), img)
+                write_image(img, path)
             print(f"pair {n}: t=({o.timestamps[0]:.3f}, {o.timestamps[1]:.3f})")
             for name in TARGETS:
                 for cam, det in enumerate(o.info["detections"][name]):
@@ -241,7 +246,7 @@ def _view_single(args: argparse.Namespace, cfg: VisionConfig, src) -> int:
                 break
             dets = [t.update(frame.image) for t in trackers]
             img = draw_detections(frame.image, dets, label=f"{src.name} #{frame.index}")
-            cv2.imwrite(str(args.out / f"view-{n:04d}.png"), img)
+            write_image(img, args.out / f"view-{n:04d}.png")
             print(f"frame {n}: t={frame.timestamp:.3f} " + "; ".join(d.summary() for d in dets))
             if shown:
                 shown = _show([img])
@@ -424,7 +429,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
     cv2.drawContours(preview, contours, -1, (255, 255, 0), 1)
     mask_bgr = cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR)
     panel = np.hstack([preview, cv2.addWeighted(img, 0.4, overlay, 0.6, 0), mask_bgr])
-    if not cv2.imwrite(str(out), panel):
-        raise OSError(f"cannot write {out}")
+    write_image(panel, out)
     print(f"\nwrote mask preview {out} (image with selection and detection | overlay | mask)")
     return 0
