@@ -11,6 +11,10 @@ import argparse
 import math
 from pathlib import Path
 
+from kb.atomicfile import write_atomic
+from tools.cli import options
+from tools.rundir import write_image
+
 #: Drawing colours (BGR) and sizes of the annotations.
 TRUTH_BGR = (255, 255, 255)
 GRIPPER_BGR = (60, 220, 60)
@@ -25,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", default=None, help="scene TOML file (default: the packaged default scene)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--model", default=None, help="robot model: RV-M2 (default), RV-M1 or a TOML file")
-    p.add_argument("--seed", type=int, default=1, help="seed of the random object placement (default 1)")
+    p.add_argument("--seed", type=options.seed, default=1, help="seed of the random object placement (default 1)")
     p.add_argument("--joints", default=None,
                    help="arm pose: five joint angles 'w,s,e,p,r' in degrees, or 'hover' (default: above the object)")
     p.add_argument("--no-noise", action="store_true", help="render without pixel noise")
@@ -80,7 +84,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
         for ci in range(2):
             image = twin.render(ci, noise=not args.no_noise)
             name = twin.scene.cameras[ci].name
-            cv2.imwrite(str(out / f"{name}.png"), image)
+            write_image(image, out / f"{name}.png")
             ann = image.copy()
             texts = []
             for target, truth, colour, config in (
@@ -94,9 +98,9 @@ def run_snapshot(args: argparse.Namespace) -> int:
                 texts.append(_annotate(ann, truth, uv, area, colour, target))
             for k, text in enumerate(texts):
                 cv2.putText(ann, text, (5, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
-            cv2.imwrite(str(out / f"{name}_annotated.png"), ann)
+            write_image(ann, out / f"{name}_annotated.png")
             lines += [f"{name}: {t}" for t in texts]
-        (out / "truth.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
+        write_atomic(out / "truth.txt", "\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"images written to {out}")
     return 0

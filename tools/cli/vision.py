@@ -25,6 +25,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kb.atomicfile import write_atomic
+from movemaster.outfiles import check_output
+from tools.cli import options
+from tools.rundir import write_image
 from tools.vision_learning import LEARNING_SPOT_MM
 from vision.appearance import RULES, parse_hint
 from vision.camera import find_cameras
@@ -34,6 +38,7 @@ from vision.draw import draw_detections
 from vision.errors import EndOfStream
 from vision.lookalike import Appearance
 from vision.opening import open_source
+from vision.observation import MAX_IMAGE_SIDE_PX
 from vision.pipeline import TARGETS, VisionObserver
 from vision.record import is_session, record, session_sources
 from vision.stereo import StereoGrabber
@@ -57,7 +62,7 @@ SPREAD_MARGIN = 1.5
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``cameras`` and ``vision`` to `rvm2`."""
     p = sub.add_parser("cameras", help="list the cameras OpenCV can open")
-    p.add_argument("--max-index", type=int, default=10, help="probe indices 0..N-1 (default 10)")
+    p.add_argument("--max-index", type=options.number(int, ge=1, le=options.MAX_CAMERA_INDEX), default=10, help="probe indices 0..N-1 (default 10)")
     p.add_argument("--resolutions", action="store_true", help="also try common resolutions on each camera")
     p.set_defaults(func=cmd_cameras)
 
@@ -68,24 +73,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     def add_sources(q: argparse.ArgumentParser) -> None:
         q.add_argument("--source", action="append", required=True, metavar="SPEC",
                        help="camera index, /dev/videoN, URL, video file, image folder, or recorded session (give twice for two cameras)")
-        q.add_argument("--fps", type=float, help="frame rate for image folders (timestamps)")
-        q.add_argument("--width", type=int, help="camera resolution to request")
-        q.add_argument("--height", type=int)
-        q.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a frame pair (default 2)")
+        q.add_argument("--fps", type=options.number(float, gt=0, le=options.MAX_FPS), help="frame rate for image folders (timestamps)")
+        q.add_argument("--width", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request")
+        q.add_argument("--height", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"))
+        q.add_argument("--timeout", type=options.wait_seconds, default=2.0, help="seconds to wait for a frame pair (default 2)")
         q.add_argument("--config", type=Path, help="vision configuration TOML")
 
     q = vs.add_parser("view", help="write both images with the detections drawn")
     add_sources(q)
     q.add_argument("--out", type=Path, required=True, help="directory for the annotated PNGs")
-    q.add_argument("--count", type=int, default=1, help="number of frame pairs (default 1)")
+    q.add_argument("--count", type=options.number(int, ge=1, le=options.MAX_COUNT), default=1, help="number of frame pairs (default 1)")
     q.add_argument("--show", action="store_true", help="also show the images (needs a display and a GUI OpenCV)")
     q.set_defaults(func=cmd_view)
 
     q = vs.add_parser("record", help="record a stereo session (images + timestamps)")
     add_sources(q)
     q.add_argument("--out", type=Path, required=True, help="session directory")
-    q.add_argument("--count", type=int, help="pairs to record")
-    q.add_argument("--duration", type=float, help="seconds to record")
+    q.add_argument("--count", type=options.number(int, ge=1, le=options.MAX_COUNT), help="pairs to record")
+    q.add_argument("--duration", type=options.number(float, gt=0, le=options.MAX_RECORD_S, unit="seconds"), help="seconds to record")
     q.add_argument("--format", choices=("png", "jpg"), default="png")
     q.add_argument("--overwrite", action="store_true")
     q.set_defaults(func=cmd_record)
@@ -103,10 +108,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("port", nargs="?", help="serial port of a real arm (with two --camera); or --twin")
     q.add_argument("--twin", action="store_true", help="learn on the twin's rendered cameras instead")
     q.add_argument("--scene", help="with --twin: scene TOML file (default: the built-in scene)")
-    q.add_argument("--seed", type=int, default=1, help="with --twin: seed of the object's placement and image noise")
+    q.add_argument("--seed", type=options.seed, default=1, help="with --twin: seed of the object's placement and image noise")
     q.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
     q.add_argument("--camera", action="append", default=[], help="with PORT: camera 1 then camera 2 (as rvm2 grasp opens them)")
-    q.add_argument("--speed", type=int, default=None, help="SP level of the motions (default: the campaign's on the twin, "
+    q.add_argument("--speed", type=options.speed_level, default=None, help="SP level of the motions (default: the campaign's on the twin, "
                                                            "the grasp's on a real arm)")
     q.add_argument("--object-hint", action="append", default=[], metavar="CAM:U,V",
                    help="a pixel on the object in camera 1 or 2 at the ready pose (one per camera at most)")
@@ -136,6 +141,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     hint = hints or None
     if args.twin == (args.port is not None):
         raise ValueError("give either --twin or a PORT (with two --camera)")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    check_output(args.out, "--out")  # before the arm moves and learning runs, not after
     if args.twin:
         if args.camera:
             raise ValueError("--camera is for a real arm's PORT; --twin renders its own cameras")
@@ -165,7 +172,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             arm.move_to_joints(ready_joints(arm.model))
             learned, cost = learn_with(arm, observer, clock=RealClock(), hint=hint, rule=args.rule)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(learned.toml(), encoding="utf-8")
+    write_atomic(args.out, learned.toml())
     print(learned.report.summary())
     print(cost.summary() + ("" if cost.within_budget else " (over the budget)"))
     print(f"wrote {args.out}")
@@ -216,7 +223,7 @@ def cmd_view(args: argparse.Namespace) -> int:
             images = obs.annotated(o)
             for cam, img in enumerate(images):
                 path = args.out / f"view-{n:04d}-cam{cam + 1}.png"
-                cv2.imwrite(str(path), img)
+                write_image(img, path)
             print(f"pair {n}: t=({o.timestamps[0]:.3f}, {o.timestamps[1]:.3f})")
             for name in TARGETS:
                 for cam, det in enumerate(o.info["detections"][name]):
@@ -239,7 +246,7 @@ def _view_single(args: argparse.Namespace, cfg: VisionConfig, src) -> int:
                 break
             dets = [t.update(frame.image) for t in trackers]
             img = draw_detections(frame.image, dets, label=f"{src.name} #{frame.index}")
-            cv2.imwrite(str(args.out / f"view-{n:04d}.png"), img)
+            write_image(img, args.out / f"view-{n:04d}.png")
             print(f"frame {n}: t={frame.timestamp:.3f} " + "; ".join(d.summary() for d in dets))
             if shown:
                 shown = _show([img])
@@ -422,7 +429,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
     cv2.drawContours(preview, contours, -1, (255, 255, 0), 1)
     mask_bgr = cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR)
     panel = np.hstack([preview, cv2.addWeighted(img, 0.4, overlay, 0.6, 0), mask_bgr])
-    if not cv2.imwrite(str(out), panel):
-        raise OSError(f"cannot write {out}")
+    write_image(panel, out)
     print(f"\nwrote mask preview {out} (image with selection and detection | overlay | mask)")
     return 0
