@@ -58,7 +58,7 @@ from .memory import DescentRecall, Lesson, Memory, Recalled
 from .object_memory import ObjectMemory
 from .goals import vertical_image_velocity
 from .servo import ServoResult
-from .servo_maths import split_uv
+from .servo_maths import max_camera_error, split_uv
 from .turret import TurretObserver
 
 log = logging.getLogger(__name__)
@@ -102,6 +102,8 @@ class GraspOutcome:
     #: descent went straight down to the depth the memory recalled.
     looks: int = 0
     straight_descent: bool = False
+    #: The recall motion was undone (it left the gripper further from the goal).
+    recall_undone: bool = False
 
 
 #: The ready pose's key among the start poses (the others: indices of ``start_looks_mm``).
@@ -195,7 +197,10 @@ class GraspController:
         goal = approach.goal
         vertical = descent.secant if descent.secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
         self._learn(out, ctx.key_px, control, recall, result.jacobian, vertical)
-        if self.memory is not None and out.success and descent.closed_depth_mm is not None and descent.closed_offset_px is not None:
+        # Learned from measured descents only: a straight one closes on the recall's own
+        # aim, and learning it would spread that aim over the neighbourhood.
+        if (self.memory is not None and out.success and not descent.straight and descent.closed_depth_mm is not None
+                and descent.closed_offset_px is not None):
             self.memory.learn_descent(ctx.key_px, descent.closed_depth_mm, descent.closed_offset_px, goal_vertical)
 
     def _approach(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, motions: int,
@@ -206,17 +211,32 @@ class GraspController:
         result = ServoResult(success=False, motions=motions)
         jacobian = vertical = None
         first: FirstView | None = None
-        waist = self.arm.joints[0]
+        waist, start = self.arm.joints[0], tuple(self.arm.joints)
         if recall is not None and self._recall_motion(recall, ctx.start_waist):
             out.used_kb = True
             result.motions += 1
             self._expect_after_recall(ctx, recall, self.arm.joints[0] - waist)
-            obs = self.observer.observe()
-            first = FirstView(obs, self.arm.joints[0])
-            jacobian, vertical = recall.jacobian, recall.vertical
+            after = self.observer.observe()
+            worse = self._recall_made_it_worse(ctx, obs, after, recall)
+            if worse:
+                # Never worse than no memory: undo the recall motion, and trial and error
+                # from where the grasp started.
+                log.info("the recall motion made it worse (%s): back to where the grasp started, trial and error from there", worse)
+                self.arm.move_to_joints(start)
+                result.motions += 1
+                out.recall_undone = True
+                self.observer.predict("gripper", list(obs.gripper.uv))
+                self.observer.predict("object", list(obs.object.uv))
+                obs = self.observer.observe()
+            else:
+                obs = after
+                first = FirstView(obs, self.arm.joints[0])
+                jacobian, vertical = recall.jacobian, recall.vertical
         approach = self.approach.run(ctx, obs, result, jacobian=jacobian, vertical=vertical, first=first)
         reapproaches = self.config.reapproaches
-        if reapproaches > 0 and approach.worth_restarting:
+        if reapproaches > 0 and (approach.worth_restarting or (jacobian is not None and not approach.success)):
+            # (A servo on a recalled Jacobian that did not converge: as trial and error, with
+            # a Jacobian measured anew, it may.)
             log.info("approach failed (%s): again from where the grasp started", approach.servo.reason)
             reapproaches -= 1
             approach = self.approach.again_from_ready(ctx, approach.servo, first)
@@ -434,6 +454,24 @@ class GraspController:
     def _phase(self, name: str, out: GraspOutcome) -> None:
         if self.on_phase is not None:
             self.on_phase(name, out)
+
+    def _recall_made_it_worse(self, ctx: GraspContext, before: Observation, after: Observation, recall: Recalled) -> str:
+        """Why the view ``after`` the recall motion is further from the hover goal than the
+        view ``before`` it (the larger camera's error against ``hover_mm * v``, v the
+        recalled vertical or the recalled Jacobian's), or "" if it is not or cannot be
+        told. Both targets out of sight after it counts as worse."""
+        if not (after.gripper.valid or after.object.valid):
+            return "both targets out of sight"
+        if recall.jacobian is None or not (before.gripper.valid and before.object.valid and after.gripper.valid):
+            return ""
+        j = np.asarray(recall.jacobian, dtype=float)
+        v = recall.vertical if recall.vertical is not None else vertical_image_velocity(j, self.arm)
+        goal = self.config.hover_mm * np.asarray(v, dtype=float)
+        o1 = (after.object.point("object") if after.object.valid
+              else np.asarray(ctx.object_px, dtype=float) - j[:, 0] * (self.arm.joints[0] - ctx.start_waist))
+        e0 = max_camera_error(before.gripper.point("gripper") - before.object.point("object") - goal)
+        e1 = max_camera_error(after.gripper.point("gripper") - o1 - goal)
+        return f"{e1:.0f} px from the hover goal after it, {e0:.0f} px before" if np.isfinite(e1) and e1 > e0 else ""
 
     def _expect_after_recall(self, ctx: GraspContext, recall: Recalled, turn: float) -> None:
         """Tell the observer where the recall motion (a waist ``turn``, deg) should have

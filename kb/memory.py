@@ -124,7 +124,7 @@ class DescentRecall:
     """What the memory knows of the descent near an index point (see
     :meth:`Memory.recall_descent`): how far below the hover the tool closed (mm, the
     arm's own tool motion) and the image offset ``G - O`` it closed at (px, u1 v1 u2 v2),
-    the medians of the ``count`` nearest successful grasps."""
+    weighted means of the ``count`` nearest successful grasps (by inverse square distance)."""
 
     depth_mm: float
     offset_px: np.ndarray
@@ -138,6 +138,12 @@ class DescentRecall:
 DESCENTS_KEPT = 4096
 DESCENT_NEAR_PX = 80.0
 DESCENT_NEIGHBOURS = 5
+#: ... and the nearest within this (px): elsewhere the descent is measured (and learned),
+#: so the memory's descents spread over the workspace as its grasps do.
+DESCENT_TRUST_PX = 30.0
+#: Inverse-square distance weights among them, softened by this (px) so that a grasp at
+#: the very point does not take all the weight.
+DESCENT_SOFTEN_PX = 10.0
 
 
 class _Descents:
@@ -166,15 +172,17 @@ class _Descents:
             return None
         dist = np.linalg.norm(self.targets - target, axis=1)
         close = np.flatnonzero(dist <= DESCENT_NEAR_PX)
-        if len(close) < min_count:
+        if len(close) < min_count or float(dist.min()) > DESCENT_TRUST_PX:
             return None
         close = close[np.argsort(dist[close])[:max(DESCENT_NEIGHBOURS, min_count)]]
+        w = 1.0 / (dist[close] + DESCENT_SOFTEN_PX) ** 2  # the nearest count most: the offset turns over the workspace
+        w /= w.sum()
         framed = self.framed[close]
         if vertical is not None and np.all(np.isfinite(framed)):
-            offset = _from_frame(np.median(framed, axis=0), vertical)
+            offset = _from_frame(w @ framed, vertical)
         else:
-            offset = np.median(self.offsets[close], axis=0)
-        return DescentRecall(float(np.median(self.depths[close])), offset, len(close))
+            offset = w @ self.offsets[close]
+        return DescentRecall(float(w @ self.depths[close]), offset, len(close))
 
 
 def _to_frame(offset: np.ndarray, vertical: np.ndarray) -> np.ndarray:
@@ -237,8 +245,9 @@ class Memory(ABC):
     def recall_descent(self, target: Sequence[float], min_count: int = 2, vertical: Sequence[float] | None = None
                        ) -> DescentRecall | None:
         """How the grasps nearest ``target`` ended (the ``DESCENT_NEIGHBOURS`` nearest
-        within ``DESCENT_NEAR_PX``; at least ``min_count`` of them), the offset carried
-        by this grasp's ``vertical`` if given; or None."""
+        within ``DESCENT_NEAR_PX``; at least ``min_count`` of them, the nearest within
+        ``DESCENT_TRUST_PX``), the offset carried by this grasp's ``vertical`` if given;
+        or None."""
         t = np.asarray(target, dtype=float)
         if t.shape != (N_IMAGE,) or not np.all(np.isfinite(t)):
             return None
@@ -326,4 +335,4 @@ def check_memory(memory: Memory, *, hover_mm: float, image_size: tuple[int, int]
         raise AssertionError("forget() left something recallable")
 
 
-__all__ = ["DESCENTS_KEPT", "DESCENT_NEAR_PX", "DESCENT_NEIGHBOURS", "DescentRecall", "LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Lesson", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]
+__all__ = ["DESCENTS_KEPT", "DESCENT_NEAR_PX", "DESCENT_NEIGHBOURS", "DESCENT_SOFTEN_PX", "DESCENT_TRUST_PX", "DescentRecall", "LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Lesson", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]

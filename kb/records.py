@@ -54,6 +54,7 @@ class TrialRecord:
     object: str = ""  # the object grasped (scene name), where the scene has several
     looks: int = 0  # stereo looks of the whole grasp (each a frame time on a real arm)
     straight_descent: bool = False  # the descent went straight down to the depth the memory recalled
+    recall_undone: bool = False  # the recall motion left the gripper further off and was undone
     reason: str = ""
     events: list[str] = field(default_factory=list)
     seed: int = 0

@@ -529,7 +529,7 @@ def test_once_learned_the_descent_goes_straight_down_and_closes_where_the_measur
     assert all(o.success for o in outs), [o.reason for o in outs]
     measured = [(o, e) for o, e in zip(outs, last) if not o.straight_descent]
     straight = [(o, e) for o, e in zip(outs, last) if o.straight_descent]
-    assert not outs[0].straight_descent and sum(o.straight_descent for o in outs[40:]) >= 30, len(straight)
+    assert not outs[0].straight_descent and sum(o.straight_descent for o in outs[40:]) >= 20, len(straight)
     assert np.mean([o.grasp_motions for o, _ in straight]) < np.mean([o.grasp_motions for o, _ in measured]) - 2
     assert np.mean([o.looks for o, _ in straight]) < np.mean([o.looks for o, _ in measured])
     # On these pinhole cameras (about 1.3 px per mm): within half a millimetre of the
@@ -563,3 +563,31 @@ def test_a_recalled_depth_the_look_disagrees_with_is_measured_instead(caplog):
     assert max(closed) < 5.0, [round(e, 2) for e in closed]
     back = [r for r in caplog.records if "back to the hover to measure it" in r.getMessage()]
     assert len(back) >= 10, len(back)  # the recall was there and the look refused it
+
+
+def test_a_recall_motion_that_makes_it_worse_is_undone_and_trial_and_error_takes_over():
+    """A memory whose recalls send the waist 30 degrees off (as a sparse early memory's
+    extrapolation may): after the recall motion the gripper is further from the hover
+    goal than before it, so the motion is undone and the approach goes on by trial and
+    error from where the grasp started; no grasp is lost."""
+    from kb.memory import Recall
+
+    arm, cams, ctl = rig(kb=KnowledgeBase())
+    for obj in placements(15, seed=10):
+        cams.object_xyz = obj
+        assert ctl.grasp(check=over_object(cams)).success
+    real = ctl.memory.recall
+
+    def off(target):
+        got = real(target)
+        return None if got is None else Recall(got.control + np.array([30.0, 0.0, 0.0]), got.jacobian, got.vertical)
+
+    ctl.memory.recall = off
+    outs = []
+    for obj in placements(8, seed=11):
+        cams.object_xyz = obj
+        outs.append(ctl.grasp(check=over_object(cams)))
+    assert all(o.success for o in outs), [o.reason for o in outs]
+    undone = [o for o in outs if o.recall_undone]
+    assert len(undone) >= len(outs) // 2, [(o.used_kb, o.recall_undone) for o in outs]  # (a few landed nearer than they started)
+    assert all(o.test_motions >= 3 for o in undone)  # trial and error measured its Jacobian anew
