@@ -229,7 +229,7 @@ class Descent:
         misaligned = ""
         if max(laterals) > cfg.align_tolerance_px:
             misaligned = f"descent not over the object: {max(laterals):.1f} px beside its vertical"
-        elif not np.all(np.isfinite(heights)) or abs(heights[0] - heights[1]) > cfg.height_agreement_mm:
+        elif not np.all(np.isfinite(heights)) or abs(heights[0] - heights[1]) > cfg.height_disagreement_max_mm:
             misaligned = f"cameras disagree on the height above the object: {heights[0]:.1f} / {heights[1]:.1f} mm"
         if misaligned:
             result.reason, result.misaligned, result.depth_mm = misaligned, True, drop
@@ -271,9 +271,14 @@ class Descent:
             result.reason = f"descent line not measurable: {exc}"
             return None
         h1, h2 = gp.object_heights_mm
-        if abs(h1 - h2) > cfg.height_agreement_mm:
+        if abs(h1 - h2) > cfg.height_disagreement_max_mm:
             result.reason = f"cameras disagree on the object's depth below the hover: {-h1:.1f} / {-h2:.1f} mm"
             return None
+        if abs(h1 - h2) > cfg.height_agreement_mm:
+            # The fingers reach well below the tool point: at the cameras' weighted depth
+            # the grasp may still hold, and the lift check says whether it did.
+            log.info("cameras disagree on the object's depth below the hover (%.1f / %.1f mm): the grasp at their weighted "
+                     "%.1f mm, the lift check decides", -h1, -h2, -gp.object_height_mm)
         return gp
 
     def _onto_grasp_point(self, result: DescentResult, track: ObjectMemory, gp: GraspPoint, obs: Observation,

@@ -591,3 +591,39 @@ def test_a_recall_motion_that_makes_it_worse_is_undone_and_trial_and_error_takes
     undone = [o for o in outs if o.recall_undone]
     assert len(undone) >= len(outs) // 2, [(o.used_kb, o.recall_undone) for o in outs]  # (a few landed nearer than they started)
     assert all(o.test_motions >= 3 for o in undone)  # trial and error measured its Jacobian anew
+
+
+def test_cameras_that_disagree_on_the_depth_a_little_grasp_at_the_weighted_one_and_a_lot_end_the_grasp(caplog):
+    """Camera 2 sees the object shifted along its descent line while the gripper is below
+    the hover (a depth misjudged under harsh imaging): a disagreement past
+    height_agreement_mm but within height_disagreement_max_mm grasps at the cameras'
+    weighted depth and the lift check decides; one past it ends the grasp, saying so."""
+    from dataclasses import replace
+
+    class Biased(PinholeTurretCameras):
+        shift_px = 0.0
+
+        def observe(self):
+            obs = super().observe()
+            low = self.gripper_world()[2] < self.object_xyz[2] + GraspConfig().hover_mm - 3.0
+            if low and obs.object.valid:
+                (u1, v1), (u2, v2) = obs.object.uv
+                obs = replace(obs, object=replace(obs.object, uv=((u1, v1), (u2, v2 + self.shift_px))))
+            return obs
+
+    outs = {}
+    for shift in (12.0, 30.0):
+        arm = FakeArm()
+        arm.connect()
+        arm.home()
+        cams = Biased(arm)
+        cams.shift_px = shift
+        ctl = GraspController(arm, cams, None, GraspConfig(ready_joints=READY), clock=arm.clock)
+        cams.object_xyz = next(placements(1, seed=12))
+        with caplog.at_level("INFO", logger="kb.grasp_descent"):
+            caplog.clear()
+            outs[shift] = (ctl.grasp(check=lambda: True), [r.getMessage() for r in caplog.records])
+    small, big = outs[12.0], outs[30.0]
+    assert small[0].success, small[0].reason
+    assert any("the lift check decides" in m and "disagree" in m for m in small[1]), small[1]
+    assert not big[0].success and "cameras disagree on the" in big[0].reason, big[0].reason
