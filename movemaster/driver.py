@@ -15,8 +15,9 @@ learns how it went:
 
 Read-outs are validated and asked again before anything is declared
 (:mod:`movemaster.readout`): an error status other than 0, or a WH that disagrees with the
-joint count, counts only when two replies in a row say it; an implausible reply (pitch
--900, a point out of reach) is never accepted. Once error mode I has been seen, the arm
+joint count, counts only when several replies agree (field by field for WH: a lost byte
+spoils one field, not five); an implausible reply (pitch -900, a point out of reach) is
+never accepted. Once error mode I has been seen, the arm
 refuses every further command that could move it (:class:`ControllerError`, ``fatal``)
 until it is closed and connected again after the drive unit was power-cycled;
 :meth:`MovemasterArm.home` reads ER before it sends NT.
@@ -48,7 +49,7 @@ from .errors import (
     SyncError,
 )
 from .model import JOINT_NAMES, RV_M2, RobotModel
-from .readout import pose_problem, read_confirmed, same_pose, word_problem
+from .readout import judge_pose, pose_problem, read_confirmed, read_judged, word_problem
 from .transport import LineTransport
 
 log = logging.getLogger(__name__)
@@ -153,19 +154,26 @@ class MovemasterArm(Arm):
 
     # -- exchanges --------------------------------------------------------------------
     def _read_status(self, first: int | None = None) -> int:
-        """ER, believed at once if 0 and only when two replies agree otherwise."""
+        """ER, believed at once if 0, otherwise only when CONFIRMATIONS replies agree."""
         return read_confirmed(self.transport, _ER, P.parse_error_status, ordinary=lambda code: code == 0,
                               first=first)
 
     def _read_pose(self, line: str = _WH, expected: Sequence[JointVector] = ()) -> Pose:
-        """A validated WH (or PR) reply; with ``expected`` joint counts, a pose matching
-        none of them is believed only when two replies agree."""
-        values = read_confirmed(
+        """A validated WH (or PR) reply; with ``expected`` joint counts, judged field by
+        field (:func:`~movemaster.readout.judge_pose`): in step with one of them as soon as
+        the replies' fields make it, a pose matching none believed only when every field
+        is confirmed by :data:`~movemaster.readout.POSE_CONFIRMATIONS` replies."""
+        poses = [self.model.forward(j) for j in expected]
+        values = read_judged(
             self.transport, line, P.parse_pose,
-            problem=lambda pose: pose_problem(self.model, pose, allow_zero=line != _WH),
-            ordinary=(lambda pose: any(self._matches(Pose(*pose), j) for j in expected)) if expected else None,
-            same=same_pose)
+            lambda replies: judge_pose(replies, poses, self._fits),
+            problem=lambda pose: pose_problem(self.model, pose, allow_zero=line != _WH))
         return Pose(*values)
+
+    def _fits(self, pose: Sequence[float], expected: Sequence[float]) -> bool:
+        """True if two poses agree within the sync tolerance."""
+        mm, deg = Pose(*pose).mismatch(Pose(*expected))
+        return mm <= self.sync_tolerance_mm and deg <= self.sync_tolerance_deg
 
     def _status_after(self, line: str, timeout: float | None = None) -> int:
         """Wait for ``line`` to finish and return the (confirmed) ER status."""
@@ -275,8 +283,7 @@ class MovemasterArm(Arm):
         return f"{head}; the arm now reports {where}; {verdict}"
 
     def _matches(self, pose: Pose, joints: Sequence[float]) -> bool:
-        mm, deg = pose.mismatch(Pose(*self.model.forward(joints)))
-        return mm <= self.sync_tolerance_mm and deg <= self.sync_tolerance_deg
+        return self._fits(pose.as_tuple(), self.model.forward(joints))
 
     # -- sync -----------------------------------------------------------------------
     def check_sync(self) -> Pose:

@@ -23,7 +23,7 @@ from movemaster.errors import (
     SyncError,
 )
 from movemaster.model import RV_M1, RV_M2, RobotModel
-from movemaster.readout import READOUT_ATTEMPTS
+from movemaster.readout import CONFIRMATIONS, POSE_CONFIRMATIONS, READOUT_ATTEMPTS, SILENT_REPLIES
 
 FAST = 0.1
 OK = b"0\r\n"
@@ -84,7 +84,7 @@ def test_connect_to_a_silent_controller_fails_and_releases_the_port() -> None:
 
 
 def test_latched_error_at_connect_is_reported(caplog: pytest.LogCaptureFixture) -> None:
-    fake = FakePort([("ER", b"2\r\n"), ("ER", b"2\r\n")])  # an error status counts when it repeats
+    fake = FakePort([*[("ER", b"2\r\n")] * CONFIRMATIONS])  # an error status counts when it repeats
     with caplog.at_level(logging.WARNING, logger="movemaster.driver"):
         arm = MovemasterArm("fake://", opener=fake.opener, reply_timeout=FAST)
         arm.connect()
@@ -122,7 +122,7 @@ def test_home_is_nt_then_tool_length_and_speed_then_a_wh_check() -> None:
 def test_home_with_wrong_nest_pose_is_a_sync_error() -> None:
     fake = FakePort()
     arm = connected(fake)
-    fake.add(*HOME_STEPS[:-1], ("WH", wh(NEST, dz=25.0)), ("WH", wh(NEST, dz=25.0)))  # asked twice
+    fake.add(*HOME_STEPS[:-1], *[("WH", wh(NEST, dz=25.0))] * POSE_CONFIRMATIONS)  # asked until confirmed
     with pytest.raises(SyncError, match="after 'NT'"):
         arm.home()
 
@@ -162,8 +162,8 @@ def test_wh_disagreeing_with_the_joint_count_is_a_sync_error() -> None:
     fake = FakePort()
     arm = homed(fake)
     target = moved(NEST, (5, 0, 0, 0, 0))
-    fake.add(("MJ +5.0,+0.0,+0.0,+0.0,+0.0", None), ("ER", OK), ("WH", wh(target, dz=3.0)),
-             ("WH", wh(target, dz=3.0)))  # a mismatch is declared only when it repeats
+    fake.add(("MJ +5.0,+0.0,+0.0,+0.0,+0.0", None), ("ER", OK),
+             *[("WH", wh(target, dz=3.0))] * POSE_CONFIRMATIONS)  # a mismatch is declared only when it repeats
     with pytest.raises(SyncError, match=r"3\.0 mm") as info:
         arm.move_joints((5, 0, 0, 0, 0))
     assert "> MJ +5.0,+0.0,+0.0,+0.0,+0.0" in info.value.history
@@ -175,7 +175,7 @@ def test_check_sync_within_tolerance_passes() -> None:
     arm = homed(fake)
     fake.add(("WH", wh(NEST, dz=0.6)))
     assert arm.check_sync().z == pytest.approx(RV_M2.forward(NEST)[2] + 0.6, abs=0.06)
-    fake.add(("WH", wh(NEST, dz=1.5)), ("WH", wh(NEST, dz=1.5)))
+    fake.add(*[("WH", wh(NEST, dz=1.5))] * POSE_CONFIRMATIONS)
     with pytest.raises(SyncError):
         arm.check_sync()
 
@@ -205,7 +205,7 @@ MJ5 = "MJ +5.0,+0.0,+0.0,+0.0,+0.0"
 T5 = moved(NEST, (5, 0, 0, 0, 0))
 
 
-SILENT_ER = [("ER", None)] * (1 + READOUT_ATTEMPTS)  # the barrier and each time it is asked again
+SILENT_ER = [("ER", None)] * (1 + SILENT_REPLIES)  # the barrier, then silence ends the read-out
 
 
 def test_a_lost_barrier_reply_is_asked_again_and_the_move_stands() -> None:
@@ -223,7 +223,7 @@ def test_a_silent_controller_resyncs_and_the_arm_did_not_move() -> None:
     fake.add((MJ5, None), *SILENT_ER, ("ER", OK), ("WH", wh(NEST)))
     with pytest.raises(CommunicationTimeout) as info:
         arm.move_joints((5, 0, 0, 0, 0))
-    assert fake.lines == [MJ5] + ["ER"] * (2 + READOUT_ATTEMPTS) + ["WH"]
+    assert fake.lines == [MJ5] + ["ER"] * (2 + SILENT_REPLIES) + ["WH"]
     assert fake.lines.count(MJ5) == 1
     assert "was not re-sent" in str(info.value) and "did not move" in str(info.value)
     assert info.value.command == "ER"
@@ -244,7 +244,7 @@ def test_resync_to_an_unexpected_pose_forgets_the_joint_count() -> None:
     fake = FakePort()
     arm = homed(fake)
     lost = wh(NEST, dz=-40.0)
-    fake.add((MJ5, None), *SILENT_ER, ("ER", OK), ("WH", lost), ("WH", lost))  # confirmed by a second WH
+    fake.add((MJ5, None), *SILENT_ER, ("ER", OK), *[("WH", lost)] * POSE_CONFIRMATIONS)  # confirmed by agreeing WHs
     with pytest.raises(CommunicationTimeout, match="home the arm again"):
         arm.move_joints((5, 0, 0, 0, 0))
     assert not arm.homed
@@ -278,12 +278,12 @@ def test_port_vanishing_during_a_move_leaves_the_joint_count_unknown() -> None:
 def test_rejected_move_raises_controller_error_and_reports_the_pose() -> None:
     fake = FakePort()
     arm = homed(fake)
-    fake.add((MJ5, None), ("ER", b"2\r\n"), ("ER", b"2\r\n"), ("WH", wh(NEST)))
+    fake.add((MJ5, None), *[("ER", b"2\r\n")] * CONFIRMATIONS, ("WH", wh(NEST)))
     with pytest.raises(ControllerError) as info:
         arm.move_joints((5, 0, 0, 0, 0))
     assert info.value.code == 2 and not info.value.fatal
     assert "did not move" in str(info.value)
-    assert fake.lines == [MJ5, "ER", "ER", "WH"]
+    assert fake.lines == [MJ5] + ["ER"] * CONFIRMATIONS + ["WH"]
     assert arm.joints == NEST
 
 
@@ -305,7 +305,7 @@ def test_gripper_speed_tool_and_force_exchanges() -> None:
 def test_fatal_error_after_a_setup_command() -> None:
     fake = FakePort()
     arm = homed(fake)
-    fake.add(("SP 9,H", None), ("ER", b"1\r\n"), ("ER", b"1\r\n"))
+    fake.add(("SP 9,H", None), *[("ER", b"1\r\n")] * CONFIRMATIONS)
     with pytest.raises(ControllerError) as info:
         arm.set_speed(9)
     assert info.value.fatal and "power-cycle" in str(info.value)
@@ -315,7 +315,7 @@ def test_fatal_error_after_a_setup_command() -> None:
 def test_read_outs_and_reset() -> None:
     fake = FakePort()
     arm = connected(fake)
-    fake.add(("WH", b"+250.0,-12.5,+300.0,-90.0,+0.0\r\n"), ("ER", b"2\r\n"), ("ER", b"2\r\n"), ("RS", None),
+    fake.add(("WH", b"+250.0,-12.5,+300.0,-90.0,+0.0\r\n"), *[("ER", b"2\r\n")] * CONFIRMATIONS, ("RS", None),
              ("ER", OK))
     assert arm.where() == Pose(250.0, -12.5, 300.0, -90.0, 0.0)
     assert arm.error_status() == 2
@@ -326,7 +326,7 @@ def test_read_outs_and_reset() -> None:
 def test_reset_that_does_not_clear_is_an_error() -> None:
     fake = FakePort()
     arm = connected(fake)
-    fake.add(("RS", None), ("ER", b"1\r\n"), ("ER", b"1\r\n"))
+    fake.add(("RS", None), *[("ER", b"1\r\n")] * CONFIRMATIONS)
     with pytest.raises(ControllerError) as info:
         arm.reset()
     assert info.value.code == 1

@@ -13,7 +13,7 @@ from movemaster.arm import Pose
 from movemaster.driver import MovemasterArm
 from movemaster.errors import ControllerError, LimitError, ProtocolError, SyncError
 from movemaster.model import RV_M2
-from movemaster.readout import READOUT_ATTEMPTS
+from movemaster.readout import CONFIRMATIONS, POSE_CONFIRMATIONS, READOUT_ATTEMPTS, SILENT_REPLIES
 from movemaster.transport import LineTransport
 from test_driver import FAST, HOME_STEPS, MJ5, NEST, OK, T5, connected, homed, moved, wh
 
@@ -45,7 +45,7 @@ def test_one_garbled_digit_of_wh_is_not_a_sync_error() -> None:
 def test_a_mismatch_that_repeats_is_a_sync_error() -> None:
     fake = FakePort()
     arm = homed(fake)
-    fake.add((MJ5, None), ("ER", OK), ("WH", wh(T5, dz=8.0)), ("WH", wh(T5, dz=8.0)))
+    fake.add((MJ5, None), ("ER", OK), *[("WH", wh(T5, dz=8.0))] * POSE_CONFIRMATIONS)
     with pytest.raises(SyncError, match="the arm was moved"):
         arm.move_joints((5, 0, 0, 0, 0))
     assert fake.lines.count(MJ5) == 1
@@ -92,7 +92,7 @@ def test_nt_waits_the_nest_time_plus_the_reply_timeout_not_a_multiple() -> None:
 def test_home_reads_er_first_and_never_sends_nt_in_error_mode_i() -> None:
     fake = FakePort()
     arm = connected(fake)
-    fake.add(("ER", MODE_I), ("ER", MODE_I))
+    fake.add(*[("ER", MODE_I)] * CONFIRMATIONS)
     with pytest.raises(ControllerError, match="NT was not sent") as info:
         arm.home()
     assert info.value.fatal and "NT" not in fake.lines
@@ -101,7 +101,7 @@ def test_home_reads_er_first_and_never_sends_nt_in_error_mode_i() -> None:
 def test_home_in_error_mode_ii_says_reset_first() -> None:
     fake = FakePort()
     arm = connected(fake)
-    fake.add(("ER", b"2\r\n"), ("ER", b"2\r\n"))
+    fake.add(*[("ER", b"2\r\n")] * CONFIRMATIONS)
     with pytest.raises(ControllerError, match="reset") as info:
         arm.home()
     assert info.value.code == 2 and "NT" not in fake.lines
@@ -110,7 +110,7 @@ def test_home_in_error_mode_ii_says_reset_first() -> None:
 def test_once_error_mode_i_is_seen_nothing_more_is_sent_until_reconnected() -> None:
     fake = FakePort()
     arm = homed(fake)
-    fake.add((MJ5, None), ("ER", MODE_I), ("ER", MODE_I), ("WH", wh(T5)))
+    fake.add((MJ5, None), *[("ER", MODE_I)] * CONFIRMATIONS, ("WH", wh(T5)))
     with pytest.raises(ControllerError) as info:
         arm.move_joints((5, 0, 0, 0, 0))
     assert info.value.fatal
@@ -132,13 +132,13 @@ def test_once_error_mode_i_is_seen_nothing_more_is_sent_until_reconnected() -> N
 
 
 def test_error_mode_i_at_connect_stops_the_arm() -> None:
-    fake = FakePort([("ER", MODE_I), ("ER", MODE_I)])
+    fake = FakePort([*[("ER", MODE_I)] * CONFIRMATIONS])
     arm = MovemasterArm("fake://", opener=fake.opener, reply_timeout=FAST)
     arm.connect()
     assert arm.status_on_connect == 1 and arm.fatal_error is not None
     with pytest.raises(ControllerError, match="power-cycle"):
         arm.home()
-    assert fake.lines == ["ER", "ER"]
+    assert fake.lines == ["ER"] * CONFIRMATIONS
 
 
 # -- DJ ------------------------------------------------------------------------------------------
