@@ -202,8 +202,12 @@ class Arm(ABC):
         """Relative joint move (MJ) by ``delta`` degrees; returns the delta sent.
 
         Refused with :class:`LimitError` before anything is sent if the target leaves
-        the joint limits (less the margin), a joint would move more than the cap, or the
-        target tool point leaves the workspace (floor and box of the model).
+        the joint limits (less the margin), a joint would move more than the cap, the
+        target tool point leaves the workspace box, or the hand (fingertips included)
+        reaches below the workspace floor at the target or anywhere on the
+        joint-interpolated path (:meth:`RobotModel.check_joint_path`). Refused, not
+        rerouted: the arm moves only as the caller asked, and the caller decides how to
+        go round (as a user of the real unit's MJ must).
         """
         d, target = self._joint_target(delta)
         if any(d):
@@ -226,6 +230,7 @@ class Arm(ABC):
         self.model.check_joints(target)
         if any(d):
             self.model.check_workspace(self.model.forward(target)[:3])
+            self.model.check_joint_path(start, target)
         return d, target
 
     def vertical_delta(self, d_waist: float, d_shoulder: float, d_elbow: float) -> JointVector:
@@ -242,11 +247,15 @@ class Arm(ABC):
         return self.move_joints([t - s for t, s in zip(target, start)])
 
     def move_pose(self, pose: Pose) -> JointVector:
-        """Move the tool point to an absolute pose (MP); returns the new joint count."""
-        self._require_homed()
+        """Move the tool point to an absolute pose (MP); returns the new joint count.
+
+        MP is joint-interpolated: refused with :class:`LimitError` before anything is sent
+        if the hand would pass below the workspace floor on the way (as for MJ)."""
+        start = self._require_homed()
         self.model.check_workspace((pose.x, pose.y, pose.z))
         target = _exact(self.model.inverse(pose.x, pose.y, pose.z, pose.pitch, pose.roll, check=False))
         self.model.check_joints(target)
+        self.model.check_joint_path(start, target, "the MP move")
         self._do_move_pose(pose, target)
         self._joints = target
         return target
@@ -264,7 +273,9 @@ class Arm(ABC):
         dx, dy, dz = quantize((dx, dy, dz))[:3]
         x, y, z, p, r = self.model.forward(start)
         self.model.check_workspace((x + dx, y + dy, z + dz))
-        target = straight_line_path(self.model, start, (x + dx, y + dy, z + dz, p, r), margin=None)[-1]
+        path = straight_line_path(self.model, start, (x + dx, y + dy, z + dz, p, r), margin=None)
+        target = path[-1]
+        self.model.check_hand_clear(target, "the straight move")  # pitch and roll stay: the hand is lowest at an end
         self._do_move_straight((dx, dy, dz), target)
         self._joints = target
         return target

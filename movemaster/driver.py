@@ -452,6 +452,7 @@ class MovemasterArm(Arm):
         self.model.check_workspace(pose.as_tuple()[:3], f"position {n}'s")
         target = quantize(self.model.inverse(*pose.as_tuple(), check=False))
         self.model.check_joints(target)
+        self.model.check_joint_path(start, target, f"the MO move to position {n}")
         seconds = self._joint_seconds(start, target) + (self.model.gripper_seconds if hand else 0.0)
         self._motion(P.encode_mo(n, hand, limits=self.limits), seconds, start, target)
         return target

@@ -49,6 +49,10 @@ DEFAULT_SPEED_FRACTIONS: tuple[float, ...] = tuple((n + 1) / (SPEED_LEVELS[1] + 
                                                    for n in range(SPEED_LEVELS[1] + 1))
 #: Tool length range of TL, mm [guess, from memory of the RV-M1 manual].
 TOOL_LENGTH_RANGE_MM = (0.0, 300.0)
+#: Largest motion of any point of the hand between two samples of a joint-interpolated
+#: path (:meth:`RobotModel.check_joint_path`), mm: a dip shallower than this between two
+#: samples can go unseen (an emulator choice: a 120-degree waist turn takes ~700 samples).
+PATH_SAMPLE_MM = 2.0
 #: GP ranges: start force and retained force levels, start-force time [multi].
 GRIP_FORCE_RANGE = (0, 15)
 GRIP_TIME_RANGE = (0, 99)
@@ -121,9 +125,14 @@ class RobotModel:
     gripper_seconds: float = setting(0.5, ge=0, unit="s")
     #: Number of stored positions (PD, HE, MO, PR) [multi].
     position_slots: int = setting(629, ge=1)
-    #: Lowest tool-point z the host sends a move to, mm [guess]: the base mounting face,
-    #: which is the table top (a grasp's tool point stays about 35 mm above it).
-    workspace_floor_mm: float = setting(0.0, unit="mm", doc="[guess] lowest tool-point z of a move (table top)")
+    #: Lowest z of the hand the host sends a move to, mm [guess]: the base mounting face,
+    #: which is the table top. The whole hand is kept above it, from the wrist pitch axis
+    #: to the fingertips (:meth:`hand_low_z`), at the end of a move and along its path.
+    workspace_floor_mm: float = setting(0.0, unit="mm", doc="[guess] lowest z of the hand, fingertips included (table top)")
+    #: How far the fingertips reach beyond the tool point along the gripper axis, mm
+    #: [guess: the standard hand as the twin builds it, whose fingers hang 35 mm below the
+    #: tool point of a gripper pointing down].
+    finger_reach_mm: float = setting(35.0, ge=0, unit="mm", doc="[guess] fingertips beyond the tool point along the gripper axis")
     #: The rest of the host's workspace box of the tool point, mm [guess: the reach, no
     #: obstacle known]: x min, x max, y min, y max, z max.
     workspace_box_mm: tuple[float, ...] = setting((-1000.0, 1000.0, -1000.0, 1000.0, 1500.0), unit="mm",
@@ -160,6 +169,56 @@ class RobotModel:
         if not (x_lo <= x <= x_hi and y_lo <= y <= y_hi and z <= z_hi):
             raise LimitError(f"{what} tool point ({x:.1f}, {y:.1f}, {z:.1f}) mm is outside the workspace box "
                              f"x {x_lo:g}..{x_hi:g}, y {y_lo:g}..{y_hi:g}, z ..{z_hi:g} mm (workspace_box_mm)")
+
+    def hand_low_z(self, joints: Sequence[float]) -> float:
+        """Lowest z of the hand at ``joints``, mm: the wrist pitch axis, or the fingertips
+        (:attr:`finger_reach_mm` beyond the tool point) less the open fingers' half gap
+        wherever the roll turns it (a tilted gripper's fingers reach lower on one side)."""
+        _, s, e, p = (math.radians(j) for j in joints[:4])
+        a1, a2, a3 = s, s + e, s + e + p
+        wrist_z = self.base_to_shoulder_mm + self.upper_arm_mm * math.sin(a1) + self.forearm_mm * math.sin(a2)
+        tips_z = wrist_z + (self.hand_mm + self.finger_reach_mm) * math.sin(a3)
+        return min(wrist_z, tips_z - self.gripper_open_mm / 2.0 * abs(math.cos(a3)))
+
+    def check_hand_clear(self, joints: Sequence[float], what: str = "the target") -> None:
+        """Raise :class:`LimitError` if the hand at ``joints`` reaches below
+        :attr:`workspace_floor_mm` (the fingertips hang below the tool point)."""
+        low = self.hand_low_z(joints)
+        floor = self.workspace_floor_mm
+        if low < floor - 1e-9:
+            x, y, z = self.forward(joints)[:3]
+            raise LimitError(f"{what}: the hand reaches z = {low:.1f} mm, {floor - low:.1f} mm below the workspace "
+                             f"floor z = {floor:g} mm of the {self.name} (workspace_floor_mm; the fingertips reach "
+                             f"{self.finger_reach_mm:g} mm beyond the tool point at ({x:.1f}, {y:.1f}, {z:.1f}) mm)")
+
+    def joint_path_samples(self, start: Sequence[float], target: Sequence[float]) -> int:
+        """Segments that sample the joint-interpolated path from ``start`` to ``target``
+        so that no point of the hand moves more than :data:`PATH_SAMPLE_MM` between two
+        samples (every joint's turn times the longest lever: shoulder offset, arm, hand
+        and fingers)."""
+        lever = self.shoulder_offset_mm + self.upper_arm_mm + self.forearm_mm + self.hand_mm + self.finger_reach_mm
+        turn = sum(abs(math.radians(b - a)) for a, b in zip(start[:4], target[:4]))
+        return max(1, math.ceil(turn * lever / PATH_SAMPLE_MM))
+
+    def check_joint_path(self, start: Sequence[float], target: Sequence[float], what: str = "the move") -> None:
+        """Raise :class:`LimitError` if the hand dips below :attr:`workspace_floor_mm`
+        anywhere on the joint-interpolated path (MJ, MP, DJ, MO: every joint turns in
+        proportion, so the path is ``start + f * (target - start)``, 0 <= f <= 1), the
+        end points included. Between two end poses above the table the hand can pass
+        well below it (a waist, shoulder and elbow turning together). A hand already below
+        the floor may move as long as it goes no lower than it starts (the way out)."""
+        self.check_hand_clear(target, what)
+        n = self.joint_path_samples(start, target)
+        delta = [b - a for a, b in zip(start, target)]
+        low, f = min((self.hand_low_z([a + d * i / n for a, d in zip(start, delta)]), i / n) for i in range(n + 1))
+        floor = min(self.workspace_floor_mm, self.hand_low_z(start))
+        if low < floor - 1e-9:
+            x, y, z = self.forward([a + d * f for a, d in zip(start, delta)])[:3]
+            table = self.workspace_floor_mm
+            raise LimitError(f"{what} is joint-interpolated and its path takes the hand to z = {low:.1f} mm, "
+                             f"{table - low:.1f} mm below the workspace floor z = {table:g} mm of the {self.name} "
+                             f"(workspace_floor_mm), {f:.0%} of the way, tool point at ({x:.1f}, {y:.1f}, {z:.1f}) mm; "
+                             "both end poses are clear: move up first, or in smaller steps")
 
     # -- limits -------------------------------------------------------------------
     def check_joints(self, joints: Sequence[float], *, margin: float | None = None) -> None:
@@ -344,6 +403,7 @@ _M2_SOURCES = {
     "nest_joints_deg": "[guess]",
     "serial": "[multi]",
     "workspace_floor_mm": "[guess]: the table top at the base mounting face",
+    "finger_reach_mm": "[guess]: the standard hand's fingers as the twin builds them",
     "workspace_box_mm": "[guess]: no obstacle known",
 }
 

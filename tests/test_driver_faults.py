@@ -9,7 +9,7 @@ import pytest
 
 from fakeport import FakePort
 from movemaster import protocol as P
-from movemaster.arm import Pose
+from movemaster.arm import Pose, quantize
 from movemaster.driver import MovemasterArm
 from movemaster.errors import ControllerError, LimitError, ProtocolError, SyncError
 from movemaster.model import RV_M2
@@ -191,6 +191,77 @@ def test_the_floor_is_a_setting() -> None:
         arm.move_joints(delta)  # MJ: the target through forward kinematics
     with pytest.raises(ValueError, match="workspace_box_mm"):
         dataclasses.replace(RV_M2, workspace_box_mm=(1.0, 0.0, -1.0, 1.0, 100.0))
+
+
+# -- the hand along a joint-interpolated path ----------------------------------------------------
+# Two vertical-gripper poses whose tool points are 42 and 50 mm above the table (the
+# fingertips 7 and 15 mm): MJ/MP between them turn waist, shoulder and elbow together,
+# and the hand passes 50 mm below the table on the way.
+LOW_A = RV_M2.vertical_joints(-60.1, -6.0, -117.3)
+LOW_B = RV_M2.vertical_joints(56.9, -19.4, -11.2)
+
+
+def _pose(joints) -> Pose:
+    return Pose(*(round(v, 1) for v in RV_M2.forward(joints)))
+
+
+def test_the_issue_case_end_poses_with_fingers_under_the_table_are_refused() -> None:
+    """Tool points 10.9 and 10.6 mm above the table whose path reaches z = -40.9 mm (the
+    issue's: 13.6 and 7.9 mm, -41.8 mm): the fingers hang 35 mm below the tool point."""
+    a = RV_M2.vertical_joints(-45.5, -13.4, -42.6)
+    b = RV_M2.vertical_joints(99.4, -22.9, -117.6)
+    assert RV_M2.forward(a)[2] > 0 and RV_M2.forward(b)[2] > 0
+    assert min(RV_M2.forward([u + (v - u) * i / 100 for u, v in zip(a, b)])[2] for i in range(101)) < -40
+    with pytest.raises(LimitError, match="fingertips reach 35 mm beyond the tool point"):
+        RV_M2.check_joint_path(a, b)
+
+
+def test_a_path_under_the_table_between_clear_end_poses_is_refused_before_anything_is_sent() -> None:
+    assert RV_M2.hand_low_z(LOW_A) > 0 and RV_M2.hand_low_z(LOW_B) > 0
+    fake = FakePort()
+    arm = homed(fake)
+    a = _pose(LOW_A)
+    fake.add((P.encode_mp(a), None), ("ER", OK), ("WH", wh(RV_M2.inverse(*a.as_tuple()))))
+    arm.move_pose(a)
+    start = arm.joints
+    fake.lines.clear()
+    with pytest.raises(LimitError, match=r"joint-interpolated .* z = -50\.0 mm, 50\.0 mm below the workspace floor"):
+        arm.move_pose(_pose(LOW_B))
+    with pytest.raises(LimitError, match="joint-interpolated"):
+        arm.move_to_joints(LOW_B)  # MJ: the same path
+    assert fake.lines == [] and arm.joints == start
+
+
+def test_a_path_that_stays_above_the_table_passes() -> None:
+    fake = FakePort()
+    arm = homed(fake)
+    a = _pose(LOW_A)
+    fake.add((P.encode_mp(a), None), ("ER", OK), ("WH", wh(RV_M2.inverse(*a.as_tuple()))))
+    arm.move_pose(a)
+    target = RV_M2.vertical_joints(-40.0, 0.0, -100.0)  # 20 deg of waist, the hand 3 mm above the table at the end
+    RV_M2.check_joint_path(arm.joints, target)
+    delta = quantize([t - j for t, j in zip(target, arm.joints)])
+    target = tuple(j + d for j, d in zip(arm.joints, delta))
+    fake.add((P.encode_mj(delta), None), ("ER", OK), ("WH", wh(target)))
+    arm.move_to_joints(target)
+    assert fake.mismatches == [] and arm.joints == pytest.approx(target, abs=1e-6)
+
+
+def test_the_path_is_sampled_finer_than_the_hand_moves_and_a_hand_below_may_climb_out() -> None:
+    from movemaster.model import PATH_SAMPLE_MM
+
+    n = RV_M2.joint_path_samples(LOW_A, LOW_B)
+    step = max(math.dist(RV_M2.forward([u + (v - u) * i / n for u, v in zip(LOW_A, LOW_B)])[:3],
+                         RV_M2.forward([u + (v - u) * (i + 1) / n for u, v in zip(LOW_A, LOW_B)])[:3])
+               for i in range(n))
+    assert step <= PATH_SAMPLE_MM
+    import dataclasses
+
+    high = dataclasses.replace(RV_M2, workspace_floor_mm=RV_M2.hand_low_z(LOW_A) + 5.0)
+    up = RV_M2.vertical_joints(-60.1, 0.0, -110.0)  # 9 mm higher
+    high.check_joint_path(LOW_A, up)  # starts 5 mm below the (raised) floor and goes up: allowed
+    with pytest.raises(LimitError):
+        high.check_joint_path(up, LOW_A)
 
 
 # -- input checked before anything moves ---------------------------------------------------------
