@@ -45,10 +45,11 @@ T = TypeVar("T")
 PoseTuple = tuple[float, float, float, float, float]
 
 #: Replies asked for one read-out at most. At 5 % of the reply bytes lost a WH checked
-#: against the joint count is believed after 2.5 replies on average and a disagreement
-#: that is real after about 8; 20 leave a read-out unresolved about once in 50,000 and a
-#: real disagreement undeclared about once in 1,000 [measured: Monte Carlo of the
-#: emulator's fault injection on WH replies, 50,000 read-outs per rate].
+#: against the joint count is believed after 2.5 replies on average (50,000 of 50,000
+#: read-outs within 20), and a real 8 mm disagreement is declared after 9.2 (1,994 of
+#: 2,000; 3 unresolved); at 2 % lost and 2 % garbled 2 of 50,000 in-step read-outs and 17
+#: of 2,000 real disagreements stay unresolved [measured: Monte Carlo of the emulator's
+#: fault injection on WH replies, ``tests/test_readout.py`` runs 2,000 of them].
 READOUT_ATTEMPTS = 20
 #: Timeouts in a row with nothing at all received after which a read-out gives up: a
 #: reply that lost bytes still brings the rest; one that brings nothing twice is silence.
@@ -58,8 +59,9 @@ SILENT_REPLIES = 2
 #: garble are about 3e-8 per read-out.
 CONFIRMATIONS = 3
 #: Agreeing copies of every field that make a WH disagreeing with the joint count
-#: believed. With 3, two lost bytes alike in three replies made 4 false disagreements in
-#: 10,000 in-step read-outs at 5 % drop; with 4, 1 in 50,000 [measured as above].
+#: believed. With 3, copies that lost the same byte made 33 false disagreements in 50,000
+#: in-step read-outs at 5 % drop (12 replies at most); with 4, none in 50,000 at 5 % drop
+#: or at 2 % drop and 2 % garble [measured as above].
 POSE_CONFIRMATIONS = 4
 #: How long the line must stay quiet before a read-out is asked again, seconds.
 READOUT_QUIET_S = 0.05
@@ -138,24 +140,18 @@ def _field_gap(i: int, a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0) if i >= 3 else abs(a - b)
 
 
-def fit_expected(poses: Sequence[Sequence[float]], expected: Sequence[float], *,
-                 confirmations: int = POSE_CONFIRMATIONS) -> PoseTuple | None:
-    """The pose made of each field's value closest to ``expected`` among ``poses``.
+def fit_expected(poses: Sequence[Sequence[float]], expected: Sequence[float]) -> PoseTuple | None:
+    """The pose made of each field's value closest to ``expected`` among ``poses``
+    (None if there are none): what the replies say if the arm is where it should be.
 
-    None if there are no poses, or if a field has another value that ``confirmations``
-    replies agree on and that is more common than the closest one (what the replies
-    confirm outweighs one copy that happens to come near the expectation)."""
+    No count is asked of the closest value: a copy that is not the expected value nor
+    close to it comes from a lost or garbled byte far more often than a real offset of a
+    few tenths (letting a value confirmed by other replies outweigh it made 8 false
+    disagreements in 50,000 in-step read-outs at 5 % drop instead of 1)."""
     if not poses:
         return None
-    out: list[float] = []
-    for i in range(5):
-        counts = Counter(round(p[i], _FIELD_DECIMALS) for p in poses)
-        best = min(counts, key=lambda v: _field_gap(i, v, expected[i]))
-        top, n = counts.most_common(1)[0]
-        if n >= confirmations and counts[best] < n:
-            return None
-        out.append(best)
-    return tuple(out)  # type: ignore[return-value]
+    return tuple(min((p[i] for p in poses), key=lambda v: _field_gap(i, v, expected[i]))  # type: ignore[return-value]
+                 for i in range(5))
 
 
 def confirmed_fields(poses: Sequence[Sequence[float]], *, confirmations: int = POSE_CONFIRMATIONS) -> PoseTuple | None:
@@ -183,7 +179,7 @@ def judge_pose(poses: Sequence[Sequence[float]], expected: Sequence[Sequence[flo
     if not expected:
         return tuple(poses[-1])  # type: ignore[return-value]
     for e in expected:
-        fitted = fit_expected(poses, e, confirmations=confirmations)
+        fitted = fit_expected(poses, e)
         if fitted is not None and fits(fitted, e):
             return fitted
     return confirmed_fields(poses, confirmations=confirmations)

@@ -58,10 +58,13 @@ def test_a_disagreement_confirmed_in_every_field_is_believed() -> None:
     moved = (250.0, -12.5, 308.0, -90.0, -54.8)
     assert judge_pose([moved] * (POSE_CONFIRMATIONS - 1), [EXPECTED], fits) is None
     assert judge_pose([moved] * POSE_CONFIRMATIONS, [EXPECTED], fits) == moved
-    # a garbled copy that happens to come near the expectation does not outweigh them
-    near = (250.0, -12.5, 300.4, -90.0, -54.8)
-    assert fit_expected([near] + [moved] * POSE_CONFIRMATIONS, EXPECTED) is None
-    assert judge_pose([near] + [moved] * POSE_CONFIRMATIONS, [EXPECTED], fits) == moved
+
+
+def test_each_field_is_taken_from_the_reply_nearest_the_expectation() -> None:
+    replies = [(250.3, -12.5, 308.0, -90.0, 54.8), (25.0, -12.9, 300.2, -90.0, -54.8)]
+    assert fit_expected(replies, EXPECTED) == (250.3, -12.5, 300.2, -90.0, -54.8)
+    assert fit_expected([(0.0, 0.0, 0.0, 0.0, 179.9)], (0.0, 0.0, 0.0, 0.0, -179.9))[4] == 179.9  # roll wraps
+    assert fit_expected([], EXPECTED) is None
 
 
 def test_confirmed_fields_needs_a_clear_majority_in_each_field() -> None:
