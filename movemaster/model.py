@@ -128,11 +128,13 @@ class RobotModel:
     #: Lowest z of the hand the host sends a move to, mm [guess]: the base mounting face,
     #: which is the table top. The whole hand is kept above it, from the wrist pitch axis
     #: to the fingertips (:meth:`hand_low_z`), at the end of a move and along its path.
-    workspace_floor_mm: float = setting(0.0, unit="mm", doc="[guess] lowest z of the hand, fingertips included (table top)")
+    workspace_floor_mm: float = setting(0.0, unit="mm",
+                                        doc="[guess] lowest z of the hand, fingertips included (table top)")
     #: How far the fingertips reach beyond the tool point along the gripper axis, mm
     #: [guess: the standard hand as the twin builds it, whose fingers hang 35 mm below the
     #: tool point of a gripper pointing down].
-    finger_reach_mm: float = setting(35.0, ge=0, unit="mm", doc="[guess] fingertips beyond the tool point along the gripper axis")
+    finger_reach_mm: float = setting(35.0, ge=0, unit="mm",
+                                     doc="[guess] fingertips beyond the tool point along the gripper axis")
     #: The rest of the host's workspace box of the tool point, mm [guess: the reach, no
     #: obstacle known]: x min, x max, y min, y max, z max.
     workspace_box_mm: tuple[float, ...] = setting((-1000.0, 1000.0, -1000.0, 1000.0, 1500.0), unit="mm",

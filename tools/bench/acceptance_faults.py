@@ -254,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
         ok &= met
         print(f"{c['checks']} WH checks of the joint count at {c['faults']} (the arm moved every {CHECKS_PER_POSE}):")
         print(f"  SyncErrors {c['sync_errors']}, false {c['false_sync_errors']} (target 0); read-outs that gave up "
-              f"{len(c['gave_up'])}; motions asked {c['motions_asked']}, run {c['motions_run']}, re-sent {c['resent']}; "
+              f"{len(c['gave_up'])}; motions asked {c['motions_asked']}, run {c['motions_run']}, "
+              f"re-sent {c['resent']}; "
               f"{c['wall_s']:.0f} s")
         for reason in c["gave_up"][:5]:
             print(f"  gave up: {reason}")
