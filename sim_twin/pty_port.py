@@ -14,9 +14,9 @@ framing is forced to 8N by the kernel.
 
 Host programs come and go: :class:`~sim_twin.pty_server.PtyServer` (shared with the
 serial spy) watches the slave with inotify, logs each client's open, settings and close
-(INFO, ``rvm2 -v virtual-port``) and puts the slave's termios back to their baseline when
-the last client closes (else a second pyserial open with 7E2 raises ``termios.error`` 22,
-measured). With ``reset_latch_on_open`` (default) a new client starts without the error
+(INFO, ``rvm2 -v virtual-port``) and leaves the slave, the moment a client has set it,
+in a state the next client's settings are never refused from, at any cadence (else a
+second pyserial open with 7E2 raises ``termios.error`` 22, measured: ``docs/design.md``). With ``reset_latch_on_open`` (default) a new client starts without the error
 mode II an earlier one left (:meth:`VirtualController.client_opened`). ``link``: a
 symlink to the slave (a stable device name), removed on close.
 

@@ -10,11 +10,16 @@ behind it) share. A subclass says what to do with the host's bytes
   whenever the client closes), the master non-blocking;
 * host programs coming and going: the slave is watched with inotify
   (:class:`~sim_twin.pty_watch.SlaveWatch`); each client's open, the settings it asked
-  for (its termios, as soon as it sends, and whenever it changes them) and its close are
-  logged (INFO) and passed to hooks; when the last client closes, the slave's termios go
-  back to the baseline they had after ``openpty()`` (38400, no CSTOPB, CRTSCTS or IXON):
-  without that a second pyserial open with 7E2 raises ``termios.error`` 22 (measured,
-  ``shared/docs/measured-pitfalls.md``);
+  for and its close are logged (INFO) and passed to hooks;
+* a reopen at any cadence: a pty keeps the termios its last client set, and a
+  ``tcsetattr`` that differs from them only in the bits a pty cannot keep (7 data bits,
+  parity) fails with EINVAL (measured: ``docs/design.md``, "Reopening the virtual
+  port"). The master is in packet mode and the slave has EXTPROC set, so every client
+  ``tcsetattr`` wakes the server at once (``TIOCPKT_IOCTL``); the server then reads the
+  client's settings and flips CLOCAL (:func:`disarm`), which a pty ignores and every
+  serial library sets explicitly, so the next client's request always changes something
+  the pty keeps. The same happens before the client's bytes are passed on, so a client
+  that waits for a reply always closes a disarmed slave: no race with the watcher;
 * ``link``: a symlink to the slave (a stable device name), removed when the device goes;
 * writing to the master without losing bytes when the client reads slowly.
 
@@ -29,8 +34,10 @@ import fcntl
 import logging
 import os
 import select
+import struct
 import termios
 import threading
+import time
 import tty
 
 from .pty_watch import _SIZES, _SPEEDS, InotifyUnavailable, SlaveWatch, describe_termios
@@ -39,6 +46,38 @@ from .pty_watch import _SIZES, _SPEEDS, InotifyUnavailable, SlaveWatch, describe
 READ_CHUNK = 4096
 #: Wall seconds between checks for shutdown in the server threads.
 POLL_S = 0.1
+#: ``EXTPROC`` (``<asm-generic/termbits.h>``, not exported by Python's ``termios``): with
+#: it in the slave's lflag, a packet-mode master hears of every ``tcsetattr`` on the slave.
+EXTPROC = 0o200000
+#: Packet-mode status bit: the slave's termios changed (``<asm-generic/ioctls.h>``).
+TIOCPKT_IOCTL = 0x40
+#: Wall seconds a client's settings must stay unchanged before they are reported without
+#: its bytes (node-serialport sets the speed in one ``tcsetattr`` and the rest in the next).
+SETTINGS_SETTLE_S = 0.02
+
+
+def disarm(attrs: list, avoid: list | None = None) -> list:
+    """``attrs`` (a ``termios.tcgetattr`` list) with CLOCAL flipped: what the slave is left
+    at once a client's settings have been read. If that equals ``avoid`` (the state the
+    server left before), HUPCL is flipped too.
+
+    Why CLOCAL: a pty refuses (EINVAL) a ``tcsetattr`` that changes nothing it can keep
+    (7 data bits and parity it cannot), so a client that reopens and asks for the same 7E2
+    again is refused while the slave still holds its earlier settings. Every serial library
+    sets (or clears) CLOCAL explicitly, and a pty has no carrier to ignore, so flipping it
+    makes the next request differ without changing what the client sees on the line
+    (speed, raw mode, VMIN/VTIME stay as it set them).
+
+    Why ``avoid``: the server may disarm while a client's ``tcsetattr`` is still in the
+    kernel; the call then reports EINVAL if it finds the slave as it was before the call
+    (measured: 1-29 of 100 immediate reopens). Never returning to the previous state rules
+    that out. HUPCL means nothing on a pty the server keeps open.
+    """
+    out = [list(a) if isinstance(a, list) else a for a in attrs]
+    out[2] ^= termios.CLOCAL
+    if avoid is not None and out == avoid:
+        out[2] ^= termios.HUPCL
+    return out
 
 
 def termios_fields(attrs: list) -> dict[str, object]:
@@ -68,9 +107,13 @@ class PtyServer:
         self.log = logging.getLogger(type(self).__module__)
         self._link_made = False
         self._watch: SlaveWatch | None = None
-        self._baseline: list | None = None
-        self._settings_pending = False
-        self._client_attrs: list | None = None
+        self._packet = False  # master in packet mode: told of every client tcsetattr
+        self._left: list | None = None  # the slave's termios as the server last left them
+        self._open_unreported = False  # the current client's settings are not logged yet
+        self._client_attrs: list | None = None  # the current client's settings, as it set them
+        self._unreported: list | None = None  # settings read but not reported yet
+        self._unreported_at = 0.0
+        self._unattributed: list | None = None  # settings read at a close, before the next open
         #: Host programs that have opened the device so far, and how many have it open now.
         self.clients_seen = 0
         self.clients_open = 0
@@ -103,7 +146,7 @@ class PtyServer:
         fcntl.fcntl(master, fcntl.F_SETFL, flags | os.O_NONBLOCK)
         self._master, self._slave = master, slave
         self._path = os.ttyname(slave)
-        self._baseline = termios.tcgetattr(slave)  # raw, 38400, 8N1, no flow control
+        self._arm_settings_watch(master, slave)
         try:
             self._watch = SlaveWatch(self._path)
         except InotifyUnavailable as exc:
@@ -122,6 +165,19 @@ class PtyServer:
             t.start()
             self._threads.append(t)
         return self._path
+
+    def _arm_settings_watch(self, master: int, slave: int) -> None:
+        """Packet mode on the master and EXTPROC on the slave: a client's ``tcsetattr``
+        then wakes the reading thread (without it, settings are read at the client's bytes)."""
+        try:
+            attrs = termios.tcgetattr(slave)
+            attrs[3] |= EXTPROC  # raw mode: no effect on the data (it only skips line editing)
+            termios.tcsetattr(slave, termios.TCSANOW, attrs)
+            fcntl.ioctl(master, termios.TIOCPKT, struct.pack("i", 1))
+            self._packet = True
+        except (termios.error, OSError, AttributeError) as exc:
+            self.log.debug("pty: no packet mode (%s): client settings are read at their bytes", exc)
+        self._left = termios.tcgetattr(slave)  # raw, 38400, 8N1, no flow control
 
     # -- hooks for subclasses -----------------------------------------------------------
     def _extra_threads(self) -> list[tuple[object, str]]:
@@ -160,12 +216,14 @@ class PtyServer:
         try:
             while self.serving:
                 watch = [self._watch.fd] if self._watch is not None and self._watch.fd >= 0 else []
+                wait = SETTINGS_SETTLE_S if self._unreported is not None else POLL_S
                 try:
-                    ready, _, _ = select.select([self._master, self._wake_r, *watch], [], [], POLL_S)
+                    ready, _, _ = select.select([self._master, self._wake_r, *watch], [], [], wait)
                 except (OSError, ValueError):
                     break
                 if watch and watch[0] in ready:  # opens and closes first: they came before the data
                     self._client_events()
+                self._report_settled()
                 self._tick()
                 if self._wake_r in ready:
                     os.read(self._wake_r, 64)
@@ -182,9 +240,14 @@ class PtyServer:
                         continue
                     self.log.warning("pty %s: read failed: %s", self._path, exc)
                     break
+                if self._packet and data:
+                    status, data = data[0], data[1:]
+                    if status & TIOCPKT_IOCTL:  # a client changed its termios
+                        self._capture_settings(attribute=True)
                 if not data:
                     continue
-                self._check_client_settings()
+                self._capture_settings(attribute=True)  # before the reply: the client closes a disarmed slave
+                self._report_settings()
                 self.bytes_in += len(data)
                 if not self._host_data(data):
                     break
@@ -210,55 +273,82 @@ class PtyServer:
             self.log.warning("pty %s: client watch failed: %s", self._path, exc)
             self._watch.close()
             return
-        for event in events:
+        for i, event in enumerate(events):
             self.clients_open = event.clients
             if event.opened:
+                self._report_settings()  # the previous client's, if still pending
                 self.clients_seen += 1
                 self.log.info("pty %s: client #%d opened the device (%d open)", self._path, self.clients_seen,
                               event.clients)
-                self._settings_pending = True
+                self._open_unreported = True
                 self._client_attrs = None
                 self._client_opened(self.clients_seen)
+                if self._unattributed is not None:  # set before its open was read
+                    self._unreported, self._unattributed = self._unattributed, None
+                    self._unreported_at = time.monotonic()
+                self._capture_settings(attribute=True)
             else:
-                settings = self.termios_text()
-                self.log.info("pty %s: client #%d closed the device (it had set %s)%s", self._path,
-                              self.clients_seen, settings, "" if event.clients else "; back to the baseline 38400 8N1")
-                if event.clients == 0:
-                    self._restore_baseline()
+                # A late change of this client's, or the next client's (its open not read
+                # yet): disarm at once either way; attribute it to this one only if no open follows.
+                later_open = any(e.opened for e in events[i + 1:])
+                self._capture_settings(attribute=not later_open)
+                self._report_settings()
+                settings = self.client_settings_text()
+                self.log.info("pty %s: client #%d closed the device (it had set %s)", self._path,
+                              self.clients_seen, settings)
                 self._client_closed(self.clients_seen, settings, event.clients)
 
     def termios_text(self) -> str:
-        """The slave's termios in words (``9600 8N2 RTS/CTS``): what the client set."""
+        """The slave's termios in words (``9600 8N2 RTS/CTS``), as the kernel holds them now."""
         try:
             return describe_termios(termios.tcgetattr(self._slave))
         except (termios.error, OSError) as exc:
             return f"unknown settings ({exc})"
 
-    def _check_client_settings(self) -> None:
-        """At the host's bytes: report its settings once after it opened, and every change."""
+    def client_settings_text(self) -> str:
+        """The current client's settings in words, as it set them (before :func:`disarm`)."""
+        if self._client_attrs is None:
+            return self.termios_text()
+        return describe_termios(self._client_attrs)
+
+    def _capture_settings(self, *, attribute: bool) -> None:
+        """If a client changed the slave's termios since the server last left them: keep
+        them as that client's settings (reported a moment later, :meth:`_report_settings`)
+        and disarm the slave at once, so the next open is never refused (:func:`disarm`).
+        ``attribute=False``: kept for the next client whose open is read."""
+        if self._slave < 0:
+            return
         try:
             attrs = termios.tcgetattr(self._slave)
-        except (termios.error, OSError):
+            if attrs == self._left:
+                return
+            termios.tcsetattr(self._slave, termios.TCSANOW, disarm(attrs, self._left))
+            self._left = termios.tcgetattr(self._slave)
+        except (termios.error, OSError) as exc:
+            self.log.warning("pty %s: cannot read or disarm the client's settings: %s", self._path, exc)
             return
-        if not self._settings_pending and attrs == self._client_attrs:
+        if attribute:
+            self._unreported, self._unreported_at = attrs, time.monotonic()
+        else:
+            self._unattributed = attrs
+
+    def _report_settled(self) -> None:
+        """Report settings that have stayed unchanged for :data:`SETTINGS_SETTLE_S`."""
+        if self._unreported is not None and time.monotonic() - self._unreported_at >= SETTINGS_SETTLE_S:
+            self._report_settings()
+
+    def _report_settings(self) -> None:
+        """Log the current client's settings once after its open, and every real change."""
+        attrs, self._unreported = self._unreported, None
+        if attrs is None or attrs == self._client_attrs:
             return
-        first = self._settings_pending
-        self._settings_pending = False
+        first = self._open_unreported
+        self._open_unreported = False
         self._client_attrs = attrs
         self.log.info("pty %s: client #%d %s %s (a pty carries 8 data bits without parity, whatever it "
                       "asks)", self._path, self.clients_seen, "asked for" if first else "changed to",
                       describe_termios(attrs))
         self._client_settings(self.clients_seen, attrs)
-
-    def _restore_baseline(self) -> None:
-        """The slave's termios as after ``openpty()``: 38400, no CSTOPB/CRTSCTS/IXON. A pty
-        keeps what its last client set, and the kernel refuses a second 7E2 open otherwise."""
-        if self._baseline is None or self._slave < 0:
-            return
-        try:
-            termios.tcsetattr(self._slave, termios.TCSANOW, self._baseline)
-        except (termios.error, OSError) as exc:
-            self.log.warning("pty %s: cannot restore the baseline settings: %s", self._path, exc)
 
     # -- the stable name ------------------------------------------------------------------
     def _make_link(self) -> None:
@@ -366,4 +456,4 @@ class PtyServer:
         self.close()
 
 
-__all__ = ["POLL_S", "PtyServer", "READ_CHUNK", "termios_fields"]
+__all__ = ["POLL_S", "PtyServer", "READ_CHUNK", "disarm", "termios_fields"]

@@ -7,9 +7,9 @@ server's own descriptor, opened by ``openpty()`` before the watch starts, is not
 
 Why the server cares (``shared/docs/measured-pitfalls.md``, measured again here): a pty
 keeps the termios its last client set. A pyserial client that opens it with 9600 7E2
-RTS/CTS a second time gets ``termios.error (22, 'Invalid argument')``; putting the slave
-back to its baseline (38400, no CSTOPB, CRTSCTS, IXON) when the last client closes it
-makes every later open work. :func:`describe_termios` turns a termios into the text the
+RTS/CTS a second time gets ``termios.error (22, 'Invalid argument')``; the server
+changes the slave's settings a little as soon as a client has set them
+(:func:`sim_twin.pty_server.disarm`) so every later open works. :func:`describe_termios` turns a termios into the text the
 server logs for each client.
 """
 

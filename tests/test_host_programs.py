@@ -153,7 +153,8 @@ def test_each_client_is_logged_with_its_settings(pty, caplog):
             client.close()
         assert wait_for(lambda: "closed the device" in caplog.text)
     text = caplog.text
-    assert "client #1 opened" in text and "9600" in text and "RTS/CTS" in text and "baseline" in text
+    assert "client #1 opened" in text and "client #1 asked for 9600 8N2 RTS/CTS" in text
+    assert "client #1 closed the device (it had set 9600 8N2 RTS/CTS)" in text
 
 
 def test_lower_case_input_is_rejected_with_a_message_that_says_so(pty, caplog):

@@ -1,7 +1,7 @@
 """The serial spy: a pseudo-terminal for a host program, every byte passed on to the arm and logged.
 
 :class:`Spy` serves a pseudo-terminal (the machinery of :class:`sim_twin.pty_server.PtyServer`:
-inotify client tracking, the baseline termios after each close, ``--link``) and forwards
+inotify client tracking, the slave's settings never left in a state that refuses the next client, ``--link``) and forwards
 every byte a host program writes to the drive unit's port, and every byte the unit sends
 back, unchanged. Both directions go into a session log (:mod:`movemaster.sessionlog`), line
 by line. What the spy adds to the bytes: nothing. What it cuts: a host write that holds
