@@ -224,7 +224,7 @@ class VirtualController:
         try:
             reply = unit.execute(line.data, line.overflow)
             if reply is not None:
-                self._line.emit(reply)
+                self._line.emit(reply, unit.settings.reply_end.encode("ascii"))
         finally:
             after = self._line.faults.errmode1_after
             if after is not None and unit.lines_received >= after and not unit.error_mode_1:

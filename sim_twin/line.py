@@ -188,6 +188,8 @@ class SerialLine:
         self.name = name
         self.faults = faults or FaultPlan()
         self.wire = bool(wire)
+        #: The end of the last reply emitted (what :meth:`read_line` reads up to).
+        self.reply_end = REPLY_END
         self._pacer = pacer
         self._char_s = serial.wire_seconds(1)
         self._rng = random.Random(self.faults.seed)
@@ -295,9 +297,11 @@ class SerialLine:
         return self._pacer.wait_until(self._rx_free, timeout)
 
     # -- output -------------------------------------------------------------------------
-    def emit(self, text: str) -> None:
-        """Queue one reply line (CR LF added), with wire time, delay and line faults."""
-        raw = text.encode("ascii") + REPLY_END
+    def emit(self, text: str, end: bytes = REPLY_END) -> None:
+        """Queue one reply line (``end`` added: CR LF, or CR with SW1 bit 1 down), with
+        wire time, delay and line faults."""
+        self.reply_end = end
+        raw = text.encode("ascii") + end
         data = self._corrupt(raw) if self.faults.corrupts else raw
         delay = self.faults.delay
         if self._pacer.simulated:
@@ -409,8 +413,9 @@ class SerialLine:
                     return False
 
     def read_line(self, timeout: float | None = 0.0) -> bytes:
-        """Read up to and including the next CR LF (or what arrives within ``timeout``)."""
-        return self.read_output(None, timeout, until=REPLY_END)
+        """Read up to and including the next reply end (CR LF, or CR as last emitted), or
+        what arrives within ``timeout``."""
+        return self.read_output(None, timeout, until=self.reply_end)
 
     def _wait_release(self, now: float, deadline: float | None) -> bool:
         """Wait (holding ``_out_cond``) for the next byte, a notification or ``deadline``.

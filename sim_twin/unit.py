@@ -60,6 +60,8 @@ log = logging.getLogger(__name__)
 
 #: Commands executed while error mode II is latched, by default [guess]: RS and the read-outs.
 ACCEPTED_WHILE_LATCHED: frozenset[str] = READOUT_COMMANDS | {"RS"}
+#: Reply ends the unit can be switched to (SW1 bit 1).
+REPLY_ENDS = ("\r", "\r\n")
 #: ER codes.
 STATUS_OK, STATUS_MODE_I, STATUS_MODE_II = 0, 1, 2
 #: A numbered host line stores a program line [guess]: ``10 MJ +5.0,...``.
@@ -104,12 +106,19 @@ class ControllerSettings:
     program_step_limit: int = 100_000
     #: The input port's value (ID, IN, TB): no external hardware, all bits off [emulator].
     inputs: int = 0
+    #: End of each reply line: CR LF (SW1 bit 1 up, as every driver saw [multi]) or CR
+    #: (bit 1 down) [single] (:mod:`sim_twin.switches`).
+    reply_end: str = "\r\n"
+    #: HO is accepted (SW1 bit 4 up) [single]; the factory position is a [guess].
+    ho_allowed: bool = True
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.accepted_while_latched) - set(COMMANDS))
         if unknown:
             raise ValueError(f"accepted_while_latched names unknown commands: {', '.join(unknown)}")
         object.__setattr__(self, "accepted_while_latched", frozenset(self.accepted_while_latched))
+        if self.reply_end not in REPLY_ENDS:
+            raise ValueError(f"reply_end must be CR or CR LF (SW1 bit 1), got {self.reply_end!r}")
 
 
 @dataclass(frozen=True)

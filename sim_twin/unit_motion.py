@@ -252,6 +252,8 @@ class MotionCommands:
         self._move_to(self._check(origin))
 
     def _cmd_ho(self) -> None:
+        if not self.settings.ho_allowed:
+            raise Rejected("HO is refused with DIP switch SW1 bit 4 down (ControllerSettings.ho_allowed)")
         self._require_nest()
         self.origin_joints = self.joints
 

@@ -110,7 +110,7 @@ class ProgramCommands:
                 n = run.next_line
         finally:
             self._run = None
-        return "\r\n".join(replies) if replies else None
+        return self.settings.reply_end.join(replies) if replies else None
 
     def _running(self, mnemonic: str) -> ProgramRun:
         if self._run is None:

@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--keep-latch", action="store_true",
                    help="keep error mode II latched from one client to the next (default: a new client "
                         "starts without the previous client's error mode II)")
+    p.add_argument("--sw1", metavar="BITS", default=None,
+                   help="DIP switch SW1 of the drive unit, e.g. 1=down,4=up: bit 1 down ends replies with CR "
+                        "(up: CR LF, default), bit 4 down refuses HO (up: allowed, default); docs/protocol.md")
     f = p.add_argument_group("fault injection")
     f.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability a reply byte is lost")
     f.add_argument("--garble", type=float, default=0.0, metavar="P", help="probability a reply byte is garbled")
@@ -59,6 +62,15 @@ def run_virtual_port(args: argparse.Namespace) -> int:
     opts = SimOptions(model=args.model, clock=args.clock, scale=args.scale, wire=args.wire,
                       twin=args.twin, faults=faults)
     controller = build_controller(opts, name="virtual-port")
+    if args.sw1 is not None:
+        from sim_twin.switches import apply_sw1
+
+        try:
+            controller.settings = apply_sw1(controller.settings, args.sw1)
+        except ValueError as exc:
+            controller.close()
+            print(f"rvm2 virtual-port: --sw1: {exc}", file=sys.stderr)
+            return 2
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
