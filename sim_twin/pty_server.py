@@ -54,6 +54,8 @@ TIOCPKT_IOCTL = 0x40
 #: Wall seconds a client's settings must stay unchanged before they are reported without
 #: its bytes (node-serialport sets the speed in one ``tcsetattr`` and the rest in the next).
 SETTINGS_SETTLE_S = 0.02
+#: Disarm attempts when a client keeps changing its settings under the server.
+_DISARM_TRIES = 3
 
 
 def disarm(attrs: list, avoid: list | None = None) -> list:
@@ -322,11 +324,19 @@ class PtyServer:
             attrs = termios.tcgetattr(self._slave)
             if attrs == self._left:
                 return
-            termios.tcsetattr(self._slave, termios.TCSANOW, disarm(attrs, self._left))
-            self._left = termios.tcgetattr(self._slave)
+            client = attrs
+            for _ in range(_DISARM_TRIES):
+                target = disarm(client, self._left)
+                termios.tcsetattr(self._slave, termios.TCSANOW, target)
+                self._left = target  # computed, not read back: a read-back could be the client's next call
+                now = termios.tcgetattr(self._slave)
+                if now == target:
+                    break
+                client = now  # the client set again meanwhile (node-serialport sets twice)
         except (termios.error, OSError) as exc:
             self.log.warning("pty %s: cannot read or disarm the client's settings: %s", self._path, exc)
             return
+        attrs = client
         if attribute:
             self._unreported, self._unreported_at = attrs, time.monotonic()
         else:
