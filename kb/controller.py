@@ -501,5 +501,10 @@ class GraspController:
         if max(abs(x) for x in delta) > self.arm.model.max_move_deg:
             log.info("recalled motion exceeds the arm's move cap: trial and error instead")
             return False
+        try:
+            self.arm.model.check_joint_path(q, target, "the recalled motion")
+        except LimitError as exc:
+            log.info("%s: trial and error instead", exc)
+            return False
         self.arm.move_joints(delta)
         return True

@@ -91,9 +91,17 @@ class Look(NamedTuple):
 
 def step_within_limits(arm: Arm, pose: tuple[float, ...], dq: np.ndarray, margin_deg: float) -> bool:
     """The control-word step ``dq`` from ``pose`` ends inside the joint limits, ``margin_deg``
-    beyond the arm's own margin (the wrist pitch following the vertical-gripper rule)."""
+    beyond the arm's own margin (the wrist pitch following the vertical-gripper rule), and
+    the hand stays above the table all along its joint-interpolated path (the arm refuses
+    the motion otherwise: :meth:`movemaster.model.RobotModel.check_joint_path`)."""
     target = np.array(pose, dtype=float) + np.array(arm.vertical_delta(*dq))
-    return arm.model.within_limits(target, margin=arm.model.limit_margin_deg + margin_deg)
+    if not arm.model.within_limits(target, margin=arm.model.limit_margin_deg + margin_deg):
+        return False
+    try:
+        arm.model.check_joint_path(pose, target)
+    except LimitError:
+        return False
+    return True
 
 
 def turn_roll(arm: Arm, config: ServoConfig, roll0: float, done: int) -> int | None:
