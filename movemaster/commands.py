@@ -302,9 +302,16 @@ if len(COMMANDS) != len(_SPECS):  # pragma: no cover - a table edit that repeats
 
 #: The commands that answer with one line (WH, ER, PR, LR, CR, DR).
 READOUT_COMMANDS: frozenset[str] = frozenset(m for m, s in COMMANDS.items() if s.replies)
+#: Commands the unit executes only when sent directly, never as a stored program line:
+#: listed "direct only" in the data file of an RV-M1 simulator that cites the manual
+#: [single] (``shared/docs/rvm2-protocol.md`` section 6). What the unit does with such a
+#: line is not described: refusing it with error mode II, like any bad line, is a [guess].
+DIRECT_ONLY_COMMANDS: frozenset[str] = frozenset({"MJ", "MP", "PD", "DL"})
+if not DIRECT_ONLY_COMMANDS <= set(COMMANDS):  # pragma: no cover - a table edit that drops one
+    raise RuntimeError("DIRECT_ONLY_COMMANDS names a command the table does not have")
 
 __all__ = [
-    "ANGLE_LIMIT", "COMMANDS", "COMMENT_PREFIX", "COUNTER_RANGE", "CommandSpec", "DEFAULT_LIMITS", "ERROR_CODES",
-    "FieldKind", "FieldSpec", "JOINT_NUMBERS", "Limits", "MS_POINTS_RANGE", "PROGRAM_LINES", "READOUT_COMMANDS",
+    "ANGLE_LIMIT", "COMMANDS", "COMMENT_PREFIX", "COUNTER_RANGE", "CommandSpec", "DEFAULT_LIMITS",
+    "DIRECT_ONLY_COMMANDS", "ERROR_CODES", "FieldKind", "FieldSpec", "JOINT_NUMBERS", "Limits", "MS_POINTS_RANGE", "PROGRAM_LINES", "READOUT_COMMANDS",
     "ReplyKind", "SPEED_RANGE", "TOOL_LENGTH_RANGE", "WIRE_NUMBER_LIMIT", "WORD_RANGE",
 ]

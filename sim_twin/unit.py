@@ -46,7 +46,7 @@ from typing import Any, ClassVar
 
 from movemaster.arm import JointVector, quantize
 from movemaster.clock import Clock, SimulatedClock
-from movemaster.commands import COMMENT_PREFIX, READOUT_COMMANDS
+from movemaster.commands import COMMENT_PREFIX, DIRECT_ONLY_COMMANDS, READOUT_COMMANDS
 from movemaster.errors import LimitError, ProtocolError
 from movemaster.model import POWER_ON_SPEED_LEVEL, RobotModel, get_model
 from movemaster.protocol import COMMANDS, CommandSpec, Limits, format_error_status, format_pose, parse_command
@@ -64,7 +64,7 @@ ACCEPTED_WHILE_LATCHED: frozenset[str] = READOUT_COMMANDS | {"RS"}
 REPLY_ENDS = ("\r", "\r\n")
 #: ER codes.
 STATUS_OK, STATUS_MODE_I, STATUS_MODE_II = 0, 1, 2
-#: A numbered host line stores a program line [guess]: ``10 MJ +5.0,...``.
+#: A numbered host line stores a program line [guess]: ``10 DJ 1,+5.0``.
 _PROGRAM_LINE = re.compile(rb"\s*(\d+)\s+(\S.*)\Z", re.DOTALL)
 #: Two letters at the start of a line that would be a mnemonic in upper case.
 _LOWER_MNEMONIC = re.compile(rb"\s*([A-Za-z]{2})")
@@ -111,14 +111,35 @@ class ControllerSettings:
     reply_end: str = "\r\n"
     #: HO is accepted (SW1 bit 4 up) [single]; the factory position is a [guess].
     ho_allowed: bool = True
+    #: Commands refused as program lines: MJ MP PD DL, "direct only" per an RV-M1
+    #: simulator's data file citing the manual [single]; refused with error mode II at entry
+    #: (and under RN, for a line put in by :meth:`DriveUnit.load_program`) [guess]. An empty
+    #: set stores any line that parses.
+    direct_only: frozenset[str] = DIRECT_ONLY_COMMANDS
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.accepted_while_latched) - set(COMMANDS))
         if unknown:
             raise ValueError(f"accepted_while_latched names unknown commands: {', '.join(unknown)}")
         object.__setattr__(self, "accepted_while_latched", frozenset(self.accepted_while_latched))
+        unknown = sorted(set(self.direct_only) - set(COMMANDS))
+        if unknown:
+            raise ValueError(f"direct_only names unknown commands: {', '.join(unknown)}")
+        object.__setattr__(self, "direct_only", frozenset(self.direct_only))
         if self.reply_end not in REPLY_ENDS:
             raise ValueError(f"reply_end must be CR or CR LF (SW1 bit 1), got {self.reply_end!r}")
+
+
+def direct_only_refusal(mnemonic: str, direct_only: frozenset[str]) -> str | None:
+    """Why ``mnemonic`` cannot be a program line (it is direct-execution only), or None.
+
+    The sources say only that MJ MP PD DL are "direct only" [single]; that the unit beeps
+    and latches error mode II when one is entered as a program line is a [guess] (it is
+    what every other bad line does, ``docs/protocol.md``)."""
+    if mnemonic in direct_only:
+        return (f"{mnemonic} is direct-execution only: it cannot be a program line "
+                "(ControllerSettings.direct_only)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -315,6 +336,11 @@ class DriveUnit(MotionCommands, ProgramCommands):
             self._reject(raw, self._why_not(raw, exc))
             return None
         mnemonic = cmd.mnemonic
+        if in_program:
+            refusal = direct_only_refusal(mnemonic, self.settings.direct_only)
+            if refusal is not None:  # a line load_program put in without the entry check
+                self._reject(raw, refusal)
+                return None
         try:
             if self.error_mode_1 and mnemonic not in self.settings.accepted_while_latched:
                 self._drop(raw, "error mode I (hardware) is latched: power-cycle the unit")
@@ -361,9 +387,13 @@ class DriveUnit(MotionCommands, ProgramCommands):
             return
         if not text.lstrip().startswith(COMMENT_PREFIX.encode("ascii")):
             try:
-                parse_command(text, limits=self.limits)
+                cmd = parse_command(text, limits=self.limits)
             except ProtocolError as exc:
                 self._reject(raw, f"program line {n}: {self._why_not(text, exc)}")
+                return
+            refusal = direct_only_refusal(cmd.mnemonic, self.settings.direct_only)
+            if refusal is not None:
+                self._reject(raw, f"program line {n}: {refusal}")
                 return
         self.program[n] = text.decode("ascii").rstrip(" ")
 
@@ -444,5 +474,5 @@ DriveUnit.DISPATCH = build_dispatch(DriveUnit)
 
 __all__ = [
     "ACCEPTED_WHILE_LATCHED", "ControllerSettings", "DriveUnit", "JOINT_DIGITS", "NOT_EMULATED", "NotEmulated",
-    "READOUT_COMMANDS", "build_dispatch",
+    "READOUT_COMMANDS", "build_dispatch", "direct_only_refusal",
 ]

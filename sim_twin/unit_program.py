@@ -4,8 +4,10 @@ A mixin of :class:`~sim_twin.unit.DriveUnit` (split from it by responsibility). 
 RV-M1 manual's program commands are said to do ([guess] throughout, see
 ``docs/protocol.md``):
 
-* numbered host lines (``10 MJ +5.0,...``) are stored as program lines (the unit's
-  ``execute``); ``RN [a[,b]]`` runs lines a..b in order, each **through the same parse,
+* numbered host lines (``10 DJ 1,+5.0``) are stored as program lines (the unit's
+  ``execute``), except the direct-execution-only MJ MP PD DL (``10 MJ ...`` is refused
+  with error mode II and nothing is stored: the list [single], the error [guess];
+  :attr:`ControllerSettings.direct_only`); ``RN [a[,b]]`` runs lines a..b in order, each **through the same parse,
   latch and handlers as a command from the host** (:meth:`DriveUnit.run_line`); a read-out
   in a program sends its reply to the host like a direct one;
 * ``ED`` ends the run; ``GT`` jumps; ``GS``/``RT`` call and return; ``RC n`` .. ``NX``

@@ -295,15 +295,43 @@ def test_pr_of_an_empty_slot_is_an_error_if_set_so():
 
 
 def test_numbered_lines_are_stored_and_read_by_lr(unit):
-    assert unit.execute("10 MJ +5.0,+0.0,+0.0,+0.0,+0.0  ") is None
-    assert unit.execute("LR 10") == "MJ +5.0,+0.0,+0.0,+0.0,+0.0"
+    assert unit.execute("10 DJ 1,+5.0  ") is None
+    assert unit.execute("LR 10") == "DJ 1,+5.0"
     assert unit.joints == NEST and unit.error_status == 0  # stored, not executed
     assert unit.execute("12 XX") is None and unit.error_status == 2 and "program line 12" in unit.last_error
     unit.execute("RS")
     unit.execute("3000 NT")
     assert unit.error_status == 2 and "3000" in unit.last_error
     unit.load_program({20: "GO"})
-    assert unit.program == {10: "MJ +5.0,+0.0,+0.0,+0.0,+0.0", 20: "GO"}
+    assert unit.program == {10: "DJ 1,+5.0", 20: "GO"}
+
+
+@pytest.mark.parametrize("mnemonic", ["MJ", "MP", "PD", "DL"])
+def test_a_direct_only_command_is_refused_as_a_program_line_and_nothing_is_stored(homed, mnemonic):
+    assert homed.execute(f"10 {EXAMPLES[mnemonic]}") is None
+    assert homed.error_status == 2  # error mode II, nothing on the line [guess]
+    assert "program line 10" in homed.last_error and f"{mnemonic} is direct-execution only" in homed.last_error
+    assert homed.program == {} and homed.execute("LR 10") == ""
+    assert homed.joints == NEST and homed.positions == {}  # not executed either
+    homed.execute("RS")
+    homed.execute(EXAMPLES[mnemonic])  # sent directly it works
+    assert homed.error_status == 0, homed.last_error
+
+
+def test_a_direct_only_line_put_in_by_load_program_is_refused_under_rn(homed):
+    homed.load_program({1: "MJ +5.0,+0.0,+0.0,+0.0,+0.0", 2: "GO"})
+    homed.execute("GC")
+    assert homed.execute("RN") is None
+    assert homed.error_status == 2 and "MJ is direct-execution only" in homed.last_error
+    assert homed.joints == NEST and not homed.gripper_open  # the run stopped at line 1
+
+
+def test_which_commands_are_direct_only_is_a_setting():
+    unit = DriveUnit(settings=ControllerSettings(direct_only=frozenset()))
+    assert unit.execute("10 MJ +5.0,+0.0,+0.0,+0.0,+0.0") is None and unit.error_status == 0
+    assert unit.program == {10: "MJ +5.0,+0.0,+0.0,+0.0,+0.0"}
+    with pytest.raises(ValueError, match="direct_only names unknown commands: ZZ"):
+        ControllerSettings(direct_only=frozenset({"ZZ"}))
 
 
 def test_program_entry_is_a_setting():

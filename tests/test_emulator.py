@@ -488,11 +488,18 @@ def test_a_blocked_reader_gets_a_reply_fed_from_another_thread(ctl):
 
 
 def test_program_lines_are_stored_and_read_by_lr(ctl):
-    assert send(ctl, b"10 MJ +5.0,+0.0,+0.0,+0.0,+0.0\rLR 10\r") == b"MJ +5.0,+0.0,+0.0,+0.0,+0.0\r\n"
+    assert send(ctl, b"10 DJ 1,+5.0\rLR 10\r") == b"DJ 1,+5.0\r\n"
     assert ctl.joints == quantize(RV_M2.nest_joints_deg)  # stored, not executed
     assert send(ctl, b"LR 11\r") == b"\r\n"
     assert send(ctl, b"ER\r") == b"0\r\n"
     assert send(ctl, b"12 XX\rER\r") == b"2\r\n"
+
+
+def test_a_direct_only_program_line_is_refused_over_the_line(ctl):
+    # The case: `10 MJ 10,0,0,0,0` was stored and listed; MJ is direct only [single].
+    assert send(ctl, b"10 MJ 10,0,0,0,0\rER\r") == b"2\r\n"
+    assert "direct-execution only" in ctl.last_error
+    assert send(ctl, b"RS\rLR 10\r") == b"\r\n"  # nothing was stored
 
 
 def test_concurrent_writers_get_whole_replies(ctl):
