@@ -52,6 +52,7 @@ from movemaster.model import POWER_ON_SPEED_LEVEL, RobotModel, get_model
 from movemaster.protocol import COMMANDS, CommandSpec, Limits, format_error_status, format_pose, parse_command
 
 from .backend import KinematicBackend, MotionBackend
+from .origin import OG_TARGET_DEFAULT, OG_TARGETS
 from .pacing import Pacer
 from .unit_motion import JOINT_DIGITS, MotionCommands, Pose, Rejected
 from .unit_program import ProgramCommands, ProgramRun
@@ -98,7 +99,11 @@ class ControllerSettings:
     hand_before_move: bool = True
     #: SP level after power-on [guess].
     initial_speed_level: int = POWER_ON_SPEED_LEVEL
-    #: Posture of OG until HO sets one; None: the model's nest posture [guess].
+    #: Where OG goes (:mod:`sim_twin.origin`): ``"ho"`` the HO reference posture (the
+    #: manual as cited [single], the default), ``"zeros"`` all joints 0 (another source
+    #: [single]), ``"nest"`` the nest posture (the twin's earlier behaviour) [disputed].
+    og_target: str = OG_TARGET_DEFAULT
+    #: Posture of OG (``og_target="ho"``) until HO sets one; None: the nest posture [guess].
     origin_joints: tuple[float, ...] | None = None
     #: Joint angles at power-on (before NT); None: the nest posture [guess].
     power_on_joints: tuple[float, ...] | None = None
@@ -126,6 +131,8 @@ class ControllerSettings:
         if unknown:
             raise ValueError(f"direct_only names unknown commands: {', '.join(unknown)}")
         object.__setattr__(self, "direct_only", frozenset(self.direct_only))
+        if self.og_target not in OG_TARGETS:
+            raise ValueError(f"og_target must be one of {'|'.join(OG_TARGETS)}, got {self.og_target!r}")
         if self.reply_end not in REPLY_ENDS:
             raise ValueError(f"reply_end must be CR or CR LF (SW1 bit 1), got {self.reply_end!r}")
 

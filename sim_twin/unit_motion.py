@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING, Any
 
 from movemaster.arm import JointVector, quantize, straight_line_path, straight_line_seconds
 
+from .origin import og_posture
+
 if TYPE_CHECKING:  # pragma: no cover - annotations only
     from movemaster.model import RobotModel
 
@@ -248,7 +250,8 @@ class MotionCommands:
 
     def _cmd_og(self) -> None:
         self._require_nest()
-        origin = self.origin_joints or self.settings.origin_joints or self.model.nest_joints_deg
+        origin = og_posture(self.settings.og_target, self.origin_joints, self.settings.origin_joints,
+                            self.model.nest_joints_deg)  # sim_twin.origin: the sources disagree
         self._move_to(self._check(origin))
 
     def _cmd_ho(self) -> None:

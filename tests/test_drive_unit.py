@@ -207,6 +207,24 @@ def test_og_drives_to_the_origin_posture(homed):
     assert unit.joints == origin and unit.error_status == 0
 
 
+HO_POSTURE = (NEST[0] + 30.0,) + tuple(NEST[1:])  # the nest turned 30 deg at the waist
+
+
+@pytest.mark.parametrize("target, expected", [("ho", HO_POSTURE), ("zeros", (0.0,) * 5), ("nest", NEST)])
+def test_og_goes_where_og_target_says(target, expected):
+    unit = DriveUnit(settings=ControllerSettings(og_target=target))
+    run(unit, "NT", "MJ +30.0,+0,+0,+0,+0", "HO", "MJ -10.0,+0,+0,-20.0,+0", "OG")
+    assert unit.error_status == 0, unit.last_error
+    assert unit.joints == quantize(expected)
+    assert unit.execute("WH") == format_pose(unit.model.forward(quantize(expected)))
+
+
+def test_og_target_defaults_to_the_ho_posture_and_refuses_unknown_values():
+    assert ControllerSettings().og_target == "ho"  # the manual as cited [single; disputed]
+    with pytest.raises(ValueError, match="og_target must be one of ho|zeros|nest"):
+        ControllerSettings(og_target="home")
+
+
 def test_gripper_and_grip_force(homed):
     run(homed, "GC", "GP 10,4,30")
     assert homed.backend.calls == [("gripper", False, RV_M2.gripper_seconds), ("grip_force", 10, 4, 30)]
