@@ -96,3 +96,6 @@ def test_virtual_port_sw1_option_and_a_clear_error():
     done = subprocess.run([sys.executable, "-m", "tools.cli", "virtual-port", "--sw1", "3=up"], cwd=ROOT,
                           capture_output=True, text=True, timeout=30)
     assert done.returncode == 2 and "SW1 bit 3" in done.stderr and "Traceback" not in done.stderr
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "virtual-port", "--og", "home"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=30)
+    assert done.returncode == 2 and "--og='home'" in done.stderr and "Traceback" not in done.stderr

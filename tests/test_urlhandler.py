@@ -212,6 +212,43 @@ def test_bad_option_values_raise_valueerror(url):
         serial.serial_for_url(url)
 
 
+def test_sw1_option_gives_cr_only_replies_and_refuses_ho():
+    p = open_url("rvm2sim://?sw1=1=down,4=down")
+    try:
+        p.write(b"ER\r")
+        assert p.read_until(b"\r") == b"0\r"
+        p.timeout = 0.2
+        assert p.read(1) == b""  # no LF follows
+        p.timeout = 1.0
+        p.write(b"NT\rHO\rER\r")
+        assert p.read_until(b"\r") == b"2\r" and "SW1 bit 4" in p.controller.last_error
+    finally:
+        p.close()
+    assert parse_url("rvm2sim://?sw1=1%3Dup").settings.reply_end == "\r\n"  # percent-encoded works too
+    assert parse_url("rvm2sim://").settings.reply_end == "\r\n"  # the default: bit 1 up
+
+
+def test_og_option_reaches_the_controller():
+    p = open_url("rvm2sim://?og=zeros")
+    try:
+        p.write(b"NT\rOG\r")
+        assert parse_pose(ask(p, b"WH")) == pytest.approx(RV_M2.forward((0.0,) * 5), abs=0.05)
+    finally:
+        p.close()
+    assert parse_url("rvm2sim://").settings.og_target == "ho"
+
+
+@pytest.mark.parametrize("url, words", [
+    ("rvm2sim://?sw1=3=up", "sw1='3=up': SW1 bit 3: no source describes it"),
+    ("rvm2sim://?sw1=1=sideways", "not up or down"),
+    ("rvm2sim://?sw1=1", "BIT=up|down"),
+    ("rvm2sim://?og=home", "og='home': must be one of ho|zeros|nest"),
+])
+def test_bad_sw1_and_og_values_are_a_clear_valueerror(url, words):
+    with pytest.raises(ValueError, match=words.replace("|", "\\|")):
+        serial.serial_for_url(url)
+
+
 # -- faults --------------------------------------------------------------------------------
 def test_drop_makes_replies_time_out():
     p = open_url("rvm2sim://?drop=1", timeout=0.05)

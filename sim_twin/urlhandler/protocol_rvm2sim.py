@@ -21,7 +21,13 @@ Query options (unknown ones raise ``ValueError`` naming them):
 ``seed=N``                seed of the fault RNG
 ``vanish_after=N``        the port disappears after N command lines
 ``errmode1=1``            error mode I latched from power-on (RS cannot clear it)
+``sw1=BITS``              DIP switch SW1 (:mod:`sim_twin.switches`), e.g. ``1=down,4=up``:
+                          bit 1 down ends replies with CR, bit 4 down refuses HO
+``og=ho|zeros|nest``      where OG goes (:mod:`sim_twin.origin`), default ``ho``
 ========================  =============================================================
+
+Controller settings have no file form (the model TOML, ``model=PATH``, holds the robot's
+geometry, limits and line settings only), so ``sw1`` and ``og`` are query options.
 
 Closing the port closes a controller the URL created; a session's controller stays.
 
@@ -35,7 +41,7 @@ import logging
 import numbers
 import urllib.parse
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from serial.serialutil import LF, PortNotOpenError, SerialBase, SerialException, to_bytes
 
@@ -43,8 +49,10 @@ from movemaster.clock import Clock, RealClock, SimulatedClock
 from movemaster.model import get_model
 
 from .. import sessions
-from ..controller import FaultPlan, PortVanishedError, VirtualController
+from ..controller import ControllerSettings, FaultPlan, PortVanishedError, VirtualController
 from ..line import FAULT_OPTIONS, option_flag, option_number
+from ..origin import OG_TARGETS
+from ..switches import apply_sw1
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +68,8 @@ URL_OPTIONS: dict[str, str] = {
     "session": "name registered in sim_twin.sessions",
     "twin": "1: use the registered 'twin' backend factory",
     **FAULT_OPTIONS,
+    "sw1": "DIP switch SW1, e.g. 1=down,4=up (bit 1: reply end, bit 4: HO allowed)",
+    "og": f"{'|'.join(OG_TARGETS)}: where OG goes",
 }
 
 
@@ -74,6 +84,8 @@ class SimOptions:
     session: str | None = None
     twin: bool = False
     faults: FaultPlan = field(default_factory=FaultPlan)
+    #: The unit's [guess]/[single] behaviour, SW1 and OG among it.
+    settings: ControllerSettings = field(default_factory=ControllerSettings)
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCK_KINDS:
@@ -82,6 +94,23 @@ class SimOptions:
             raise ValueError(f"scale must be positive, got {self.scale!r}")
         if self.scale != 1.0 and self.clock != "real":
             raise ValueError("scale= applies to clock=real only")
+
+
+def settings_from_options(sw1: str | None = None, og: str | None = None,
+                          base: ControllerSettings | None = None) -> ControllerSettings:
+    """``base`` (default: the defaults) with the SW1 switch positions ``sw1`` and the OG
+    target ``og`` applied; ``ValueError`` names the option and what is wrong."""
+    settings = base if base is not None else ControllerSettings()
+    if sw1 is not None:
+        try:
+            settings = apply_sw1(settings, sw1)
+        except ValueError as exc:
+            raise ValueError(f"sw1={sw1!r}: {exc}") from None
+    if og is not None:
+        if og not in OG_TARGETS:
+            raise ValueError(f"og={og!r}: must be one of {'|'.join(OG_TARGETS)}")
+        settings = replace(settings, og_target=og)
+    return settings
 
 
 def parse_url(url: str) -> SimOptions:
@@ -113,6 +142,7 @@ def parse_url(url: str) -> SimOptions:
         session=query.get("session") or None,
         twin=option_flag("twin", query.get("twin", "0")),
         faults=FaultPlan.from_options({k: v for k, v in query.items() if k in FAULT_OPTIONS}),
+        settings=settings_from_options(query.get("sw1"), query.get("og")),
     )
 
 
@@ -133,7 +163,8 @@ def build_controller(opts: SimOptions, *, name: str = SCHEME) -> VirtualControll
     clock = make_clock(opts.clock, opts.scale)
     backend = sessions.make_backend("twin", model, clock) if opts.twin else None
     return VirtualController(
-        model, backend=backend, clock=clock, faults=opts.faults, wire=opts.wire, name=name, own_backend=True
+        model, backend=backend, clock=clock, faults=opts.faults, settings=opts.settings, wire=opts.wire,
+        name=name, own_backend=True,
     )
 
 
@@ -293,4 +324,5 @@ def port_opener(controller: VirtualController) -> Callable[..., Serial]:
     return open_port
 
 
-__all__ = ["SCHEME", "URL_OPTIONS", "Serial", "SimOptions", "build_controller", "make_clock", "parse_url", "port_opener"]
+__all__ = ["SCHEME", "URL_OPTIONS", "Serial", "SimOptions", "build_controller", "make_clock", "parse_url", "port_opener",
+           "settings_from_options"]

@@ -42,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sw1", metavar="BITS", default=None,
                    help="DIP switch SW1 of the drive unit, e.g. 1=down,4=up: bit 1 down ends replies with CR "
                         "(up: CR LF, default), bit 4 down refuses HO (up: allowed, default); docs/protocol.md")
+    p.add_argument("--og", metavar="ho|zeros|nest", default=None,  # checked by settings_from_options
+                   help="where OG goes: the HO reference posture (default, the manual as cited), all joints 0, "
+                        "or the nest; the sources disagree (docs/protocol.md)")
     f = p.add_argument_group("fault injection")
     f.add_argument("--drop", type=options.number(float, ge=0, le=1), default=0.0, metavar="P", help="probability a reply byte is lost")
     f.add_argument("--garble", type=options.number(float, ge=0, le=1), default=0.0, metavar="P", help="probability a reply byte is garbled")
@@ -57,22 +60,18 @@ def run_virtual_port(args: argparse.Namespace) -> int:
     """Serve until a signal arrives; 0 on a clean stop."""
     from sim_twin.controller import FaultPlan
     from sim_twin.pty_port import PtyPort
-    from sim_twin.urlhandler.protocol_rvm2sim import SimOptions, build_controller
+    from sim_twin.urlhandler.protocol_rvm2sim import SimOptions, build_controller, settings_from_options
 
     faults = FaultPlan(drop=args.drop, garble=args.garble, delay=args.delay, seed=args.seed,
                        vanish_after=args.vanish_after, errmode1=args.errmode1)
+    try:
+        settings = settings_from_options(args.sw1, args.og)
+    except ValueError as exc:
+        print(f"rvm2 virtual-port: --{exc}", file=sys.stderr)
+        return 2
     opts = SimOptions(model=args.model, clock=args.clock, scale=args.scale, wire=args.wire,
-                      twin=args.twin, faults=faults)
+                      twin=args.twin, faults=faults, settings=settings)
     controller = build_controller(opts, name="virtual-port")
-    if args.sw1 is not None:
-        from sim_twin.switches import apply_sw1
-
-        try:
-            controller.settings = apply_sw1(controller.settings, args.sw1)
-        except ValueError as exc:
-            controller.close()
-            print(f"rvm2 virtual-port: --sw1: {exc}", file=sys.stderr)
-            return 2
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
