@@ -135,6 +135,17 @@ class RobotModel:
     #: Gripper open width and close time [guess].
     gripper_open_mm: float = setting(60.0, gt=0, unit="mm")
     gripper_seconds: float = setting(0.5, ge=0, unit="s")
+    #: NT's search (:func:`nest_search_seconds`) [guess]: each joint runs to its limit
+    #: switch and back to the nest at this fraction of its top speed.
+    nest_search_fraction: float = setting(0.3, gt=0, le=1,
+                                          doc="[guess] NT: search speed as a fraction of the top joint speed")
+    #: NT: from the switch, back off this far to the encoder's Z phase [guess: a few
+    #: degrees, one motor revolution through the gears].
+    nest_z_backoff_deg: float = setting(3.0, ge=0, le=90.0, unit="deg",
+                                        doc="[guess] NT: back-off from the limit switch to the Z phase")
+    #: NT: the back-off's crawl speed [guess].
+    nest_z_speed_deg_s: float = setting(10.0, gt=0, le=MAX_JOINT_SPEED_DEG_S, unit="deg/s",
+                                        doc="[guess] NT: crawl speed while seeking the Z phase")
     #: Number of stored positions (PD, HE, MO, PR) [multi].
     position_slots: int = setting(629, ge=1)
     #: Lowest z of the hand the host sends a move to, mm [guess]: the base mounting face,
@@ -369,6 +380,60 @@ class RobotModel:
         return speeds, accels
 
 
+#: NT searches in two groups of joints, one after the other: shoulder, elbow and wrist
+#: pitch first, then waist and wrist roll (joint indices) [single: the issue's sources].
+NEST_SEARCH_GROUPS: tuple[tuple[int, ...], ...] = ((1, 2, 3), (0, 4))
+
+
+def nest_switch_deg(model: RobotModel) -> tuple[float, ...]:
+    """Where each joint's limit switch sits [guess]: at the joint limit nearer the nest
+    posture (the upper one on a tie)."""
+    out = []
+    for (lo, hi), q in zip(model.joint_limits_deg, model.nest_joints_deg):
+        out.append(float(hi) if hi - q <= q - lo else float(lo))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class NestPhase:
+    """One phase of NT's search: ``joints`` (indices) doing ``what`` for ``seconds``."""
+
+    joints: tuple[int, ...]
+    what: str
+    seconds: float
+
+
+def nest_search_phases(model: RobotModel, start: Sequence[float]) -> list[NestPhase]:
+    """NT's search from joint angles ``start``, phase by phase [guess model].
+
+    For each group of :data:`NEST_SEARCH_GROUPS` in turn, its joints together: run to
+    the limit switch (:func:`nest_switch_deg`) at the search speed
+    (``nest_search_fraction`` of the top speed, the joint's acceleration: a trapezoid),
+    back off ``nest_z_backoff_deg`` to the encoder's Z phase at ``nest_z_speed_deg_s``,
+    then go to the nest posture at the search speed. A phase lasts as long as its
+    slowest joint. Why: the real NT finds its origin this way, so it takes seconds
+    whatever the start, not the few tenths a plain move to the nest takes.
+    """
+    switch = nest_switch_deg(model)
+    speeds = [v * model.nest_search_fraction for v in model.joint_speed_deg_s]
+    accels = model.joint_accel_deg_s2
+    back = model.nest_z_backoff_deg
+    phases: list[NestPhase] = []
+    for group in NEST_SEARCH_GROUPS:
+        seek = max(trapezoid_duration(abs(switch[j] - float(start[j])), speeds[j], accels[j]) for j in group)
+        z_at = {j: switch[j] - math.copysign(back, switch[j] - model.nest_joints_deg[j]) for j in group}
+        ret = max(trapezoid_duration(abs(model.nest_joints_deg[j] - z_at[j]), speeds[j], accels[j]) for j in group)
+        phases += [NestPhase(group, "to the limit switch", seek),
+                   NestPhase(group, "back off to the Z phase", back / model.nest_z_speed_deg_s),
+                   NestPhase(group, "to the nest", ret)]
+    return phases
+
+
+def nest_search_seconds(model: RobotModel, start: Sequence[float]) -> float:
+    """Seconds NT takes from joint angles ``start`` (:func:`nest_search_phases`)."""
+    return sum(p.seconds for p in nest_search_phases(model, start))
+
+
 def trapezoid_duration(distance: float, vmax: float, amax: float) -> float:
     """Duration of a rest-to-rest move over ``distance`` with speed and acceleration caps."""
     if distance <= 0.0:
@@ -415,6 +480,9 @@ _M2_SOURCES = {
     "low_accel_fraction": "[guess]",
     "gripper_seconds": "[guess]",
     "nest_joints_deg": "[guess]",
+    "nest_search_fraction": "[guess]",
+    "nest_z_backoff_deg": "[guess]",
+    "nest_z_speed_deg_s": "[guess]",
     "serial": "[multi]",
     "workspace_floor_mm": "[guess]: the table top at the base mounting face",
     "finger_reach_mm": "[guess]: the standard hand's fingers as the twin builds them",
@@ -457,6 +525,9 @@ RV_M1 = RobotModel(
         "joint_speed_deg_s": "[guess]: no source; scaled from the RV-M2",
         "joint_accel_deg_s2": "[guess]",
         "nest_joints_deg": "[guess]",
+        "nest_search_fraction": "[guess]",
+        "nest_z_backoff_deg": "[guess]",
+        "nest_z_speed_deg_s": "[guess]",
         "serial": "[multi]",
     },
 )

@@ -4,9 +4,13 @@ A mixin of :class:`~sim_twin.unit.DriveUnit` (split from it by responsibility; t
 dispatch table finds these ``_cmd_<mnemonic>`` handlers on the class). How the unit
 carries motions out:
 
-* joint-interpolated (MJ, DJ, MP, DW, MO, MA, MT, IP, DP, OG, NT): one backend move from
+* joint-interpolated (MJ, DJ, MP, DW, MO, MA, MT, IP, DP, OG): one backend move from
   the start joints to the target joints, taking ``RobotModel.move_duration`` at the SP
   level; MC passes through its positions as one continuous motion;
+* NT: the backend is put at the nest at once (``MotionBackend.home``) and the unit stays
+  busy for the limit-switch search's time, :func:`movemaster.model.nest_search_seconds`
+  from the joints it started at (a [guess] model: J2-J4 to their switches, back off to
+  the Z phase, to the nest; then J1/J5), whatever the SP level;
 * straight-line (DS, MS): a sequence of joint waypoints along the line
   (:func:`movemaster.arm.straight_line_path`, a few mm apart) handed to the backend as
   one path (:meth:`MotionBackend.move_path`), taking
@@ -18,16 +22,20 @@ Joint limits are checked at every target and waypoint, not along joint-interpola
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from movemaster.arm import JointVector, quantize, straight_line_path, straight_line_seconds
+from movemaster.model import nest_search_seconds
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only
     from movemaster.model import RobotModel
 
     from .backend import MotionBackend
+
+log = logging.getLogger(__name__)
 
 Pose = tuple[float, float, float, float, float]
 #: Decimal digits the unit keeps of a joint angle (its encoders are far finer than the
@@ -239,7 +247,9 @@ class MotionCommands:
     # -- origin, nest, hand, timer ----------------------------------------------------
     def _cmd_nt(self) -> None:
         target = quantize(self.model.nest_joints_deg)
-        duration = self._duration(self.joints, target)
+        duration = nest_search_seconds(self.model, self.joints)
+        log.debug("%s: NT searches its limit switches and Z phases for %.2f s", getattr(self, "name", "unit"),
+                  duration)
         t0 = self.clock.now()
         self.backend.home(target)
         self.joints = target

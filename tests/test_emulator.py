@@ -4,6 +4,7 @@ About 500 lines: one test per command family of the protocol document."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -11,7 +12,7 @@ import pytest
 
 from movemaster.arm import quantize
 from movemaster.clock import RealClock, SimulatedClock
-from movemaster.model import RV_M1, RV_M2
+from movemaster.model import RV_M1, RV_M2, nest_search_phases, nest_search_seconds
 from movemaster.protocol import format_pose, parse_pose
 from sim_twin.backend import KinematicBackend, RecordingBackend
 from sim_twin.controller import ControllerSettings, FaultPlan, PortVanishedError, VirtualController
@@ -313,7 +314,8 @@ def test_motions_reach_the_backend_with_their_durations():
     nest = quantize(RV_M2.nest_joints_deg)
     target = (0.0, 90.0, -110.0, -70.0, 0.0)
     assert be.calls == [("home", nest), ("move", nest, target, pytest.approx(RV_M2.move_duration((0, 0, 20, 20, 0), 2)))]
-    assert c.clock.now() == pytest.approx(100.0 + RV_M2.move_duration((0, 0, 20, 20, 0), 2))
+    nt = nest_search_seconds(RV_M2, RV_M2.nest_joints_deg)  # NT searches even from the nest
+    assert c.clock.now() == pytest.approx(100.0 + nt + RV_M2.move_duration((0, 0, 20, 20, 0), 2))
 
 
 def test_wh_reports_the_controllers_encoders_not_the_backends_arm():
@@ -507,3 +509,40 @@ def test_concurrent_writers_get_whole_replies(ctl):
         t.join()
     out = ctl.read_output(None, 0.0)
     assert out == NEST_WH * 600
+
+
+# -- NT's limit-switch search (issue 24) ---------------------------------------------------------
+@pytest.mark.parametrize("start", [RV_M2.nest_joints_deg, (100.0, 90.0, -90.0, -90.0, 0.0),
+                                   (-100.0, 30.0, -30.0, 0.0, 90.0)])
+def test_nt_takes_the_search_models_time_from_where_it_starts(start):
+    c = VirtualController(settings=ControllerSettings(power_on_joints=start))
+    t0 = c.clock.now()
+    send(c, b"NT\r")
+    took = c.clock.now() - t0
+    assert took == pytest.approx(nest_search_seconds(RV_M2, start))
+    assert took > 5.0  # seconds, not the few tenths of a plain move to the nest
+    assert c.busy_until == pytest.approx(c.clock.now()) and c.homed
+
+
+def test_nest_search_runs_shoulder_elbow_pitch_before_waist_and_roll():
+    phases = nest_search_phases(RV_M2, (100.0, 30.0, -30.0, 0.0, 90.0))
+    assert [p.joints for p in phases] == [(1, 2, 3)] * 3 + [(0, 4)] * 3
+    assert [p.what for p in phases[:3]] == ["to the limit switch", "back off to the Z phase", "to the nest"]
+    # a joint farther from its switch searches longer: the waist at +100 is 50 deg from +150
+    near = nest_search_phases(RV_M2, (100.0, *RV_M2.nest_joints_deg[1:]))[3].seconds
+    far = nest_search_phases(RV_M2, (-100.0, *RV_M2.nest_joints_deg[1:]))[3].seconds
+    assert far > near
+
+
+def test_nt_keeps_a_real_clock_unit_busy_for_the_search():
+    model = dataclasses.replace(RV_M2, nest_search_fraction=1.0, nest_z_backoff_deg=0.0)
+    expected = nest_search_seconds(model, model.nest_joints_deg)
+    scale = 20.0
+    with VirtualController(model, clock=RealClock(scale)) as c:
+        t0 = time.monotonic()
+        c.feed(b"NT\r")
+        time.sleep(0.5 * expected / scale)
+        assert c.busy and not c.ready  # CTS low half-way through the search
+        assert c.wait_idle(10.0)
+        took = time.monotonic() - t0
+    assert expected / scale * 0.9 <= took <= expected / scale + 0.5
