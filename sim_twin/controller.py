@@ -19,6 +19,13 @@ out each motion, so a read-out's reply is released only after every earlier moti
 finished (the ``ER`` barrier works), and :attr:`~VirtualController.busy` /
 :attr:`~VirtualController.ready` behave like the unit's handshake line (CTS). Host RTS
 is not honoured.
+
+Back-pressure. :meth:`~VirtualController.feed` takes every line at once (a host without
+flow control: the unit queues them). :meth:`~VirtualController.feed_paced` is a host
+with RTS/CTS: it hands the unit one line at a time, each once the unit is ready again
+(CTS up), so it returns when the last line has been taken, one motion before the end of
+a stream of motions. On a simulated clock the unit is never busy: both are the same and
+no wall time passes.
 """
 
 from __future__ import annotations
@@ -34,11 +41,23 @@ from movemaster.clock import Clock, SimulatedClock
 from movemaster.model import RobotModel
 
 from .backend import MotionBackend
-from .line import REPLY_END, FaultPlan, HostLine, PortVanishedError, SerialLine
+from .line import REPLY_END, FaultPlan, HostLine, PortVanishedError, SerialLine, line_chunks
 from .pacing import WAIT_SLICE_S, Pacer
 from .unit import READOUT_COMMANDS, ControllerSettings, DriveUnit, Pose
 
 log = logging.getLogger(__name__)
+
+
+class WriteTimeout(TimeoutError):
+    """:meth:`VirtualController.feed_paced` ran out of time with the unit busy; ``written``:
+    the bytes it had handed over by then."""
+
+    def __init__(self, written: int) -> None:
+        super().__init__(written)
+        self.written = written
+
+    def __str__(self) -> str:
+        return f"write timeout: the unit stayed busy (CTS low); {self.written} bytes written"
 
 
 class _Delegated:
@@ -206,6 +225,23 @@ class VirtualController:
             self._ensure_worker()
         return len(data)
 
+    def feed_paced(self, data: bytes, timeout: float | None = None) -> int:
+        """Bytes from a host that honours CTS (RTS/CTS flow control): line by line
+        (:func:`~sim_twin.line.line_chunks`), each once the unit is no longer busy, so a
+        streaming host is held back as a real unit's CTS holds it. Returns ``len(data)``;
+        :class:`WriteTimeout` when ``timeout`` wall seconds pass with the unit still busy.
+        """
+        data = bytes(data)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        written = 0
+        for chunk in line_chunks(data):
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not self.wait_idle(left):
+                raise WriteTimeout(written)
+            self.feed(chunk)
+            written += len(chunk)
+        return written
+
     def _arrived(self, line: HostLine) -> None:
         log.debug("%s: line %r arrived (clock %.3f s)%s", self.name, line.data, line.arrival,
                   ", too long" if line.overflow else "")
@@ -339,5 +375,5 @@ class VirtualController:
 
 __all__ = [
     "ControllerSettings", "FaultPlan", "PortVanishedError", "READOUT_COMMANDS", "REPLY_END",
-    "VirtualController",
+    "VirtualController", "WriteTimeout",
 ]

@@ -480,5 +480,25 @@ class SerialLine:
         return None
 
 
-__all__ = ["FAULT_OPTIONS", "FaultPlan", "HostLine", "LINE_END_BYTES", "PortVanishedError", "REPLY_END", "SerialLine",
+def line_chunks(data: bytes) -> list[bytes]:
+    """``data`` cut after each run of line ends (CR, LF, CR LF): one host line per chunk,
+    its end included; a trailing partial line is the last chunk. What a host held back by
+    CTS gets onto the wire between two of the unit's busy spells."""
+    chunks: list[bytes] = []
+    start = i = 0
+    n = len(data)
+    while i < n:
+        if data[i] in (0x0D, 0x0A):
+            while i < n and data[i] in (0x0D, 0x0A):
+                i += 1
+            chunks.append(data[start:i])
+            start = i
+        else:
+            i += 1
+    if start < n:
+        chunks.append(data[start:])
+    return chunks
+
+
+__all__ = ["FAULT_OPTIONS", "FaultPlan", "HostLine", "LINE_END_BYTES", "PortVanishedError", "REPLY_END", "SerialLine", "line_chunks",
            "option_flag", "option_number"]

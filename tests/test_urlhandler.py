@@ -10,11 +10,11 @@ import serial
 
 import sim_twin
 from movemaster.clock import RealClock, SimulatedClock
-from movemaster.model import RV_M1, RV_M2
+from movemaster.model import RV_M1, RV_M2, nest_search_seconds
 from movemaster.protocol import parse_pose
 from sim_twin import sessions
 from sim_twin.backend import KinematicBackend
-from sim_twin.controller import FaultPlan, VirtualController
+from sim_twin.controller import ControllerSettings, FaultPlan, VirtualController
 from sim_twin.urlhandler.protocol_rvm2sim import URL_OPTIONS, parse_url, port_opener
 
 NEST_WH = b"+0.0,+320.0,+485.0,-90.0,+0.0\r\n"
@@ -322,7 +322,8 @@ def test_a_session_shares_its_backend_and_clock(session_name):
     assert p.controller is ctl
     p.write(b"NT\rMJ +10.0,+0,+0,+0,+0\r")
     assert be.moves and be.moves[-1][1][0] == 10.0
-    assert clock.now() == pytest.approx(10.0 + RV_M2.move_duration((10, 0, 0, 0, 0), 4))
+    nt = nest_search_seconds(RV_M2, RV_M2.nest_joints_deg)
+    assert clock.now() == pytest.approx(10.0 + nt + RV_M2.move_duration((10, 0, 0, 0, 0), 4))
     p.close()
     assert not ctl.closed  # the program owns a session's controller
     p = open_url(f"rvm2sim://?session={session_name}")
@@ -376,3 +377,61 @@ def test_twin_uses_the_registered_factory(monkeypatch):
     assert be.moves[-1][1][0] == 5.0
     p.close()
     assert be.closed  # built for the URL's controller, closed with it
+
+
+# -- back-pressure: RTS/CTS holds a streaming host back (issue 24) ---------------------------------
+TEN_DS = b"".join(b"DS +5.0,+0,+0\r\n" if i % 2 == 0 else b"DS -5.0,+0,+0\r\n" for i in range(10))
+NO_NT = ControllerSettings(motion_requires_nest=False)
+
+
+def _ten_ds_seconds() -> tuple[float, float]:
+    """Clock seconds of the ten DS, and of the last one alone (a simulated-clock run)."""
+    c = VirtualController(settings=NO_NT)
+    c.feed(TEN_DS[: len(TEN_DS) - 15])
+    nine = c.clock.now()
+    c.feed(TEN_DS[len(TEN_DS) - 15:])
+    return c.clock.now(), c.clock.now() - nine
+
+
+@pytest.mark.parametrize("rtscts", [False, True])
+def test_ten_ds_back_to_back_block_the_write_only_with_rtscts(rtscts):
+    total, last = _ten_ds_seconds()
+    ctl = VirtualController(settings=NO_NT, clock=RealClock(1.0))
+    p = port_opener(ctl)("rvm2sim://", timeout=5, rtscts=rtscts)
+    try:
+        t0 = time.monotonic()
+        assert p.write(TEN_DS) == len(TEN_DS)
+        wrote = time.monotonic() - t0
+        if rtscts:  # held back until the tenth line could go: nine motions
+            assert total - last - 0.05 <= wrote <= total - last + 0.3
+            assert not p.cts  # the tenth runs
+        else:
+            assert wrote < 0.05
+        assert ask(p, b"ER").strip() == b"0"
+        assert time.monotonic() - t0 == pytest.approx(total, abs=0.3)
+    finally:
+        p.close()
+
+
+def test_an_rtscts_write_times_out_while_the_unit_is_busy():
+    ctl = VirtualController(settings=NO_NT, clock=RealClock(1.0))
+    p = port_opener(ctl)("rvm2sim://", timeout=5, rtscts=True, write_timeout=0.05)
+    try:
+        with pytest.raises(serial.SerialTimeoutException, match="busy"):
+            p.write(TEN_DS)
+        assert ctl.wait_idle(5.0)
+        assert ctl.lines_received < 10  # the rest never left the host
+    finally:
+        p.close()
+
+
+def test_rtscts_on_a_simulated_clock_costs_no_wall_time():
+    p = serial.serial_for_url("rvm2sim://", timeout=1, rtscts=True)
+    try:
+        p.write(b"NT\r")
+        t0 = time.monotonic()
+        p.write(TEN_DS * 5)
+        assert time.monotonic() - t0 < 0.5
+        assert p.controller.lines_received == 51
+    finally:
+        p.close()

@@ -3,7 +3,12 @@
 ``serial.serial_for_url("rvm2sim://?model=RV-M1&clock=real&scale=10")`` (after
 ``import sim_twin``) gives a port that behaves like the drive unit's: writes return at
 once, reads honour ``timeout`` (what arrived within it), ``in_waiting``,
-``reset_input_buffer`` and ``cts`` (the unit's readiness) work.
+``reset_input_buffer`` and ``cts`` (the unit's readiness) work. With ``rtscts=True`` a
+write is held back by the unit's CTS, as on a real line: it hands over one line at a time,
+each once the unit is no longer busy, so it returns when its last line has been taken
+(``write_timeout`` raises ``SerialTimeoutException``); without, every line is taken at
+once and queued (:meth:`VirtualController.feed_paced`). On a simulated clock the unit is
+never seen busy: no wall time passes either way.
 
 Query options (unknown ones raise ``ValueError`` naming them):
 
@@ -37,13 +42,13 @@ import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from serial.serialutil import LF, PortNotOpenError, SerialBase, SerialException, to_bytes
+from serial.serialutil import LF, PortNotOpenError, SerialBase, SerialException, SerialTimeoutException, to_bytes
 
 from movemaster.clock import Clock, RealClock, SimulatedClock
 from movemaster.model import get_model
 
 from .. import sessions
-from ..controller import FaultPlan, PortVanishedError, VirtualController
+from ..controller import FaultPlan, PortVanishedError, VirtualController, WriteTimeout
 from ..line import FAULT_OPTIONS, option_flag, option_number
 
 log = logging.getLogger(__name__)
@@ -222,9 +227,14 @@ class Serial(SerialBase):
         return self.read_until(LF, None if size is None or size < 0 else size)
 
     def write(self, data: bytes) -> int:
+        """Hand ``data`` to the unit; with ``rtscts`` line by line as its CTS allows."""
         ctl = self._ctl()
         try:
+            if self._rtscts:
+                return ctl.feed_paced(to_bytes(data), self._write_timeout)
             return ctl.feed(to_bytes(data))
+        except WriteTimeout as exc:
+            raise SerialTimeoutException(str(exc)) from exc
         except PortVanishedError as exc:
             raise SerialException(str(exc)) from exc
 
@@ -247,7 +257,7 @@ class Serial(SerialBase):
             self.controller.cancel_read()
 
     def cancel_write(self) -> None:
-        """Writes never block."""
+        """Not supported: a write held back by CTS ends with ``write_timeout``."""
 
     # -- modem lines --------------------------------------------------------------------
     def _update_break_state(self) -> None:
