@@ -8,7 +8,7 @@ import pytest
 
 from movemaster.arm import quantize
 from movemaster.clock import SimulatedClock
-from movemaster.model import POWER_ON_SPEED_LEVEL, RV_M1, RV_M2
+from movemaster.model import POWER_ON_SPEED_LEVEL, RV_M1, RV_M2, nest_search_seconds
 from movemaster.protocol import COMMANDS, CommandSpec, format_pose, parse_pose
 from sim_twin.backend import KinematicBackend, RecordingBackend
 from sim_twin.unit import NOT_EMULATED, ControllerSettings, DriveUnit, NotEmulated, build_dispatch
@@ -152,8 +152,9 @@ def test_motions_let_time_pass_through_the_elapse_callable():
     run(unit, "NT", "SP 2", "MJ +30.0,+0,+0,+0,+0", "GO")
     assert clock.now() == 5.0  # the unit never moves the clock itself
     mj = RV_M2.move_duration((30, 0, 0, 0, 0), 2)
-    assert passed == [(5.0, 0.0), (5.0, pytest.approx(mj)), (5.0, RV_M2.gripper_seconds)]
-    assert unit.busy_until == pytest.approx(5.0 + max(mj, RV_M2.gripper_seconds))
+    nt = nest_search_seconds(RV_M2, RV_M2.nest_joints_deg)  # NT searches its switches even from the nest
+    assert passed == [(5.0, pytest.approx(nt)), (5.0, pytest.approx(mj)), (5.0, RV_M2.gripper_seconds)]
+    assert unit.busy_until == pytest.approx(5.0 + max(nt, mj, RV_M2.gripper_seconds))
 
 
 def test_mp_dw_and_tl(homed):
