@@ -22,6 +22,18 @@ symlink to the slave (a stable device name), removed on close.
 
 When the controller's port vanishes (fault injection), the pty is torn down: the
 device disappears and the client's reads and writes fail, as with an unplugged adapter.
+
+Back-pressure (``pace``, default: when the client asked for RTS/CTS, as a real line would
+hold it back): on a real clock the server hands the controller one host line at a time
+and stops reading the master while the unit is busy, so the host's further lines wait in
+the kernel, not in the controller's queue. Approximate: the kernel takes a client's writes
+into its buffer regardless (16832 bytes, about 1100 DS lines, measured on Linux 6.18 before
+a non-blocking write failed), so a host's ``write`` returns at once and is held back only
+once that buffer is full; what it does show is that the lines are not taken (the master's
+FIONREAD, ``bytes_in``). A host's ``reset_output_buffer`` (``tcflush``) does not discard
+them, unlike bytes a real UART holds back (measured: all ten lines still ran). Paced, the
+master is read a byte at a time, so the read stops at a line end. On a simulated clock the
+unit is never busy and everything is taken at once.
 """
 
 from __future__ import annotations
@@ -34,6 +46,7 @@ import threading
 import time
 
 from .controller import PortVanishedError, VirtualController
+from .line import line_chunks
 from .pty_server import POLL_S, READ_CHUNK, PtyServer
 
 #: When the port vanishes, wait at most this long (wall seconds) for the client to read
@@ -53,9 +66,13 @@ class PtyPort(PtyServer):
     role = "rvm2 virtual-port"
 
     def __init__(self, controller: VirtualController, *, close_controller: bool = False,
-                 reset_latch_on_open: bool = True, link: str | os.PathLike[str] | None = None) -> None:
+                 reset_latch_on_open: bool = True, link: str | os.PathLike[str] | None = None,
+                 pace: bool | None = None) -> None:
         super().__init__(link=link)
         self.controller = controller
+        #: Back-pressure: True always, False never, None when the client set RTS/CTS.
+        self.pace = pace
+        self._held = bytearray()  # host bytes read and not yet handed to the controller (pacing)
         self.close_controller = close_controller
         self.reset_latch_on_open = reset_latch_on_open
         self._tx_lock = threading.Lock()
@@ -79,13 +96,53 @@ class PtyPort(PtyServer):
         return [(self._write_loop, "tx")]
 
     def _host_data(self, data: bytes) -> bool:
-        """Host -> controller; on a simulated clock the replies go out at once."""
+        """Host -> controller; on a simulated clock the replies go out at once. Paced: the
+        bytes are held and handed over line by line (:meth:`_release_held`)."""
         try:
-            self.controller.feed(data)
+            if self._pacing():
+                self._held += data
+                self._release_held()
+            else:
+                self.controller.feed(data)
         except PortVanishedError:
             self._note_vanished()
             return False
         return not self._inline or self._deliver()
+
+    def _pacing(self) -> bool:
+        """Back-pressure now: a real clock and ``pace``, or (None) the client's RTS/CTS."""
+        if self._inline:
+            return False
+        if self.pace is not None:
+            return self.pace
+        try:
+            return bool(termios.tcgetattr(self._slave)[2] & termios.CRTSCTS)
+        except (termios.error, OSError):
+            return False
+
+    def _release_held(self) -> None:
+        """Hand held host lines to the controller, each once it is idle (CTS up)."""
+        while self._held and not self.controller.busy:
+            chunk = line_chunks(bytes(self._held))[0]
+            del self._held[: len(chunk)]
+            self.controller.feed(chunk)
+
+    def _read_size(self) -> int:
+        """Paced: one byte at a time, so the read stops at a line end and what follows it
+        stays in the kernel while the line runs (a 9600-baud unit takes ~1 ms a byte)."""
+        return 1 if self._pacing() else READ_CHUNK
+
+    def _input_paused(self) -> bool:
+        """Paced and the unit busy (or lines still held): read no more of the host."""
+        if self._held:
+            try:
+                self._release_held()
+            except PortVanishedError:
+                self._note_vanished()
+                self._wake()
+                return False
+            return True
+        return self._pacing() and self.controller.busy
 
     def _client_opened(self, n: int) -> None:
         self.controller.client_opened(reset_latch=self.reset_latch_on_open)

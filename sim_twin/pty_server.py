@@ -56,6 +56,9 @@ TIOCPKT_IOCTL = 0x40
 SETTINGS_SETTLE_S = 0.02
 #: Disarm attempts when a client keeps changing its settings under the server.
 _DISARM_TRIES = 3
+#: Wall seconds between looks while the far end takes no host bytes (:meth:`PtyServer._input_paused`):
+#: how late the next line is read once it may be, and how often the slave is disarmed meanwhile.
+PAUSE_POLL_S = 0.005
 
 
 def disarm(attrs: list, avoid: list | None = None) -> list:
@@ -219,8 +222,16 @@ class PtyServer:
             while self.serving:
                 watch = [self._watch.fd] if self._watch is not None and self._watch.fd >= 0 else []
                 wait = SETTINGS_SETTLE_S if self._unreported is not None else POLL_S
+                paused = self._input_paused()
+                if paused:
+                    self._capture_settings(attribute=True)
+                    if self._packet:  # still hear of a client's tcsetattr at once, without taking its bytes
+                        self._peek_status(watch)
+                        continue
+                    wait = PAUSE_POLL_S
                 try:
-                    ready, _, _ = select.select([self._master, self._wake_r, *watch], [], [], wait)
+                    ready, _, _ = select.select([*([] if paused else [self._master]), self._wake_r, *watch], [], [],
+                                                wait)
                 except (OSError, ValueError):
                     break
                 if watch and watch[0] in ready:  # opens and closes first: they came before the data
@@ -233,7 +244,7 @@ class PtyServer:
                 if self._master not in ready:
                     continue
                 try:
-                    data = os.read(self._master, READ_CHUNK)
+                    data = os.read(self._master, self._read_size() + (1 if self._packet else 0))
                 except BlockingIOError:
                     continue
                 except OSError as exc:
@@ -264,6 +275,39 @@ class PtyServer:
 
     def _tick(self) -> None:
         """Called at least every :data:`POLL_S` by the reading thread (timers of subclasses)."""
+
+    def _peek_status(self, watch: list[int]) -> None:
+        """While input is paused (packet mode): read one byte of the master, which is a
+        status byte alone (a read of 1 takes no data: the kernel puts TIOCPKT_DATA first),
+        so a client's ``tcsetattr`` is disarmed at once; client opens and closes too."""
+        try:
+            ready, _, _ = select.select([self._master, self._wake_r, *watch], [], [], PAUSE_POLL_S)
+        except (OSError, ValueError):
+            return
+        if watch and watch[0] in ready:
+            self._client_events()
+        if self._wake_r in ready:
+            os.read(self._wake_r, 64)
+        if self._master not in ready:
+            return
+        try:
+            status = os.read(self._master, 1)
+        except OSError:
+            return
+        if status and status[0] & TIOCPKT_IOCTL:
+            self._capture_settings(attribute=True)
+        elif status and status[0] == 0:  # data waits: do not spin on it
+            self._stop.wait(PAUSE_POLL_S)
+
+    def _read_size(self) -> int:
+        """Host bytes to read from the master at once (a pacing subclass reads fewer, so
+        the rest stays in the kernel until the far end takes more)."""
+        return READ_CHUNK
+
+    def _input_paused(self) -> bool:
+        """True while the far end takes no more host bytes: the master is not read, so
+        the host's bytes wait in the kernel (back-pressure, up to the kernel's buffer)."""
+        return False
 
     # -- clients --------------------------------------------------------------------------
     def _client_events(self) -> None:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import logging
+import fcntl
 import os
 import signal
 import statistics
+import struct
 import subprocess
 import sys
 import termios
@@ -18,7 +20,7 @@ import serial
 from movemaster.clock import RealClock
 from movemaster.model import RV_M1, RV_M2
 from movemaster.protocol import parse_pose
-from sim_twin.controller import FaultPlan, VirtualController
+from sim_twin.controller import ControllerSettings, FaultPlan, VirtualController
 from sim_twin.pty_port import PtyPort
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs pseudo-terminals")
@@ -153,6 +155,54 @@ def test_wire_time_over_the_pty():
             assert 0.95 * expected <= min(times) and statistics.median(times) <= expected + 0.015
         finally:
             client.close()
+
+
+# -- back-pressure (issue 24) --------------------------------------------------------------------
+TEN_DS = b"".join(b"DS +5.0,+0,+0\r" if i % 2 == 0 else b"DS -5.0,+0,+0\r" for i in range(10))
+NO_NT = ControllerSettings(motion_requires_nest=False)
+
+
+def _ten_ds_seconds() -> float:
+    c = VirtualController(settings=NO_NT)
+    c.feed(TEN_DS)
+    return c.clock.now()
+
+
+def _unread(pty: PtyPort) -> int:
+    """Host bytes waiting in the kernel, not read by the server yet (the master's FIONREAD)."""
+    return struct.unpack("i", fcntl.ioctl(pty._master, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+
+@pytest.mark.parametrize("rtscts", [False, True])
+def test_a_streaming_pty_host_is_paced_only_with_rtscts(rtscts):
+    total = _ten_ds_seconds()
+    with PtyPort(VirtualController(settings=NO_NT, clock=RealClock(1.0)), close_controller=True) as pty:
+        client = serial.Serial(pty.path, 9600, timeout=5.0, rtscts=rtscts)
+        try:
+            t0 = time.monotonic()
+            client.write(TEN_DS)
+            time.sleep(0.3 * total)
+            taken = pty.controller.lines_received
+            if rtscts:  # the unit took only the lines it has run or is running; the rest wait in the kernel
+                assert taken <= 5 and pty.bytes_in < len(TEN_DS) and _unread(pty) > 0
+            else:  # all taken at once and queued in the controller
+                assert pty.bytes_in == len(TEN_DS) and _unread(pty) == 0
+            assert ask(client, b"ER") == b"0\r\n"
+            assert time.monotonic() - t0 == pytest.approx(total, abs=0.3)
+            assert pty.controller.lines_received == 11
+        finally:
+            client.close()
+
+
+def test_a_paced_pty_still_lets_a_client_reopen_during_a_motion():
+    with PtyPort(VirtualController(settings=NO_NT, clock=RealClock(1.0)), close_controller=True,
+                 pace=True) as pty:
+        for _ in range(3):  # 7E2 reopened at once while the unit is busy and the master is not read
+            client, framing = open_client(pty.path)
+            client.write(b"DS +5.0,+0,+0\rDS -5.0,+0,+0\r")
+            client.close()
+            assert framing == "7E2"
+        assert pty.controller.wait_idle(10.0)
 
 
 # -- rvm2 virtual-port ------------------------------------------------------------------------
