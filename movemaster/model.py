@@ -414,17 +414,23 @@ def nest_search_phases(model: RobotModel, start: Sequence[float]) -> list[NestPh
     slowest joint. Why: the real NT finds its origin this way, so it takes seconds
     whatever the start, not the few tenths a plain move to the nest takes.
     """
-    switch = nest_switch_deg(model)
-    speeds = [v * model.nest_search_fraction for v in model.joint_speed_deg_s]
-    accels = model.joint_accel_deg_s2
-    back = model.nest_z_backoff_deg
+    return nest_phases(start, switch=nest_switch_deg(model), nest=model.nest_joints_deg,
+                       speeds=[v * model.nest_search_fraction for v in model.joint_speed_deg_s],
+                       accels=model.joint_accel_deg_s2, backoff_deg=model.nest_z_backoff_deg,
+                       z_speed_deg_s=model.nest_z_speed_deg_s)
+
+
+def nest_phases(start: Sequence[float], *, switch: Sequence[float], nest: Sequence[float], speeds: Sequence[float],
+                accels: Sequence[float], backoff_deg: float, z_speed_deg_s: float) -> list[NestPhase]:
+    """:func:`nest_search_phases` on plain numbers (search speeds, not fractions), so that
+    ``rvm2 fit-timing`` predicts NT with the same maths while it varies them."""
     phases: list[NestPhase] = []
     for group in NEST_SEARCH_GROUPS:
         seek = max(trapezoid_duration(abs(switch[j] - float(start[j])), speeds[j], accels[j]) for j in group)
-        z_at = {j: switch[j] - math.copysign(back, switch[j] - model.nest_joints_deg[j]) for j in group}
-        ret = max(trapezoid_duration(abs(model.nest_joints_deg[j] - z_at[j]), speeds[j], accels[j]) for j in group)
+        z_at = {j: switch[j] - math.copysign(backoff_deg, switch[j] - nest[j]) for j in group}
+        ret = max(trapezoid_duration(abs(nest[j] - z_at[j]), speeds[j], accels[j]) for j in group)
         phases += [NestPhase(group, "to the limit switch", seek),
-                   NestPhase(group, "back off to the Z phase", back / model.nest_z_speed_deg_s),
+                   NestPhase(group, "back off to the Z phase", backoff_deg / z_speed_deg_s),
                    NestPhase(group, "to the nest", ret)]
     return phases
 
