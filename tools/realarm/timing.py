@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -46,10 +47,14 @@ from typing import Any
 import numpy as np
 
 from movemaster.errors import ProtocolError
-from movemaster.model import JOINT_NAMES, N_JOINTS, SPEED_LEVELS, RobotModel, SerialSettings
-from movemaster.protocol import parse_command
+from movemaster.errors import LimitError
+from movemaster.model import (JOINT_NAMES, N_JOINTS, SPEED_LEVELS, RobotModel, SerialSettings, nest_phases,
+                              nest_switch_deg)
+from movemaster.protocol import parse_command, parse_pose
 
 from .exchanges import GRIPPER_COMMANDS, Session
+
+log = logging.getLogger(__name__)
 
 #: Motions whose time the model gives from the command alone.
 FITTED_COMMANDS = frozenset({"MJ", "DJ"}) | GRIPPER_COMMANDS
@@ -79,9 +84,22 @@ PARAM_NAMES: tuple[str, ...] = (
     + tuple(f"joint_accel_deg_s2[{j}]" for j in JOINT_NAMES)
     + tuple(f"speed_fractions[{k}]" for k in range(N_LEVELS - 1))
     + ("low_accel_fraction", "gripper_seconds", "c")
+    + ("nest_search_fraction", "nest_z_backoff_deg", "nest_z_speed_deg_s")
 )
 _V, _A, _F = slice(0, 5), slice(5, 10), slice(10, 10 + N_LEVELS - 1)
 _LAM, _G, _C = 10 + N_LEVELS - 1, 11 + N_LEVELS - 1, 12 + N_LEVELS - 1
+_NF, _NB, _NZ = _C + 1, _C + 2, _C + 3
+#: NT's settings, in the order they are held at the base's value when the samples do not
+#: separate them: the crawl speed first (NT's time has the back-off only as backoff/speed
+#: plus a shorter return, so barrier times never tell the two apart), then the back-off,
+#: then the search fraction.
+NEST_KEYS = ("nest_z_speed_deg_s", "nest_z_backoff_deg", "nest_search_fraction")
+_NEST_HOLD_ORDER = (_NZ, _NB, _NF)
+#: NT samples from fewer distinct starts than this leave NT's settings at the base's value:
+#: one start gives one time, which the search fraction and the back-off share.
+MIN_NEST_STARTS = 2
+#: Two NT start poses closer than this (largest joint difference, deg) count as one start.
+NEST_START_TOL_DEG = 0.5
 
 
 @dataclass
@@ -96,12 +114,16 @@ class Sample:
     level: int = SPEED_LEVELS[1]
     high_accel: bool = True
     gripper: bool = False
+    #: NT: the joint angles it started from (None: not an NT).
+    start: tuple[float, ...] | None = None
 
     @property
     def group(self) -> str:
-        """``SP 9 H waist``, ``GO/GC``: what the sample measures."""
+        """``SP 9 H waist``, ``GO/GC``, ``NT``: what the sample measures."""
         if self.gripper:
             return "GO/GC"
+        if self.start is not None:
+            return "NT"
         joints = "+".join(n for n, d in zip(JOINT_NAMES, self.delta) if d) or "none"
         return f"SP {self.level} {'H' if self.high_accel else 'L'} {joints}"
 
@@ -117,13 +139,64 @@ def _delta(mnemonic: str, text: str) -> tuple[float, ...] | None:
     return tuple(float(degrees) if j == joint - 1 else 0.0 for j in range(N_JOINTS))
 
 
-def samples_from(session: Session, framing: SerialSettings | None = None, *, wire: bool = True) -> list[Sample]:
+def _tool_length(text: str) -> float | None:
+    try:
+        return float(parse_command(text).args[0])
+    except (ProtocolError, ValueError, IndexError):
+        return None
+
+
+def nest_starts(session: Session, model: RobotModel) -> dict[int, tuple[float, ...]]:
+    """The joint angles each NT of ``session`` started from, where the log gives them, by
+    the NT's host-line index: the joint count since an earlier NT (at ``model``'s nest)
+    plus every MJ and DJ since, or a WH reply read since the last motion the count cannot
+    follow (joints by ``model``'s inverse kinematics, elbow up, at the tool length of the
+    last TL). A motion the count cannot follow (MP, MO, DS, ...) or an ER other than 0
+    makes the pose unknown until the next NT or WH."""
+    status = {b.motion.index: b.status for b in session.barriers()}
+    tool = model.tool_length_mm
+    joints: list[float] | None = None
+    out: dict[int, tuple[float, ...]] = {}
+    for ex in session.exchanges:
+        m = ex.mnemonic
+        if ex.partial or m is None:
+            continue
+        if m == "TL":
+            tool = _tool_length(ex.text) if _tool_length(ex.text) is not None else tool
+        elif m == "WH" and ex.replies and joints is None:
+            try:
+                x, y, z, pitch, roll = parse_pose(ex.replies[0].text)
+                joints = list(model.with_tool_length(tool).inverse(x, y, z, pitch, roll, check=False))
+            except (ProtocolError, LimitError, ValueError):
+                joints = None
+        elif ex.motion:
+            if status.get(ex.index, 0) != 0:
+                joints = None
+            elif m == "NT":
+                if joints is not None:
+                    out[ex.index] = tuple(round(q, 3) for q in joints)
+                joints = list(model.nest_joints_deg)
+            elif m in ("MJ", "DJ") and joints is not None and (d := _delta(m, ex.text)) is not None:
+                joints = [q + dq for q, dq in zip(joints, d)]
+            elif m not in GRIPPER_COMMANDS:
+                joints = None
+    return out
+
+
+def samples_from(session: Session, framing: SerialSettings | None = None, *, wire: bool = True,
+                 model: RobotModel | None = None) -> list[Sample]:
     """The fit's samples: MJ, DJ, GO and GC barriers of ``session`` sent to an idle unit,
-    answered ER 0, after an SP. ``framing`` (default: the log's) gives the wire time."""
+    answered ER 0, after an SP; with ``model``, also the NTs whose start it can tell
+    (:func:`nest_starts`). ``framing`` (default: the log's) gives the wire time."""
     framing = framing or session.framing or SerialSettings()
+    starts = nest_starts(session, model) if model is not None else {}
     out = []
     for b in session.barriers():
         m = b.motion.mnemonic
+        if m == "NT" and b.alone and b.status == 0 and b.motion.index in starts:
+            w = framing.wire_seconds(len(b.motion.raw) + len(b.er.replies[0].raw)) if wire else 0.0
+            out.append(Sample(m, b.motion.index, b.seconds, w, start=starts[b.motion.index]))
+            continue
         if not b.alone or b.status != 0 or m not in FITTED_COMMANDS or b.motion.partial:
             continue
         w = framing.wire_seconds(len(b.motion.raw) + len(b.er.replies[0].raw)) if wire else 0.0
@@ -151,13 +224,22 @@ def initial_vector(model: RobotModel) -> np.ndarray:
     theta[_LAM] = math.log(model.low_accel_fraction)
     theta[_G] = math.log(max(model.gripper_seconds, 1e-3))
     theta[_C] = 0.0
+    theta[_NF] = math.log(model.nest_search_fraction / top)  # of the speeds at SP 9 (top folded in)
+    theta[_NB] = math.log(max(model.nest_z_backoff_deg, 1e-3))
+    theta[_NZ] = math.log(model.nest_z_speed_deg_s)
     return theta
 
 
 class _Problem:
     """The samples as arrays, and the predicted barrier times for a parameter vector."""
 
-    def __init__(self, samples: list[Sample]) -> None:
+    def __init__(self, samples: list[Sample], model: RobotModel | None = None) -> None:
+        self.nt = np.array([s.start is not None for s in samples], bool)
+        self.starts = [s.start for s in samples if s.start is not None]
+        if self.starts and model is None:
+            raise ValueError("NT samples need the model (its nest and limit switches)")
+        self.switch = nest_switch_deg(model) if model is not None else ()
+        self.nest = model.nest_joints_deg if model is not None else ()
         self.dist = np.abs(np.array([s.delta for s in samples], float)).reshape(len(samples), N_JOINTS)
         self.level = np.array([s.level for s in samples], int)
         self.high = np.array([s.high_accel for s in samples], bool)
@@ -175,7 +257,15 @@ class _Problem:
         trap = d / vel + vel / acc
         t = np.where(d <= vel * vel / acc, tri, trap)
         motion = np.where(self.grip, math.exp(theta[_G]), np.where(d > 0, t, 0.0).max(axis=1))
+        if self.starts:
+            motion[self.nt] = [self._nest_seconds(theta, s) for s in self.starts]
         return motion + self.wire + theta[_C]
+
+    def _nest_seconds(self, theta: np.ndarray, start: tuple[float, ...]) -> float:
+        speeds = np.exp(theta[_V]) * math.exp(theta[_NF])
+        phases = nest_phases(start, switch=self.switch, nest=self.nest, speeds=speeds, accels=np.exp(theta[_A]),
+                             backoff_deg=math.exp(theta[_NB]), z_speed_deg_s=math.exp(theta[_NZ]))
+        return sum(p.seconds for p in phases)
 
     def jacobian(self, theta: np.ndarray, free: np.ndarray) -> np.ndarray:
         base = self.predict(theta)
@@ -273,24 +363,74 @@ def fit_timing(samples: list[Sample], base: RobotModel, *, name: str | None = No
         raise ValueError("no usable motion in the session: the fit needs MJ, DJ, GO or GC each followed by ER "
                          "(rvm2 fit-timing --probe records such a session)")
     theta0 = initial_vector(base)
-    problem = _Problem(samples)
-    sens = np.abs(problem.jacobian(theta0, np.ones(len(theta0), bool))).max(axis=0)
-    free = sens > SENSITIVITY_FLOOR
+    problem = _Problem(samples, base)
+    free = _sensitivity(problem, theta0) > SENSITIVITY_FLOOR
+    held = _held_nest_settings(samples, free)
+    free[held] = False
     theta = _robust_fit(problem, theta0, free)
+    while (more := _nest_to_hold(problem, theta, free)) is not None:
+        held.append(more)
+        free[more] = False
+        theta[more] = theta0[more]
+        theta = _robust_fit(problem, theta, free)
     residuals = problem.measured - problem.predict(theta)
     dropped: list[Sample] = []
     bad = np.abs(residuals) > max(OUTLIER_SIGMAS * _robust_sigma(residuals), OUTLIER_FLOOR_S)
     if bad.any() and bad.sum() <= 0.1 * len(samples):
         dropped = [s for s, b in zip(samples, bad) if b]
         samples = [s for s, b in zip(samples, bad) if not b]
-        problem = _Problem(samples)
+        problem = _Problem(samples, base)
         theta = _robust_fit(problem, theta, free)
         residuals = problem.measured - problem.predict(theta)
-    sens = np.abs(problem.jacobian(theta, np.ones(len(theta), bool))).max(axis=0)
-    measured = {n: bool(s > SENSITIVITY_FLOOR) for n, s in zip(PARAM_NAMES, sens)}
-    model = _model_from(base, theta, measured, name)
+    measured = {n: bool(s > SENSITIVITY_FLOOR) for n, s in zip(PARAM_NAMES, _sensitivity(problem, theta))}
+    held_names = [PARAM_NAMES[i] for i in sorted(held) if measured[PARAM_NAMES[i]]]
+    for n in held_names:
+        log.info("%s: not determined by the session's NTs, kept at the base's value", n)
+    model = _model_from(base, theta, {**measured, **{n: False for n in held_names}}, name)
     return TimingFit(base, model, samples, residuals, measured, float(theta[_C]), dropped,
-                     _undetermined(problem, theta, free))
+                     _undetermined(problem, theta, free) + held_names)
+
+
+def _sensitivity(problem: _Problem, theta: np.ndarray) -> np.ndarray:
+    """Each parameter's largest effect on a barrier time. NT's settings count by the NT
+    samples, the rest by the other motions only: NT moves every joint, but its time gives
+    the search fraction times a joint's speed, so a joint that no MJ or DJ moved alone
+    keeps its base speed rather than trade it against the fraction."""
+    J = np.abs(problem.jacobian(theta, np.ones(len(theta), bool)))
+    nest = np.zeros(len(theta), bool)
+    nest[list(_NEST_HOLD_ORDER)] = True
+    rows_nt, rows_motion = J[problem.nt], J[~problem.nt]
+    by_nt = rows_nt.max(axis=0) if len(rows_nt) else np.zeros(len(theta))
+    by_motion = rows_motion.max(axis=0) if len(rows_motion) else np.zeros(len(theta))
+    by_motion[_C] = max(by_motion[_C], by_nt[_C])
+    return np.where(nest, by_nt, by_motion)
+
+
+def _distinct_starts(samples: Sequence[Sample]) -> int:
+    """How many different poses the NT samples started from."""
+    seen: list[tuple[float, ...]] = []
+    for s in samples:
+        if s.start is not None and all(max(abs(a - b) for a, b in zip(s.start, o)) > NEST_START_TOL_DEG
+                                       for o in seen):
+            seen.append(s.start)
+    return len(seen)
+
+
+def _held_nest_settings(samples: Sequence[Sample], free: np.ndarray) -> list[int]:
+    """NT's settings held from the start: all of them with NTs from fewer than
+    :data:`MIN_NEST_STARTS` starts (see there)."""
+    if _distinct_starts(samples) >= MIN_NEST_STARTS:
+        return []
+    return [i for i in _NEST_HOLD_ORDER if free[i]]
+
+
+def _nest_to_hold(problem: _Problem, theta: np.ndarray, free: np.ndarray) -> int | None:
+    """The next NT setting to hold at the base's value (:data:`NEST_KEYS`' order) while the
+    samples leave one of them undetermined; None when they are all determined or held."""
+    undetermined = set(_undetermined(problem, theta, free))
+    if not undetermined & {PARAM_NAMES[i] for i in _NEST_HOLD_ORDER}:
+        return None
+    return next((i for i in _NEST_HOLD_ORDER if free[i]), None)
 
 
 def _undetermined(problem: _Problem, theta: np.ndarray, free: np.ndarray) -> list[str]:
@@ -321,15 +461,19 @@ def _model_from(base: RobotModel, theta: np.ndarray, measured: dict[str, bool], 
                       for k in range(N_LEVELS - 1)) + (1.0,)
     lam = min(1.0, math.exp(theta[_LAM])) if measured["low_accel_fraction"] else base.low_accel_fraction
     grip = math.exp(theta[_G]) if measured["gripper_seconds"] else base.gripper_seconds
+    nf = min(1.0, math.exp(theta[_NF])) if measured["nest_search_fraction"] else base.nest_search_fraction / top
+    nb = math.exp(theta[_NB]) if measured["nest_z_backoff_deg"] else base.nest_z_backoff_deg
+    nz = math.exp(theta[_NZ]) if measured["nest_z_speed_deg_s"] else base.nest_z_speed_deg_s
     return dataclasses.replace(base, name=name or f"{base.name} (fitted timing)", joint_speed_deg_s=speeds,
                                joint_accel_deg_s2=accels, speed_fractions=fractions, low_accel_fraction=lam,
-                               gripper_seconds=grip)
+                               gripper_seconds=grip, nest_search_fraction=nf, nest_z_backoff_deg=nb,
+                               nest_z_speed_deg_s=nz)
 
 
 def fit_session(session: Session, base: RobotModel, *, framing: SerialSettings | None = None, wire: bool = True,
                 name: str | None = None) -> TimingFit:
     """:func:`samples_from` then :func:`fit_timing`."""
-    return fit_timing(samples_from(session, framing, wire=wire), base, name=name)
+    return fit_timing(samples_from(session, framing, wire=wire, model=base), base, name=name)
 
 
 # -- the probe ------------------------------------------------------------------------------
@@ -464,8 +608,9 @@ def override_text(fit: TimingFit, *, base_spec: Mapping[str, Any], source: str, 
         lines.append(f"# Not determined one by one (too few distinct moves; record more): {', '.join(fit.undetermined)}")
     lines.append("")
     keys = dict(base_spec)
+    nest_fitted = [k for k in NEST_KEYS if fit.measured.get(k) and k not in fit.undetermined]
     for key, value in keys.items():
-        if key not in TIMING_KEYS and not isinstance(value, Mapping):
+        if key not in TIMING_KEYS and key not in nest_fitted and not isinstance(value, Mapping):
             lines.append(f"{key} = {_toml_value(value)}")
     if "name" not in keys:
         lines.append(f"name = {_toml_value(m.name)}")
@@ -481,6 +626,10 @@ def override_text(fit: TimingFit, *, base_spec: Mapping[str, Any], source: str, 
         f"# GO / GC, s; was {b.gripper_seconds:g}",
         f"gripper_seconds = {_toml_value(round(m.gripper_seconds, 4))}",
     ]
+    for key in reversed(NEST_KEYS):  # only what the session's NTs determined
+        if key in nest_fitted:
+            lines += [f"# NT's search (from NTs whose start the log gives); was {getattr(b, key):g}",
+                      f"{key} = {_toml_value(round(getattr(m, key), 4))}"]
     for key, value in keys.items():
         if isinstance(value, Mapping):
             lines += ["", f"[{key}]"] + [f"{k} = {_toml_value(v)}" for k, v in value.items()]
@@ -519,6 +668,8 @@ def report(fit: TimingFit) -> str:
             f"speed_fractions[{k}]")
     row("low_accel_fraction", b.low_accel_fraction, m.low_accel_fraction, "low_accel_fraction")
     row("gripper_seconds", b.gripper_seconds, m.gripper_seconds, "gripper_seconds")
+    for key in reversed(NEST_KEYS):
+        row(key, getattr(b, key), getattr(m, key), key)
     if fit.undetermined:
         rows.append(f"not determined one by one (too few distinct moves): {', '.join(fit.undetermined)}")
     rows.append(f"{len(fit.samples)} motions; residuals rms {fit.rms_s * 1000:.2f} ms, max {fit.max_s * 1000:.2f} ms; "
@@ -526,5 +677,5 @@ def report(fit: TimingFit) -> str:
     return "\n".join(rows)
 
 
-__all__ = ["FITTED_COMMANDS", "PARAM_NAMES", "PROBE_MAX_DEG", "Sample", "Step", "TIMING_KEYS", "TimingFit", "base_spec",
-           "fit_session", "fit_timing", "initial_vector", "override_text", "probe_plan", "report", "run_probe", "samples_from"]
+__all__ = ["FITTED_COMMANDS", "NEST_KEYS", "PARAM_NAMES", "PROBE_MAX_DEG", "Sample", "Step", "TIMING_KEYS", "TimingFit", "base_spec",
+           "fit_session", "fit_timing", "initial_vector", "nest_starts", "override_text", "probe_plan", "report", "run_probe", "samples_from"]
