@@ -14,7 +14,7 @@ from spy_sessions import start_spy
 from tools.campaign.run import CampaignConfig, run_campaign
 from tools.cli import main
 from tools.realarm.exchanges import Session
-from tools.realarm.timing import fit_session, probe_plan, run_probe
+from tools.realarm.timing import fit_session, nest_starts, probe_plan, run_probe, samples_from
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 
@@ -136,3 +136,70 @@ def test_a_session_without_motions_is_refused_clearly(tmp_path, capsys):
 def test_probing_a_real_port_needs_the_users_yes(tmp_path, capsys):
     assert main(["fit-timing", "--probe", "/dev/ttyUSB9", "--out", str(tmp_path / "x.toml")]) == 1
     assert "--yes-move-the-arm" in capsys.readouterr().err
+
+
+#: NT's search on the lab's arm, against RV-M2's 0.3, 3 deg, 10 deg/s.
+NEST_TRUE = {"nest_search_fraction": 0.22, "nest_z_backoff_deg": 5.0, "nest_z_speed_deg_s": 6.0}
+#: NT start poses as MJ increments from the nest (the nest itself among them).
+NEST_STARTS = ((0, 0, 0, 0, 0), (100, 0, 0, 0, 0), (0, -40, 30, 0, 0), (-60, -30, 40, 20, 60))
+
+
+def _nest_log(tmp_path, starts, *, where: bool = True):
+    true = tmp_path / "nest-arm.toml"
+    true.write_text('base = "RV-M2"\n' + "".join(f"{k} = {v}\n" for k, v in NEST_TRUE.items()))
+    log = tmp_path / "nest.jsonl"
+    with MovemasterArm(f"rvm2sim://?model={true}&wire=1", RV_M2, barrier_mode="er", log=str(log)) as arm:
+        arm.home()
+        arm.set_speed(9)
+        for d in (10.0, 80.0, 40.0):  # the waist's speed, acceleration and c
+            arm.move_joints((d, 0, 0, 0, 0))
+            arm.move_joints((-d, 0, 0, 0, 0))
+        for delta in starts:
+            arm.move_joints(delta)
+            if where:
+                arm.where()
+            arm.home()
+    return Session.load(log)
+
+
+def test_nts_from_known_starts_fit_the_search_fraction_and_back_off(tmp_path):
+    session = _nest_log(tmp_path, NEST_STARTS)
+    assert len([s for s in samples_from(session, model=RV_M2) if s.start is not None]) == len(NEST_STARTS)
+    fit = fit_session(session, RV_M2)
+    # the crawl speed enters NT's time only with the back-off (backoff/speed plus a shorter
+    # return): held at the base's value, the back-off absorbs it and the times still fit
+    assert fit.undetermined == ["nest_z_speed_deg_s"] and fit.model.nest_z_speed_deg_s == RV_M2.nest_z_speed_deg_s
+    assert fit.model.nest_search_fraction == pytest.approx(NEST_TRUE["nest_search_fraction"], rel=1e-3)
+    assert fit.max_s < 1e-4
+    base = tmp_path / "base.toml"  # with the crawl speed right, the back-off is recovered too
+    base.write_text(f'base = "RV-M2"\nnest_z_speed_deg_s = {NEST_TRUE["nest_z_speed_deg_s"]}\n')
+    fit = fit_session(session, get_model(base))
+    for key, want in NEST_TRUE.items():
+        assert getattr(fit.model, key) == pytest.approx(want, rel=1e-3), key
+    out = tmp_path / "fitted.toml"
+    assert main(["fit-timing", str(session.path), "--model", str(base), "--out", str(out)]) == 0
+    fitted = load_model(out)
+    for key, want in NEST_TRUE.items():
+        assert getattr(fitted, key) == pytest.approx(want, rel=1e-3), key
+    assert "nest_z_backoff_deg = 5.0" in out.read_text()
+
+
+def test_nest_starts_come_from_the_joint_count_or_from_wh(tmp_path):
+    counted = nest_starts(_nest_log(tmp_path, NEST_STARTS[1:2], where=False), RV_M2)
+    by_wh = nest_starts(_nest_log(tmp_path, NEST_STARTS[1:2]), RV_M2)
+    start = tuple(n + d for n, d in zip(RV_M2.nest_joints_deg, NEST_STARTS[1]))
+    assert list(counted.values()) == [pytest.approx(start)]
+    assert list(by_wh.values()) == [pytest.approx(start, abs=0.1)]
+
+
+def test_nts_from_one_start_or_none_leave_nts_settings_alone(tmp_path):
+    for starts in ((), NEST_STARTS[1:2]):
+        fit = fit_session(_nest_log(tmp_path, starts), RV_M2)
+        for key in NEST_TRUE:
+            assert getattr(fit.model, key) == getattr(RV_M2, key), key
+            assert (key in fit.undetermined) == bool(starts), (key, starts)
+            assert fit.measured[key] == bool(starts)
+        out = tmp_path / "out.toml"
+        out.unlink(missing_ok=True)
+        assert main(["fit-timing", str(tmp_path / "nest.jsonl"), "--model", "RV-M2", "--out", str(out)]) == 0
+        assert "nest_search_fraction =" not in out.read_text()

@@ -373,6 +373,19 @@ def fit_timing(samples: list[Sample], base: RobotModel, *, name: str | None = No
         free[more] = False
         theta[more] = theta0[more]
         theta = _robust_fit(problem, theta, free)
+    if problem.nt.any() and not free[list(_NEST_HOLD_ORDER)].any():
+        # NT's settings all held: its times would only pull the joints' (the model's NT is off)
+        log.info("%d NT barriers set aside: they do not determine NT's settings", int(problem.nt.sum()))
+        nest_samples = [s for s in samples if s.start is not None]
+        samples = [s for s in samples if s.start is None]
+        if not samples:
+            raise ValueError("only NT barriers, from fewer than two start poses: nothing to fit")
+        problem = _Problem(samples, base)
+        theta = _robust_fit(problem, theta0, free)
+        held = [i for i in held if i in _NEST_HOLD_ORDER] or list(_NEST_HOLD_ORDER)
+        measured_nest = {PARAM_NAMES[i] for i in _NEST_HOLD_ORDER} if nest_samples else set()
+    else:
+        measured_nest = set()
     residuals = problem.measured - problem.predict(theta)
     dropped: list[Sample] = []
     bad = np.abs(residuals) > max(OUTLIER_SIGMAS * _robust_sigma(residuals), OUTLIER_FLOOR_S)
@@ -382,7 +395,8 @@ def fit_timing(samples: list[Sample], base: RobotModel, *, name: str | None = No
         problem = _Problem(samples, base)
         theta = _robust_fit(problem, theta, free)
         residuals = problem.measured - problem.predict(theta)
-    measured = {n: bool(s > SENSITIVITY_FLOOR) for n, s in zip(PARAM_NAMES, _sensitivity(problem, theta))}
+    measured = {n: bool(s > SENSITIVITY_FLOOR) or n in measured_nest
+                for n, s in zip(PARAM_NAMES, _sensitivity(problem, theta))}
     held_names = [PARAM_NAMES[i] for i in sorted(held) if measured[PARAM_NAMES[i]]]
     for n in held_names:
         log.info("%s: not determined by the session's NTs, kept at the base's value", n)
