@@ -14,7 +14,7 @@ from spy_sessions import start_spy
 from tools.campaign.run import CampaignConfig, run_campaign
 from tools.cli import main
 from tools.realarm.exchanges import Session
-from tools.realarm.timing import fit_session, nest_starts, probe_plan, run_probe, samples_from
+from tools.realarm.timing import NEST_KEYS, fit_session, nest_starts, probe_plan, run_probe, samples_from
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 
@@ -56,7 +56,9 @@ def test_a_probe_recorded_through_the_spy_recovers_the_arms_timing(our_arm, tmp_
         spy.close()
     fit = fit_session(Session.load(log), RV_M2)
     assert_recovered(fit.model)
-    assert fit.max_s < 1e-4 and not fit.dropped and all(fit.measured.values()) and not fit.undetermined
+    assert fit.max_s < 1e-4 and not fit.dropped and not fit.undetermined
+    # the probe has no NT from a known start (its one NT starts wherever the arm was)
+    assert [n for n, ok in fit.measured.items() if not ok] == list(NEST_KEYS)[::-1]
     out = tmp_path / "our-rvm2.toml"
     assert main(["fit-timing", str(log), "--model", "RV-M2", "--out", str(out)]) == 0
     fitted = load_model(out)
