@@ -107,6 +107,10 @@ def test_a_command_that_latches_on_one_side_only_is_named(tmp_path):
     assert {k for k, _ in cmp.named()} <= {"latch", "value", "timing"}
 
 
+@pytest.mark.xfail(reason="NT now takes the limit-switch search's time (9.4 s from the nest on a real clock, 3.9 s at "
+                          "full search speed; issue 24): this test's premise, a first NT without motion answered within "
+                          "its 2 s client timeout, no longer holds; to be rewritten around a host sleep without NT",
+                   strict=True)
 def test_recorded_pacing_keeps_a_sleeping_hosts_times_on_a_real_clock(tmp_path):
     path = tmp_path / "real.jsonl"
     spy = start_spy("rvm2sim://?clock=real&wire=1", path)
