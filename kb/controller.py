@@ -234,9 +234,9 @@ class GraspController:
                 jacobian, vertical = recall.jacobian, recall.vertical
         approach = self.approach.run(ctx, obs, result, jacobian=jacobian, vertical=vertical, first=first)
         reapproaches = self.config.reapproaches
-        if reapproaches > 0 and (approach.worth_restarting or (jacobian is not None and not approach.success)):
-            # (A servo on a recalled Jacobian that did not converge: as trial and error, with
-            # a Jacobian measured anew, it may.)
+        if reapproaches > 0 and (approach.worth_restarting or (not approach.success and "convergence" in (approach.servo.reason or ""))):
+            # (A servo that did not converge on a recalled Jacobian, or on the one kept from
+            # the last grasp: with one measured anew from the start pose it may.)
             log.info("approach failed (%s): again from where the grasp started", approach.servo.reason)
             reapproaches -= 1
             approach = self.approach.again_from_ready(ctx, approach.servo, first)
