@@ -107,13 +107,16 @@ def test_a_command_that_latches_on_one_side_only_is_named(tmp_path):
     assert {k for k, _ in cmp.named()} <= {"latch", "value", "timing"}
 
 
-@pytest.mark.xfail(reason="NT now takes the limit-switch search's time (9.4 s from the nest on a real clock, 3.9 s at "
-                          "full search speed; issue 24): this test's premise, a first NT without motion answered within "
-                          "its 2 s client timeout, no longer holds; to be rewritten around a host sleep without NT",
-                   strict=True)
 def test_recorded_pacing_keeps_a_sleeping_hosts_times_on_a_real_clock(tmp_path):
     path = tmp_path / "real.jsonl"
-    spy = start_spy("rvm2sim://?clock=real&wire=1", path)
+    # NT takes the limit-switch search's time (9.4 s from the nest, docs/protocol.md): an
+    # arm ten times as fast keeps the session short on the real clock.
+    fast = tmp_path / "fast.toml"
+    fast.write_text('base = "RV-M2"\nnest_search_fraction = 1.0\nnest_z_backoff_deg = 0.1\nnest_z_speed_deg_s = 100.0\n'
+                    'joint_speed_deg_s = [1400.0, 790.0, 1400.0, 1630.0, 2230.0]\n'
+                    'joint_accel_deg_s2 = [40000.0, 25000.0, 40000.0, 50000.0, 70000.0]\n')
+    url = f"rvm2sim://?clock=real&wire=1&model={fast}"
+    spy = start_spy(url, path)
     try:
         c = plain_client(spy.path, timeout=2.0)
         try:
@@ -127,7 +130,7 @@ def test_recorded_pacing_keeps_a_sleeping_hosts_times_on_a_real_clock(tmp_path):
     recorded = Session.load(path)
     named = {}
     for pace in ("recorded", "fast"):
-        ser, _, _ = open_serial("rvm2sim://?clock=real&wire=1", RV_M2.serial)
+        ser, _, _ = open_serial(url, RV_M2.serial)
         try:
             replayed = run_replay(recorded, ser, pace=pace, record=SessionLog(tmp_path / f"{pace}.jsonl"))
         finally:
@@ -136,8 +139,9 @@ def test_recorded_pacing_keeps_a_sleeping_hosts_times_on_a_real_clock(tmp_path):
         named[pace] = cmp.named(), format_comparison(cmp)
         assert Session.load(tmp_path / f"{pace}.jsonl").exchanges[-1].replies  # the replay's own log
     assert named["recorded"][0] == set(), named["recorded"][1]
-    # as fast as the replies allow, the ER after the first NT (no motion) comes without the host's sleep
-    assert named["fast"][0] == {("timing", "SP ?")}, named["fast"][1]
+    # as fast as the replies allow, the ER after each MJ (70 ms on this fast arm) comes without
+    # the host's 0.1 s sleep; each NT (0.4 s, longer than the sleep) is timed alike
+    assert named["fast"][0] == {("timing", "SP 9 H")}, named["fast"][1]
 
 
 def test_replay_asks_before_moving_a_real_arm(host_log, capsys):
