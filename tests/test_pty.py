@@ -194,9 +194,9 @@ def test_a_streaming_pty_host_is_paced_only_with_rtscts(rtscts):
             client.close()
 
 
-@pytest.mark.xfail(reason="fails on this loaded 2-core machine (the client's 7E2 comes back 8N2: the paced server's "
-                          "status peek is not scheduled within the client's open and tcsetattr); passed for its author "
-                          "on an idle machine (issue 24)", strict=False)
+@pytest.mark.xfail(reason="racy: the client's 7E2 comes back 8N2 in about 1 of 3 runs on an idle machine and in every "
+                          "run under load (the paced server's status peek does not disarm a reopen within the client's "
+                          "open and tcsetattr); the unpaced reopen holds (tests/test_pty_reopen.py); issue 24", strict=False)
 def test_a_paced_pty_still_lets_a_client_reopen_during_a_motion():
     with PtyPort(VirtualController(settings=NO_NT, clock=RealClock(1.0)), close_controller=True,
                  pace=True) as pty:
