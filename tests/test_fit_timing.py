@@ -14,7 +14,7 @@ from spy_sessions import start_spy
 from tools.campaign.run import CampaignConfig, run_campaign
 from tools.cli import main
 from tools.realarm.exchanges import Session
-from tools.realarm.timing import NEST_KEYS, fit_session, nest_starts, probe_plan, run_probe, samples_from
+from tools.realarm.timing import fit_session, nest_starts, probe_plan, run_probe, samples_from
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs Linux pseudo-terminals")
 
@@ -25,6 +25,8 @@ TRUE = {
     "speed_fractions": (0.1, 0.2, 0.3, 0.45, 0.5, 0.6, 0.7, 0.8, 0.85, 1.0),  # SP 3 and SP 8
     "low_accel_fraction": 0.6,
     "gripper_seconds": 0.7,
+    "nest_search_fraction": 0.25,  # NT's search (the probe's NTs from known starts fit it)
+    "nest_z_backoff_deg": 4.0,
 }
 WITHIN = 0.05
 
@@ -56,9 +58,9 @@ def test_a_probe_recorded_through_the_spy_recovers_the_arms_timing(our_arm, tmp_
         spy.close()
     fit = fit_session(Session.load(log), RV_M2)
     assert_recovered(fit.model)
-    assert fit.max_s < 1e-4 and not fit.dropped and not fit.undetermined
-    # the probe has no NT from a known start (its one NT starts wherever the arm was)
-    assert [n for n, ok in fit.measured.items() if not ok] == list(NEST_KEYS)[::-1]
+    # NT's crawl speed is not told apart from its back-off by times alone: held at the base's
+    assert fit.max_s < 1e-4 and not fit.dropped and fit.undetermined == ["nest_z_speed_deg_s"]
+    assert all(fit.measured.values())
     out = tmp_path / "our-rvm2.toml"
     assert main(["fit-timing", str(log), "--model", "RV-M2", "--out", str(out)]) == 0
     fitted = load_model(out)

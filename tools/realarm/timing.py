@@ -498,13 +498,20 @@ PROBE_MAX_DEG = 90.0
 PROBE_MIN_DEG = 2.0
 #: The probe's middle SP level, where every joint is also moved far (cruising).
 PROBE_MID_LEVEL = 4
+#: Joint moves from the nest (deg) before the probe's NTs: three starts whose NT searches
+#: differ in their phases' lengths, so the search fraction and the back-off are told apart
+#: (``fit_timing``); each within the probe's caps and the joints' room, about 10 s of arm
+#: time per NT on the RV-M2.
+PROBE_NEST_STARTS: tuple[tuple[float, ...], ...] = ((40.0, 0.0, 0.0, 0.0, 0.0), (0.0, -20.0, 20.0, 0.0, 0.0),
+                                                    (-60.0, 0.0, 0.0, 30.0, 90.0))
 #: Keys the fit writes; a base robot file's other keys are copied into the output.
 TIMING_KEYS = ("joint_speed_deg_s", "joint_accel_deg_s2", "speed_fractions", "low_accel_fraction", "gripper_seconds")
 
 
 @dataclass(frozen=True)
 class Step:
-    """One step of the probe: ``speed`` (level, high), ``move`` (delta) or ``gripper`` (open)."""
+    """One step of the probe: ``speed`` (level, high), ``move`` (delta), ``gripper`` (open) or
+    ``nest`` (NT)."""
 
     kind: str
     level: int = 0
@@ -566,6 +573,12 @@ def probe_plan(model: RobotModel, *, max_deg: float = PROBE_MAX_DEG, repeat: int
     steps.append(Step("speed", top, True))
     for open_ in (True, False, True, False):
         steps.append(Step("gripper", open_=open_))
+    for start in PROBE_NEST_STARTS:  # NT from known starts (the joint count since the last NT): its search
+        delta = tuple(max(-_room(model, j, -1.0), min(_room(model, j, 1.0), d, max_deg)) if d >= 0
+                      else -min(_room(model, j, -1.0), -d, max_deg) for j, d in enumerate(start))
+        if any(abs(d) >= PROBE_MIN_DEG for d in delta):
+            steps.append(Step("move", delta=tuple(round(d, 1) for d in delta)))
+            steps.append(Step("nest"))
     return steps * repeat
 
 
@@ -579,6 +592,8 @@ def run_probe(arm: Any, steps: Sequence[Step]) -> None:
             arm.move_joints(step.delta)
         elif step.kind == "gripper":
             (arm.open_gripper if step.open_ else arm.close_gripper)()
+        elif step.kind == "nest":
+            arm.home()
         else:  # pragma: no cover - plan bug
             raise ValueError(f"unknown probe step {step!r}")
 
