@@ -296,8 +296,19 @@ class PtyServer:
             return
         if status and status[0] & TIOCPKT_IOCTL:
             self._capture_settings(attribute=True)
-        elif status and status[0] == 0:  # data waits: do not spin on it
-            self._stop.wait(PAUSE_POLL_S)
+        elif status and status[0] == 0:
+            # Data waits, so the master stays readable: do not spin on it, but wait on the
+            # client watch (a close disarms the slave for the next open at once) and the
+            # wake pipe, not a blind sleep that let a quick reopen find its own settings.
+            try:
+                ready, _, _ = select.select([self._wake_r, *watch], [], [], PAUSE_POLL_S)
+            except (OSError, ValueError):
+                return
+            if watch and watch[0] in ready:
+                self._client_events()
+            if self._wake_r in ready:
+                os.read(self._wake_r, 64)
+            self._capture_settings(attribute=True)
 
     def _read_size(self) -> int:
         """Host bytes to read from the master at once (a pacing subclass reads fewer, so
