@@ -194,9 +194,10 @@ def test_a_streaming_pty_host_is_paced_only_with_rtscts(rtscts):
             client.close()
 
 
-@pytest.mark.xfail(reason="timing-dependent: 15 of 15 runs pass on an idle machine, 4 of 8 with both cores busy (the "
-                          "server thread must run between a client's close and the next open's tcsetattr: this client "
-                          "waits for no reply); issue 24", strict=False)
+@pytest.mark.xfail(reason="timing-dependent: 15 of 15 runs alone on an idle machine pass, 4 of 8 with both cores busy, "
+                          "and it failed in a full-suite run on a fresh clone (the server thread must run between a "
+                          "client's close and the next open's tcsetattr: this client waits for no reply); issue 24",
+                   strict=False)
 def test_a_paced_pty_still_lets_a_client_reopen_during_a_motion():
     with PtyPort(VirtualController(settings=NO_NT, clock=RealClock(1.0)), close_controller=True,
                  pace=True) as pty:
