@@ -280,15 +280,8 @@ class PtyServer:
         """While input is paused (packet mode): read one byte of the master, which is a
         status byte alone (a read of 1 takes no data: the kernel puts TIOCPKT_DATA first),
         so a client's ``tcsetattr`` is disarmed at once; client opens and closes too."""
-        try:
-            ready, _, _ = select.select([self._master, self._wake_r, *watch], [], [], PAUSE_POLL_S)
-        except (OSError, ValueError):
-            return
-        if watch and watch[0] in ready:
-            self._client_events()
-        if self._wake_r in ready:
-            os.read(self._wake_r, 64)
-        if self._master not in ready:
+        ready = self._wait_events([self._master], watch)
+        if ready is None or self._master not in ready:
             return
         try:
             status = os.read(self._master, 1)
@@ -300,15 +293,22 @@ class PtyServer:
             # Data waits, so the master stays readable: do not spin on it, but wait on the
             # client watch (a close disarms the slave for the next open at once) and the
             # wake pipe, not a blind sleep that let a quick reopen find its own settings.
-            try:
-                ready, _, _ = select.select([self._wake_r, *watch], [], [], PAUSE_POLL_S)
-            except (OSError, ValueError):
-                return
-            if watch and watch[0] in ready:
-                self._client_events()
-            if self._wake_r in ready:
-                os.read(self._wake_r, 64)
-            self._capture_settings(attribute=True)
+            if self._wait_events([], watch) is not None:
+                self._capture_settings(attribute=True)
+
+    def _wait_events(self, fds: list[int], watch: list[int]) -> list[int] | None:
+        """Up to :data:`PAUSE_POLL_S` for ``fds``, the wake pipe or the client watch; the
+        watch's opens and closes handled and the wake pipe drained. The ready descriptors,
+        or None if select failed (the pty is going)."""
+        try:
+            ready, _, _ = select.select([*fds, self._wake_r, *watch], [], [], PAUSE_POLL_S)
+        except (OSError, ValueError):
+            return None
+        if watch and watch[0] in ready:
+            self._client_events()
+        if self._wake_r in ready:
+            os.read(self._wake_r, 64)
+        return ready
 
     def _read_size(self) -> int:
         """Host bytes to read from the master at once (a pacing subclass reads fewer, so

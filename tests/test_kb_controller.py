@@ -35,12 +35,13 @@ def placements(n, seed=0):
         yield np.array([r * math.sin(a), r * math.cos(a), 20.0])
 
 
-def rig(kb=None, **cfg):
-    """A fake arm, its cameras and a controller with the memory ``kb`` (a bare base: the paper's strategy)."""
+def rig(kb=None, cameras=PinholeTurretCameras, **cfg):
+    """A fake arm, its cameras (of class ``cameras``) and a controller with the memory ``kb``
+    (a bare base: the paper's strategy)."""
     arm = FakeArm()
     arm.connect()
     arm.home()
-    cams = PinholeTurretCameras(arm)
+    cams = cameras(arm)
     memory = PaperMemory(kb) if isinstance(kb, KnowledgeBase) else kb
     ctl = GraspController(arm, cams, memory, GraspConfig(ready_joints=READY, **cfg), clock=arm.clock)
     return arm, cams, ctl
@@ -351,13 +352,9 @@ def test_a_target_missed_at_the_ready_pose_is_looked_for_from_the_other_start_po
             assert target == "gripper"  # the object, at rest, stays put in the images
             hints.append(self.gripper_world()[2] - self.ready_z)
 
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    cams = Hiding(arm)
+    arm, cams, ctl = rig(kb=KnowledgeBase(), cameras=Hiding)
     cams.ready_z = arm.model.tool_point(READY)[2]
     cams.object_xyz = next(placements(1, seed=3))
-    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
     out = ctl.grasp(check=over_object(cams))
     assert out.success, out.reason
     assert np.allclose(hints, [80.0, 40.0], atol=0.2)  # the 80 mm look missed too; 40 mm saw both
@@ -386,12 +383,8 @@ def test_the_descent_tells_the_vision_where_the_marker_will_be():
             self.pending = None
             return obs
 
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    cams = Watching(arm)
+    _, cams, ctl = rig(kb=KnowledgeBase(), cameras=Watching)
     cams.object_xyz = next(placements(1, seed=4))
-    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
     out = ctl.grasp(check=over_object(cams))
     assert out.success, out.reason
     assert len(errors) >= 4  # the first step down and the next ones, both cameras
@@ -439,12 +432,8 @@ def test_a_marker_crowded_by_a_look_alike_at_the_ready_pose_starts_from_a_clear_
             unseen.append(round(self.gripper_world()[2] - self.ready_z))
             self.pending = None
 
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    cams = Crowded(arm)
+    arm, cams, ctl = rig(kb=KnowledgeBase(), cameras=Crowded)
     cams.ready_z = arm.model.tool_point(READY)[2]
-    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
     outs = []
     for obj in placements(2, seed=5):
         cams.object_xyz = obj
@@ -482,11 +471,7 @@ def test_the_recall_motion_tells_the_vision_where_the_targets_will_be():
             self.pending = None
             return obs
 
-    arm = FakeArm()
-    arm.connect()
-    arm.home()
-    cams = Watching(arm)
-    ctl = GraspController(arm, cams, PaperMemory(KnowledgeBase()), GraspConfig(ready_joints=READY), clock=arm.clock)
+    _, cams, ctl = rig(kb=KnowledgeBase(), cameras=Watching)
     outs = []
     for obj in placements(30, seed=6):
         cams.object_xyz = obj
@@ -613,12 +598,8 @@ def test_cameras_that_disagree_on_the_depth_a_little_grasp_at_the_weighted_one_a
 
     outs = {}
     for shift in (12.0, 30.0):
-        arm = FakeArm()
-        arm.connect()
-        arm.home()
-        cams = Biased(arm)
+        _, cams, ctl = rig(kb=None, cameras=Biased)
         cams.shift_px = shift
-        ctl = GraspController(arm, cams, None, GraspConfig(ready_joints=READY), clock=arm.clock)
         cams.object_xyz = next(placements(1, seed=12))
         with caplog.at_level("INFO", logger="kb.grasp_descent"):
             caplog.clear()

@@ -82,16 +82,21 @@ def node_open(path: str, *, baud: int = termios.B9600, seven_e2: bool = True, rt
     return fd
 
 
+def node_er(fd: int) -> bytes:
+    """ER and its reply line, read as node-serialport does (non-blocking, until CR LF)."""
+    os.write(fd, b"ER\r")
+    reply, deadline = b"", time.monotonic() + REPLY_TIMEOUT_S
+    while not reply.endswith(b"\r\n") and time.monotonic() < deadline:
+        if select.select([fd], [], [], 0.05)[0]:
+            reply += os.read(fd, 64)
+    return reply
+
+
 def node_7e2(path: str) -> None:
     """One cycle of a node-serialport host at 9600 7E2 RTS/CTS (non-blocking reads)."""
     fd = node_open(path)
     try:
-        os.write(fd, b"ER\r")
-        reply, deadline = b"", time.monotonic() + REPLY_TIMEOUT_S
-        while not reply.endswith(b"\r\n") and time.monotonic() < deadline:
-            if select.select([fd], [], [], 0.05)[0]:
-                reply += os.read(fd, 64)
-        assert reply == b"0\r\n"
+        assert node_er(fd) == b"0\r\n"
     finally:
         os.close(fd)
 
@@ -157,12 +162,7 @@ def test_a_client_keeps_what_it_set_except_clocal(pty):
     mode and VMIN/VTIME the client set stay (a pty ignores CLOCAL)."""
     fd = node_open(pty.path)  # sets CLOCAL, 9600, 2 stop bits, RTS/CTS, raw, VMIN 1 VTIME 0
     try:
-        os.write(fd, b"ER\r")
-        reply, deadline = b"", time.monotonic() + REPLY_TIMEOUT_S
-        while not reply.endswith(b"\r\n") and time.monotonic() < deadline:
-            if select.select([fd], [], [], 0.05)[0]:
-                reply += os.read(fd, 64)
-        assert reply == b"0\r\n"
+        assert node_er(fd) == b"0\r\n"
         iflag, oflag, cflag, lflag, ispeed, ospeed, cc = termios.tcgetattr(fd)
         assert not cflag & termios.CLOCAL  # flipped by the server
         assert cflag & termios.CSTOPB and cflag & termios.CRTSCTS and ispeed == ospeed == termios.B9600
