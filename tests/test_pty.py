@@ -249,8 +249,9 @@ def test_virtual_port_prints_the_path_first_and_exits_0_on_a_signal(sig, args, m
 
 def test_virtual_port_twin_without_a_factory_fails_clearly(monkeypatch, capsys):
     from sim_twin import sessions
-    from tools.cli import main
+    from tools.cli import build_parser, main
 
+    build_parser()  # imports the twin (the campaign's strategy list), which registers itself: before the patch
     monkeypatch.setattr(sessions, "_factories", {})
     monkeypatch.setattr(sessions, "BACKEND_PROVIDERS", {})
     assert main(["virtual-port", "--twin"]) == 1
