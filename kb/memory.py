@@ -253,10 +253,6 @@ class Memory(ABC):
             return None
         return self._descent_store().near(t, min_count, _finite4(vertical))
 
-    def forget_descents(self) -> None:
-        """Discard what :meth:`learn_descent` was taught."""
-        self.__dict__["_descents"] = _Descents()
-
     def _descent_store(self) -> _Descents:
         store = self.__dict__.get("_descents")
         if store is None:
@@ -271,7 +267,9 @@ class Memory(ABC):
         return {"items": 0, "memory_bytes": 0}
 
     def forget(self) -> None:
-        """Discard everything (a complete restart with an empty memory)."""
+        """Discard everything (a complete restart with an empty memory); the base discards
+        the descents (:meth:`learn_descent`), so a memory's own ``forget`` calls it too."""
+        self.__dict__["_descents"] = _Descents()
 
     def save(self, path: str | Path | None = None) -> None:
         """Write the memory to ``path``, or to the file it was opened from (no-op without one)."""
@@ -330,9 +328,15 @@ def check_memory(memory: Memory, *, hover_mm: float, image_size: tuple[int, int]
         raise AssertionError(f"stats() must report items and memory_bytes after learning, got {st}")
     if memory.recall(np.array([np.nan, 0, 0, 0])) is not None:
         raise AssertionError("a non-finite target must recall nothing")
+    for i in range(3):
+        memory.learn_descent(p + i, 40.0, np.array([0.0, -30.0, 0.0, -30.0]))
+    if memory.recall_descent(p) is None:
+        raise AssertionError("three descents taught at the point are not recalled there")
     memory.forget()
     if memory.recall(p) is not None:
         raise AssertionError("forget() left something recallable")
+    if memory.recall_descent(p) is not None:
+        raise AssertionError("forget() left a descent recallable (a memory's forget must call the base's)")
 
 
 __all__ = ["DESCENTS_KEPT", "DESCENT_NEAR_PX", "DESCENT_NEIGHBOURS", "DESCENT_SOFTEN_PX", "DESCENT_TRUST_PX", "DescentRecall", "LEGACY_MEMORY_SUFFIX", "MEMORY_SUFFIX", "Lesson", "Memory", "N_CONTROL", "N_IMAGE", "Recall", "Recalled", "check_memory"]

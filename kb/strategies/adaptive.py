@@ -101,6 +101,7 @@ class AdaptiveMemory(FileMemory):
 
     # -- state -------------------------------------------------------------------------
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         self._clear_points()
         self.detector = ChangeDetector(*self._detector)
         self.lessons = 0

@@ -58,6 +58,7 @@ class BroydenMemory(FileMemory):
         self.forget()
 
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         self.a = np.zeros((N_CONTROL, N_IMAGE))
         self.last_p: np.ndarray | None = None
         self.last_y = np.zeros(N_OUT)

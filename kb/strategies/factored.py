@@ -86,6 +86,7 @@ class FactoredMemory(FileMemory):
         self.forget()
 
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         for b in (*self.bases, self.heights):
             b.clear()
         self.corr_info = np.eye(6) * 1e-3  # the correspondence's information matrix and vector

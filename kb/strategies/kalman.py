@@ -68,6 +68,7 @@ class KalmanMemory(FileMemory):
         self.lessons = 0
 
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         self.grid.clear()
         self.relearning.clear()
         self.limit.clear()

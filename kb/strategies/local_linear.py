@@ -79,6 +79,7 @@ class LocalLinearMemory(FileMemory):
         return len(self.grid)
 
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         n = self.n_nodes
         self.nodes = {k: np.zeros((n, *s), dtype=np.int64 if k == "count" else float) for k, s in _NODE_FIELDS.items()}
         self.lessons = 0

@@ -57,6 +57,7 @@ class PaperMemory(Memory):
         return {**st, "items": st["filled"], "memory_bytes": self.kb.nbytes}
 
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         self.kb.forget()
 
     def save(self, path: str | Path | None = None) -> None:

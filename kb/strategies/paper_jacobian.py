@@ -83,6 +83,7 @@ class PaperJacobianMemory(FileMemory):
         self.valid[:] = n
 
     def forget(self) -> None:
+        super().forget()  # the descents every memory keeps (kb.memory)
         n = self.grid.size
         self.rows = {k: np.zeros((n, *s), dtype=np.int64 if k == "updates" else bool if k == "has_vertical" else float)
                      for k, s in _ROW_FIELDS.items()}
