@@ -145,7 +145,7 @@ class Descent:
         if g0 is None:
             return None
         z0 = self.arm.model.forward(self.arm.joints)[2]
-        floor = cfg.table_z_mm + cfg.finger_reach_mm + cfg.table_clearance_mm
+        floor = self._floor_z()
         step = round(-min(recalled.depth_mm, z0 - floor) / RESOLUTION) * RESOLUTION  # what DW sends
         if step >= 0:
             return None
@@ -246,7 +246,7 @@ class Descent:
         None (``result.reason``) if the line cannot be measured or the cameras disagree."""
         cfg = self.config
         # The lowest the tool may go, in the descent's heights: the fingertips above the table.
-        floor_t = line.t + (cfg.table_z_mm + cfg.finger_reach_mm + cfg.table_clearance_mm - self.arm.model.forward(self.arm.joints)[2])
+        floor_t = line.t + (self._floor_z() - self.arm.model.forward(self.arm.joints)[2])
         try:
             for _ in range(cfg.descent_steps):
                 step = max(self._grasp_point(line.heights_mm, line.gripper, line.objects).object_height_mm + cfg.grasp_mm, floor_t) - line.t
@@ -356,6 +356,11 @@ class Descent:
         uv = split_uv(g)
         if uv is not None:
             self.observer.predict("gripper", uv)
+
+    def _floor_z(self) -> float:
+        """The lowest tool-point z a descent goes to (mm): the fingertips that far above the table."""
+        cfg = self.config
+        return cfg.table_z_mm + cfg.finger_reach_mm + cfg.table_clearance_mm
 
     def _one_gripper(self, obs: Observation) -> np.ndarray | None:
         """The gripper's image point in ``obs`` if seen and trusted, else None: the
