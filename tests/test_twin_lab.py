@@ -11,7 +11,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet as pb
+from sim_twin.twin.bullet import pb
 import pytest
 
 from movemaster.clock import SimulatedClock

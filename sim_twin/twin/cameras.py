@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-import pybullet as pb
+from .bullet import pb
 
 from . import effects
 from .scene import CameraSpec, RenderSpec

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pybullet as pb
+from .bullet import pb
 
 from .scene import distractor_inner_radius_mm, footprint_mm
 

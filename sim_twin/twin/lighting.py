@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-import pybullet as pb
+from .bullet import pb
 
 from .cameras import opencv_from_pybullet, plane_homography, renderer_args
 

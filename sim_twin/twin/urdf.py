@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import pybullet as pb
+from .bullet import pb
 
 from movemaster.model import RobotModel
 

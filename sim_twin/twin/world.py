@@ -48,8 +48,6 @@ import dataclasses
 import functools
 import logging
 import math
-import os
-import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -57,8 +55,6 @@ from types import TracebackType
 from typing import Any, TypeVar
 
 import numpy as np
-import pybullet as pb
-from pybullet_utils import bullet_client
 
 from movemaster.arm import JointVector
 from movemaster.clock import Clock, SimulatedClock
@@ -66,6 +62,7 @@ from movemaster.model import JOINT_NAMES, RobotModel, get_model
 from vision.observation import TargetPoint
 
 from . import distractors, urdf
+from .bullet import bullet_client, muted, pb
 from .cameras import TwinCamera
 from .freespace import MARGIN_MM, FreeSpace
 from .scene import ObjectSpec, Scene, get_scene
@@ -87,20 +84,8 @@ def _connect_direct() -> bullet_client.BulletClient:
     """A DIRECT-mode client. PyBullet's C code prints ``argv[0]=`` to standard output on
     connecting; that would break tools whose first output line matters (``rvm2
     virtual-port`` prints the device path), so the C-level stdout is muted meanwhile."""
-    sys.stdout.flush()
-    try:
-        saved = os.dup(1)
-    except OSError:  # no usable stdout: nothing to protect
+    with muted(1):
         return bullet_client.BulletClient(connection_mode=pb.DIRECT)
-    try:
-        with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), 1)
-            try:
-                return bullet_client.BulletClient(connection_mode=pb.DIRECT)
-            finally:
-                os.dup2(saved, 1)
-    finally:
-        os.close(saved)
 
 
 def locked(fn: _F) -> _F:
