@@ -17,6 +17,7 @@ from typing import Any
 
 from tools.arms import enable_virtual_ports, open_arm
 from tools.cli import options
+from tools.cli.common import EXIT_FAILURE, add_json_option, print_json
 
 #: Joint names and 1-based numbers accepted by ``jog``.
 _JOINT_ALIASES = {"waist": 0, "shoulder": 1, "elbow": 2, "pitch": 3, "roll": 4,
@@ -86,13 +87,12 @@ def _transport_options(args: argparse.Namespace) -> dict[str, Any]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``ports``, ``term`` and ``arm`` to `rvm2`."""
-    p = sub.add_parser("ports", help="list serial ports with their USB ids",
-                       description="List serial ports (device, USB VID:PID, description).")
+    p = sub.add_parser("ports", description="List serial ports (device, USB VID:PID, description). Reads only.")
     p.add_argument("--all", action="store_true", help="also ports without USB ids")
+    add_json_option(p, "the ports (device, usb, description, serial_number)")
     p.set_defaults(func=cmd_ports)
 
-    p = sub.add_parser("term", help="raw line terminal to a port",
-                       description="Read command lines from stdin, send them, print the replies. By default "
+    p = sub.add_parser("term", description="Read command lines from stdin, send them, print the replies. By default "
                                    "a reply is awaited for read-outs (WH, ER, PR, LR) only.")
     p.add_argument("port", metavar="PORT", help="device path or URL (rvm2sim://, socket://...)")
     _add_line_options(p)
@@ -104,8 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     actions = ", ".join(f"{a} {'JOINT DEG' if a == 'jog' else 'LEVEL' if a == 'speed' else ''}".strip()
                         for a in ARM_ACTIONS)
-    p = sub.add_parser("arm", help="everyday operations: home, where, jog, gripper, speed, errors",
-                       description="Run ACTIONs in order on one connection. Connecting never moves the arm; "
+    p = sub.add_parser("arm", description="Run ACTIONs in order on one connection. Connecting never moves the arm; "
                                    "jog needs `home` earlier in the same command (the joint count starts at NT). "
                                    f"Actions: {actions}. JOINT: waist, shoulder, elbow, pitch, roll or 1-5.",
                        epilog="example: rvm2 arm rvm2sim:// home jog waist 10 jog elbow -5 where open close")
@@ -124,16 +123,21 @@ def cmd_ports(args: argparse.Namespace) -> int:
     from serial.tools import list_ports
 
     ports = sorted(list_ports.comports(), key=lambda p: p.device)
-    shown = 0
+    rows = []
     for info in ports:
         usb = f"{info.vid:04X}:{info.pid:04X}" if info.vid is not None and info.pid is not None else ""
-        if not usb and not args.all:
-            continue
-        extra = " ".join(x for x in (info.description if info.description != "n/a" else "",
-                                     f"serial={info.serial_number}" if info.serial_number else "") if x)
-        print(f"{info.device}\t{usb or '-'}\t{extra}".rstrip())
-        shown += 1
-    if not shown:
+        if usb or args.all:
+            rows.append({"device": info.device, "usb": usb or None,
+                         "description": info.description if info.description != "n/a" else None,
+                         "serial_number": info.serial_number or None})
+    if args.json:
+        print_json(rows)
+        return 0
+    for row in rows:
+        extra = " ".join(x for x in (row["description"] or "",
+                                     f"serial={row['serial_number']}" if row["serial_number"] else "") if x)
+        print(f"{row['device']}\t{row['usb'] or '-'}\t{extra}".rstrip())
+    if not rows:
         hint = "" if args.all else " with USB ids (try --all)"
         print(f"no serial ports found{hint}; the virtual arm is rvm2sim:// or `rvm2 virtual-port`", file=sys.stderr)
     return 0
@@ -183,8 +187,8 @@ def cmd_term(args: argparse.Namespace) -> int:
                 failures += 1
                 print(f"error: {exc.args[0]}", file=sys.stderr)
                 if isinstance(exc, ConnectionError):
-                    return 1
-    return 1 if failures else 0
+                    return EXIT_FAILURE
+    return EXIT_FAILURE if failures else 0
 
 
 # -- arm ------------------------------------------------------------------------------------

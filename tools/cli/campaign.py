@@ -10,18 +10,22 @@ from pathlib import Path
 from types import FrameType
 
 from tools.cli import options
+from tools.cli.common import EXIT_FAILURE, add_camera_option, former_names, print_json
 
-
-def _strategy_names() -> tuple[str, ...]:
-    from tools.campaign.run import STRATEGIES
-
-    return STRATEGIES
+#: The strategies a campaign runs, as ``--help`` lists them and ``all`` expands: the
+#: memories of ``kb.strategies`` in their order, trial and error, the oracle. Written out
+#: here so that the parser does not import the memories and the twin to list them;
+#: ``tests/test_cli.py`` holds it equal to ``tools.campaign.run.STRATEGIES``.
+STRATEGY_NAMES: tuple[str, ...] = ("paper", "paper-jacobian", "kalman", "adaptive", "factored", "local-linear",
+                                   "broyden", "trial-and-error", "oracle")
+#: ``--json`` alone: the summary goes to standard output.
+_STDOUT = "-"
 
 
 def parse_strategies(text: str) -> tuple[str, ...]:
     """``paper,broyden`` as a tuple; ``all`` for every strategy."""
     names = tuple(s.strip() for s in text.split(",") if s.strip())
-    return _strategy_names() if names == ("all",) else names
+    return STRATEGY_NAMES if names == ("all",) else names
 
 
 def add_vision_options(p: argparse.ArgumentParser, where: str = "", *, default: str = "auto") -> None:
@@ -47,13 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "campaign",
-        help="run N grasps on the twin with one or more strategies side by side",
         description="Grasp objects placed at random (seeded) on the PyBullet twin with the paper's "
         "knowledge base, trial and error alone, or the calibrated oracle, on the same placements.",
     )
     p.add_argument("--trials", type=options.trials, default=200, help="grasps per strategy (default 200)")
     p.add_argument("--strategies", default="paper,trial-and-error",
-                   help="comma list of strategies, or all: " + ", ".join(_strategy_names()))
+                   help="comma list of strategies, or all: " + ", ".join(STRATEGY_NAMES))
     p.add_argument("--seed", type=options.seed, default=1, help="seed of the placements and image noise")
     p.add_argument("--scene", help="scene TOML file (default: the built-in scene)")
     p.add_argument("--model", help="robot model name (RV-M2, RV-M1) or TOML file")
@@ -64,11 +67,11 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=options.speed_level, default=None, help="SP level of the motions (default 5)")
     p.add_argument("--no-wire", action="store_true", help="do not count 9600-baud wire time")
     p.add_argument("--update-rule", choices=("paper", "always"), default="paper", help="when eq. 6 relearns")
-    p.add_argument("--kb-dir", help="save each base here after every update and resume from it")
+    p.add_argument("--kb-dir", metavar="DIR", help="save each base here after every update and resume from it")
     p.add_argument("--workers", type=options.workers, default=2, help="strategies run in parallel processes (default 2)")
     p.add_argument("--faults", default="", metavar="OPTS",
                    help='line faults of the virtual port, e.g. "drop=0.005,garble=0.005" (rvm2sim:// option names)')
-    p.add_argument("--out", default="results/campaign",
+    p.add_argument("--out", default="results/campaign", metavar="DIR",
                    help="folder for campaign.jsonl (every trial as it ends), campaign.json, .csv and plots; "
                         "a re-run with the same folder resumes")
     p.add_argument("--fresh", action="store_true", help="start anew in --out instead of resuming what is there")
@@ -78,8 +81,12 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
                    help="with --record: failures (default), all, or every:N (every Nth trial and every failure)")
     p.add_argument("--log", metavar="FILE", help="a session log of each strategy's serial line: FILE with the "
                                                  "strategy's name before its suffix (lines.jsonl -> lines-paper.jsonl)")
-    p.add_argument("--json", dest="json_path", help="also write the campaign JSON here")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--json", nargs="?", const=_STDOUT, default=None, metavar="FILE",
+                   help="alone: print the campaign's summary (the result without its records) as JSON on standard "
+                        "output, the table and file list going to standard error; with FILE: as --json-file FILE "
+                        "(its former spelling)")
+    p.add_argument("--json-file", dest="json_path", metavar="FILE", help="also write the whole campaign JSON to FILE")
+    p.add_argument("--no-plots", action="store_true", help="write no plots (learning_curve.png, kb_fill.png)")
     p.set_defaults(func=run)
 
 
@@ -111,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if cfg.cameras == "rendered":
         logging.getLogger("rvm2").warning("rendered mode renders two 512x512 images per observation: expect ~0.1 s per observation")
+    if args.json not in (None, _STDOUT):  # the former --json FILE
+        args.json_path, args.json = args.json_path or args.json, None
     cfg.validate()
     if args.json_path:  # every output is checked before the first grasp, not after the last
         check_output(args.json_path, "--json")
@@ -136,11 +145,14 @@ def run(args: argparse.Namespace) -> int:
             paths.append(Path(args.json_path))
     finally:
         held.release()
-    print(format_table(result))
+    text = sys.stderr if args.json else sys.stdout
+    if args.json:
+        print_json({k: v for k, v in result.items() if k != "records"})
+    print(format_table(result), file=text)
     for strategy, error in result["errors"].items():
         print(f"strategy {strategy} stopped early: {error}", file=sys.stderr)
-    print("wrote " + ", ".join(str(p) for p in paths))
-    return 1 if result["errors"] else 0
+    print("wrote " + ", ".join(str(p) for p in paths), file=text)
+    return EXIT_FAILURE if result["errors"] else 0
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:
@@ -153,11 +165,10 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "grasp",
-        help="grasp with a real arm and two cameras, learning into a knowledge base",
         description="Home the arm on PORT and grasp objects the user places, with the same controller as on the twin.",
     )
     p.add_argument("port", help="serial port: /dev/ttyUSB0, COM3, rvm2sim://, socket://host:port ...")
-    p.add_argument("--camera", action="append", default=[], help="camera 1 then camera 2: device index, /dev/videoN, URL, video file or image folder")
+    add_camera_option(p, "camera 1 then camera 2: device index, /dev/videoN, URL, video file or image folder")
     p.add_argument("--kb", help="the memory's file (created if missing, saved after every update); without it: trial and error only")
     p.add_argument("--strategy", "--strategies", dest="strategy", default="paper", metavar="NAME",
                    help="the memory to learn with (as rvm2 campaign --strategies names them; default paper)")
@@ -167,8 +178,9 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
     # A real arm's cameras: its colours come from rvm2 vision learn / tune (a file) or are
     # learned here when asked; the built-in ones stay the default of a session with them.
     add_vision_options(p, default="builtin")
-    p.add_argument("--vision-config", dest="vision", help=argparse.SUPPRESS)  # the former spelling of --vision FILE
+    former_names(p, "--vision-config", "--config", dest="vision")  # the former spellings of --vision FILE
     p.add_argument("--yes", action="store_true", help="do not ask before homing and before each grasp")
+    former_names(p, "--yes-move-the-arm", dest="yes", action="store_true")
     add_log_option(p)
     p.set_defaults(func=_run_grasp)
 

@@ -190,15 +190,28 @@ def former_names(p: argparse.ArgumentParser | argparse._ArgumentGroup, *names: s
     p.add_argument(*names, dest=dest, action=action, help=argparse.SUPPRESS, default=argparse.SUPPRESS, **kwargs)
 
 
+def add_camera_option(p: argparse.ArgumentParser, help: str) -> None:
+    """``--camera SPEC`` (repeatable: camera 1, then camera 2), the one name of a frame
+    source in every command; ``--source``, its former name in ``rvm2 vision``, still works."""
+    p.add_argument("--camera", action="append", default=[], metavar="SPEC", help=help)
+    former_names(p, "--source", dest="camera", action="append")
+
+
 def add_json_option(p: argparse.ArgumentParser, what: str) -> None:
     """``--json``: print ``what`` as one JSON document on standard output instead of text."""
     p.add_argument("--json", action="store_true", help=f"print {what} as JSON on standard output instead of text")
 
 
 def print_json(doc: Any) -> None:
-    """One JSON document on standard output (what ``--json`` prints; tests parse it)."""
-    json.dump(doc, sys.stdout, indent=2, sort_keys=False, default=str)
+    """One JSON document on standard output (what ``--json`` prints; tests parse it).
+    numpy values become plain numbers and lists, anything else unknown its text."""
+    json.dump(doc, sys.stdout, indent=2, default=_plain)
     sys.stdout.write("\n")
+    sys.stdout.flush()
+
+
+def _plain(value: Any) -> Any:
+    return value.tolist() if hasattr(value, "tolist") else str(value)
 
 
 def version_action(get: Callable[[], str]) -> type[argparse.Action]:
@@ -217,5 +230,5 @@ def version_action(get: Callable[[], str]) -> type[argparse.Action]:
 
 
 __all__ = ["EXIT_CODES_TEXT", "EXIT_FAILURE", "EXIT_INTERRUPTED", "EXIT_NEGATIVE", "EXIT_OK", "EXIT_USAGE",
-           "HelpFormatter", "LazyCommands", "Parser", "SubCommands", "UsageError", "VERBOSITY", "add_json_option",
-           "add_loudness", "former_names", "print_json", "shows_default", "version_action"]
+           "HelpFormatter", "LazyCommands", "Parser", "SubCommands", "UsageError", "VERBOSITY", "add_camera_option",
+           "add_json_option", "add_loudness", "former_names", "print_json", "shows_default", "version_action"]

@@ -9,6 +9,7 @@ import sys
 
 from movemaster.sessionlog import SessionLog
 from tools.cli import options
+from tools.cli.common import EXIT_NEGATIVE, former_names
 from movemaster.transport import REPLY_TIMEOUT_S
 from tools.realarm.exchanges import Session
 from tools.realarm.replay import PACES, is_virtual, run_replay
@@ -20,18 +21,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     from tools.cli.arm import _add_line_options
 
     p = sub.add_parser(
-        "replay", help="send a recorded session's host side to a port and diff the replies and timing",
+        "replay",
         description="Send every host line of a session log to PORT (the virtual controller, or a real arm with "
-                    "--yes-move-the-arm) and print what differs: reply formats and values, error latches, and "
+                    "--yes) and print what differs: reply formats and values, error latches, and "
                     "every motion's time until its ER barrier answered, recorded against replayed. Exit status "
-                    "0: no difference; 1: differences.",
+                    "0: no difference; 1: differences; 3: the port or the log failed.",
         epilog="example: rvm2 replay lab.jsonl --against 'rvm2sim://?wire=1&model=our-rvm2.toml'")
     p.add_argument("session", metavar="LOG", help="session log (rvm2 spy, rvm2 arm --log ...)")
     p.add_argument("--against", required=True, metavar="PORT", help="where to send it: rvm2sim://..., /dev/ttyUSB0 ...")
     p.add_argument("--pace", choices=PACES, default="fast",
                    help="fast: each line once the previous read-out is answered (default); recorded: as recorded")
-    p.add_argument("--yes-move-the-arm", action="store_true",
-                   help="PORT is a real arm and it will make every recorded motion again")
+    p.add_argument("--yes", action="store_true",
+                   help="PORT is a real arm and it will make every recorded motion again: go without asking")
+    former_names(p, "--yes-move-the-arm", dest="yes", action="store_true")
     p.add_argument("--tolerance", type=options.number(float, ge=0, le=options.MAX_TOLERANCE_MM, unit="mm"), default=POSE_TOLERANCE, metavar="MM",
                    help=f"pose numbers within this count as equal (mm, deg; default {POSE_TOLERANCE:g})")
     p.add_argument("--time-tolerance", type=options.number(float, ge=0, le=options.MAX_FRACTION), default=TIME_REL, metavar="FRAC",
@@ -52,9 +54,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     recorded = Session.load(args.session)
     if not recorded.exchanges:
         raise ValueError(f"{args.session} holds no host lines to replay")
-    if not is_virtual(args.against) and not args.yes_move_the_arm:
+    if not is_virtual(args.against) and not args.yes:
         raise ValueError(f"{args.against} is not the virtual controller: replaying moves the arm through every "
-                         "recorded motion; keep clear and add --yes-move-the-arm")
+                         "recorded motion; keep clear and add --yes")
     enable_virtual_ports(args.against)
     base = recorded.framing or get_model(args.model).serial
     settings = dataclasses.replace(base, **framing_overrides(args))
@@ -74,4 +76,4 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if recorded.clock != replayed.clock and "simulated" in (recorded.clock + replayed.clock):
         print("note: one side's times are simulated, the other's real: barrier times compare only on like clocks",
               file=sys.stderr)
-    return 0 if cmp.same else 1
+    return 0 if cmp.same else EXIT_NEGATIVE

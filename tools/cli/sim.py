@@ -24,7 +24,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``virtual-port`` to ``rvm2``."""
     p = sub.add_parser(
         "virtual-port",
-        help="serve the virtual RV-M2 controller on a pseudo-terminal",
         description="Serve the virtual controller on a pseudo-terminal. The first line of standard "
         "output is the device path; runs until interrupted (SIGINT/SIGTERM).",
     )

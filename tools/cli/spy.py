@@ -2,7 +2,7 @@
 
 Prints the device path as the first line of standard output (a host program opens it as
 it would open the arm's port), then passes every byte both ways until SIGINT or SIGTERM
-(status 0) or until the real port vanishes (status 1). The session log (``--log``, by
+(status 0) or until the real port vanishes (status 3, a failure). The session log (``--log``, by
 default ``rvm2-spy-<date>-<time>.jsonl``) is written line by line: ``rvm2 replay`` and
 ``rvm2 fit-timing`` read it. ``REAL_PORT`` may be ``rvm2sim://...``: the virtual controller
 then stands in for the arm.
@@ -18,6 +18,7 @@ import time
 from types import FrameType
 
 from tools.cli.arm import _add_line_options, line_settings
+from tools.cli.common import EXIT_FAILURE
 
 #: Wall seconds between checks of the stop flag in the main loop.
 _POLL_S = 0.2
@@ -26,7 +27,7 @@ _POLL_S = 0.2
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``spy`` to ``rvm2``."""
     p = sub.add_parser(
-        "spy", help="log what a host program and the arm say: a pseudo-terminal in front of the port",
+        "spy",
         description="Serve a pseudo-terminal for a host program and pass every byte on to REAL_PORT and back, "
                     "unchanged, logging both directions line by line. The first line of standard output is the "
                     "device path. The host may close and reopen the device; its framing is reported.",
@@ -41,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_spy(args: argparse.Namespace) -> int:
-    """Serve until a signal arrives (0) or the real port vanishes (1)."""
+    """Serve until a signal arrives (0) or the real port vanishes (3)."""
     from movemaster.serialport import framing_text, open_serial
     from movemaster.sessionlog import SessionLog
     from tools.arms import enable_virtual_ports
@@ -76,7 +77,7 @@ def run_spy(args: argparse.Namespace) -> int:
                f"logging to {log_path}; Ctrl-C to stop")
         while not stop.wait(_POLL_S):
             if spy.vanished:
-                return 1
+                return EXIT_FAILURE
     finally:
         spy.close()
         for s, handler in previous.items():

@@ -10,17 +10,17 @@ from collections.abc import Iterator
 from types import FrameType
 
 from tools.cli import options
+from tools.cli.common import EXIT_FAILURE, add_json_option, print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rvm2 sweep``."""
     p = sub.add_parser(
         "sweep",
-        help="run a sweep file's matrix of campaigns (resumable) and summarise it",
         description="Run every cell (strategy, scene, events, seed) of a sweep file as its own campaign in "
         "DIR/<cell>, in parallel processes or on a Dask cluster; cells already done are skipped, a cell "
         "killed mid-way resumes from its journal, a failed cell is recorded and the others go on. Ends "
-        "with DIR/summary.csv, DIR/summary.md (mean and 95 %% interval over seeds) and the comparison plots.",
+        "with DIR/summary.csv, DIR/summary.md (mean and 95 % interval over seeds) and the comparison plots.",
     )
     p.add_argument("file", help="the sweep file (TOML; see sweeps/strategies.toml)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder of the cells and the summary")
@@ -32,7 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --engine dask and a local cluster: serve Dask's dashboard on 127.0.0.1:8787 "
                         "(this machine only; without it no dashboard is served)")
     p.add_argument("--fresh", action="store_true", help="run every cell anew instead of skipping and resuming")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-plots", action="store_true", help="write no comparison plots")
+    add_json_option(p, "the sweep's outcome (cells run, skipped, failed; the files written)")
     p.set_defaults(func=run)
 
 
@@ -50,13 +51,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"rvm2 sweep: interrupted; finished cells are in {args.out}, cells in progress resume from their "
                   "journals: run the same command again", file=sys.stderr)
             return 130
-    print(SweepDir(args.out).summary_md.read_text(encoding="utf-8"))
+    text = sys.stderr if args.json else sys.stdout
+    if args.json:
+        print_json({"cells": list(res["cells"]), "ran": list(res["ran"]), "skipped": list(res["skipped"]),
+                    "failed": dict(res["failed"]), "summary": res["summary"], "paths": [str(p) for p in res["paths"]]})
+    print(SweepDir(args.out).summary_md.read_text(encoding="utf-8"), file=text)
     print(f"{len(res['cells'])} cells: {len(res['ran'])} run now, {len(res['skipped'])} done before, "
-          f"{len(res['failed'])} failed")
+          f"{len(res['failed'])} failed", file=text)
     for cell, error in res["failed"].items():
         print(f"cell {cell} failed: {error}", file=sys.stderr)
-    print("wrote " + ", ".join(str(p) for p in res["paths"]))
-    return 1 if res["failed"] else 0
+    print("wrote " + ", ".join(str(p) for p in res["paths"]), file=text)
+    return EXIT_FAILURE if res["failed"] else 0
 
 
 @contextlib.contextmanager

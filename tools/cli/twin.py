@@ -24,10 +24,9 @@ CROSS_PX = 14
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this module's subcommands to `rvm2`."""
-    p = sub.add_parser("snapshot", help="render both twin cameras and save the images with markers drawn",
-                       description="Render both twin cameras and save the images, plain and annotated.")
+    p = sub.add_parser("snapshot", description="Render both twin cameras and save the images, plain and annotated.")
     p.add_argument("--scene", default=None, help="scene TOML file (default: the packaged default scene)")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--model", default=None, help="robot model: RV-M2 (default), RV-M1 or a TOML file")
     p.add_argument("--seed", type=options.seed, default=1, help="seed of the random object placement (default 1)")
     p.add_argument("--joints", default=None,

@@ -1,13 +1,13 @@
 """``rvm2 cameras`` and ``rvm2 vision view|record|tune``: the vision part's commands.
 
 * ``rvm2 cameras``: the cameras OpenCV can open, with resolutions.
-* ``rvm2 vision view --source A --source B --out DIR``: both images with the detections
-  drawn, written as PNG files (and shown, where a display exists). A source is a camera
+* ``rvm2 vision view --camera A --camera B --out DIR``: both images with the detections
+  drawn, written as PNG files (and shown, where a display exists). A camera is a camera
   index, a device path or URL, a video file, an image folder or a recorded session (one
   session gives both cameras).
-* ``rvm2 vision record --source A --source B --out DIR --count N``: record a session.
-* ``rvm2 vision config [--config FILE]``: the effective configuration as TOML.
-* ``rvm2 vision learn (--twin | PORT --camera A --camera B) --out FILE``: learn the
+* ``rvm2 vision record --camera A --camera B --out DIR --count N``: record a session.
+* ``rvm2 vision config [--vision FILE]``: the effective configuration as TOML.
+* ``rvm2 vision learn (--twin | PORT --camera A --camera B) --out-file FILE``: learn the
   marker's and the object's colours from small motions at the ready pose
   (``tools.vision_learning``) and write them as a vision configuration TOML.
 * ``rvm2 vision tune IMAGE [--point U,V | --roi X,Y,W,H]``: suggest the colour thresholds
@@ -28,6 +28,7 @@ import numpy as np
 from kb.atomicfile import write_atomic
 from movemaster.outfiles import check_output
 from tools.cli import options
+from tools.cli.common import UsageError, add_camera_option, add_json_option, former_names, print_json
 from tools.rundir import write_image
 from tools.vision_learning import LEARNING_SPOT_MM
 from vision.appearance import RULES, parse_hint
@@ -61,42 +62,54 @@ SPREAD_MARGIN = 1.5
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``cameras`` and ``vision`` to `rvm2`."""
-    p = sub.add_parser("cameras", help="list the cameras OpenCV can open")
-    p.add_argument("--max-index", type=options.number(int, ge=1, le=options.MAX_CAMERA_INDEX), default=10, help="probe indices 0..N-1 (default 10)")
+    p = sub.add_parser("cameras", description="Probe camera indices 0..N-1 with OpenCV and list each camera that "
+                                               "opens: its index, device path, resolution and backend. Reads only.")
+    p.add_argument("--max-index", type=options.number(int, ge=1, le=options.MAX_CAMERA_INDEX), default=10, metavar="N",
+                   help="probe indices 0..N-1 (default 10)")
     p.add_argument("--resolutions", action="store_true", help="also try common resolutions on each camera")
+    add_json_option(p, "the cameras (index, path, resolution, backend, resolutions)")
     p.set_defaults(func=cmd_cameras)
 
-    v = sub.add_parser("vision", help="view detections, record sessions, learn or tune the targets' colours")
+    v = sub.add_parser("vision", description="The vision pipeline's tools: view the detections on live or recorded "
+                                             "frames, record a stereo session, print the configuration, learn the "
+                                             "targets' colours from arm motions, or tune them from a sample image.")
     vs = v.add_subparsers(dest="vision_command", metavar="ACTION")
     vs.required = True
 
     def add_sources(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--source", action="append", required=True, metavar="SPEC",
-                       help="camera index, /dev/videoN, URL, video file, image folder, or recorded session (give twice for two cameras)")
+        add_camera_option(q, "camera index, /dev/videoN, URL, video file, image folder, or recorded session "
+                             "(required; give twice for two cameras)")
         q.add_argument("--fps", type=options.number(float, gt=0, le=options.MAX_FPS), help="frame rate for image folders (timestamps)")
-        q.add_argument("--width", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request")
-        q.add_argument("--height", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"))
+        q.add_argument("--width", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request: width")
+        q.add_argument("--height", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request: height")
         q.add_argument("--timeout", type=options.wait_seconds, default=2.0, help="seconds to wait for a frame pair (default 2)")
-        q.add_argument("--config", type=Path, help="vision configuration TOML")
+        add_vision_file_option(q)
 
-    q = vs.add_parser("view", help="write both images with the detections drawn")
+    q = vs.add_parser("view", help="write both images with the detections drawn",
+                      description="Read frame pairs (or single frames) from the cameras, detect the gripper's marker "
+                                  "and the object, and write each image with the detections drawn as a PNG in --out.")
     add_sources(q)
-    q.add_argument("--out", type=Path, required=True, help="directory for the annotated PNGs")
+    q.add_argument("--out", type=Path, required=True, metavar="DIR", help="directory for the annotated PNGs")
     q.add_argument("--count", type=options.number(int, ge=1, le=options.MAX_COUNT), default=1, help="number of frame pairs (default 1)")
     q.add_argument("--show", action="store_true", help="also show the images (needs a display and a GUI OpenCV)")
     q.set_defaults(func=cmd_view)
 
-    q = vs.add_parser("record", help="record a stereo session (images + timestamps)")
+    q = vs.add_parser("record", help="record a stereo session (images + timestamps)",
+                      description="Record frame pairs from two cameras, paired by timestamp, as a session folder "
+                                  "(images and timestamps) that every --camera option replays.")
     add_sources(q)
-    q.add_argument("--out", type=Path, required=True, help="session directory")
+    q.add_argument("--out", type=Path, required=True, metavar="DIR", help="session directory")
     q.add_argument("--count", type=options.number(int, ge=1, le=options.MAX_COUNT), help="pairs to record")
     q.add_argument("--duration", type=options.number(float, gt=0, le=options.MAX_RECORD_S, unit="seconds"), help="seconds to record")
-    q.add_argument("--format", choices=("png", "jpg"), default="png")
-    q.add_argument("--overwrite", action="store_true")
+    q.add_argument("--format", choices=("png", "jpg"), default="png", help="image file format")
+    q.add_argument("--fresh", action="store_true", help="replace a session already in --out instead of refusing")
+    former_names(q, "--overwrite", dest="fresh", action="store_true")
     q.set_defaults(func=cmd_record)
 
-    q = vs.add_parser("config", help="print the effective vision configuration as TOML")
-    q.add_argument("--config", type=Path, help="vision configuration TOML to merge over the defaults")
+    q = vs.add_parser("config", help="print the effective vision configuration as TOML",
+                      description="Print the vision configuration in effect (the defaults, with --vision FILE merged "
+                                  "over them) as TOML.")
+    add_vision_file_option(q, "vision configuration TOML to merge over the defaults")
     q.set_defaults(func=cmd_config)
 
     q = vs.add_parser("learn", help="learn the marker's and the object's colours from small arm motions at the ready pose",
@@ -110,26 +123,40 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--scene", help="with --twin: scene TOML file (default: the built-in scene)")
     q.add_argument("--seed", type=options.seed, default=1, help="with --twin: seed of the object's placement and image noise")
     q.add_argument("--model", help="robot model name or TOML file (default RV-M2)")
-    q.add_argument("--camera", action="append", default=[], help="with PORT: camera 1 then camera 2 (as rvm2 grasp opens them)")
+    add_camera_option(q, "with PORT: camera 1 then camera 2 (as rvm2 grasp opens them)")
     q.add_argument("--speed", type=options.speed_level, default=None, help="SP level of the motions (default: the campaign's on the twin, "
                                                            "the grasp's on a real arm)")
     q.add_argument("--object-hint", action="append", default=[], metavar="CAM:U,V",
                    help="a pixel on the object in camera 1 or 2 at the ready pose (one per camera at most)")
     q.add_argument("--rule", choices=RULES, default="nearest",
                    help="several object candidates and no hint: take the nearest the marker (default) or refuse")
-    q.add_argument("--out", type=Path, required=True, help="the vision configuration TOML to write")
+    q.add_argument("--out-file", dest="out", type=Path, metavar="TOML", help="the vision configuration TOML to write (required)")
+    former_names(q, "--out", dest="out", type=Path, metavar="TOML")
     q.add_argument("--yes", action="store_true", help="with PORT: do not ask before homing")
+    former_names(q, "--yes-move-the-arm", dest="yes", action="store_true")
     q.set_defaults(func=cmd_learn)
 
-    q = vs.add_parser("tune", help="suggest HSV ranges from a sample image of your markers")
-    q.add_argument("image", type=Path)
+    q = vs.add_parser("tune", help="suggest HSV ranges from a sample image of your markers",
+                      description="Suggest a target's colour thresholds (normalised chromaticity, with the HSV range "
+                                  "as a comment) and blob limits from a sample image of your own marker or object, "
+                                  "print them as a vision configuration section, and write a mask preview PNG.")
+    q.add_argument("image", type=Path, metavar="IMAGE", help="a sample image with the marker (or object) in view")
     where = q.add_mutually_exclusive_group()
     where.add_argument("--point", metavar="U,V", help="a pixel on the marker: grow the marker region from it")
     where.add_argument("--roi", metavar="X,Y,W,H", help="a rectangle around the marker (its saturated pixels are used)")
     q.add_argument("--target", default="gripper", help="config section for the suggestion (gripper, object; default gripper)")
-    q.add_argument("--out", type=Path, help="mask preview PNG (default: IMAGE-mask.png in the current directory)")
-    q.add_argument("--config", type=Path, help="start from this vision configuration TOML")
+    q.add_argument("--out-file", dest="out", type=Path, metavar="PNG",
+                   help="mask preview PNG (default: IMAGE-mask.png in the current directory)")
+    former_names(q, "--out", dest="out", type=Path, metavar="PNG")
+    add_vision_file_option(q, "start from this vision configuration TOML")
     q.set_defaults(func=cmd_tune)
+
+
+def add_vision_file_option(q: argparse.ArgumentParser, help: str = "vision configuration TOML (default: the built-in "
+                                                                    "colours)") -> None:
+    """``--vision FILE``, a vision configuration (``--config``, its former name, still works)."""
+    q.add_argument("--vision", type=Path, metavar="FILE", help=help)
+    former_names(q, "--config", "--vision-config", dest="vision", type=Path)
 
 
 # ------------------------------------------------------------------ learn
@@ -140,9 +167,11 @@ def cmd_learn(args: argparse.Namespace) -> int:
     hints = [parse_hint(h) for h in args.object_hint]
     hint = hints or None
     if args.twin == (args.port is not None):
-        raise ValueError("give either --twin or a PORT (with two --camera)")
+        raise UsageError("give either --twin or a PORT (with two --camera)")
+    if args.out is None:
+        raise UsageError("give the file to write: --out-file TOML")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    check_output(args.out, "--out")  # before the arm moves and learning runs, not after
+    check_output(args.out, "--out-file")  # before the arm moves and learning runs, not after
     if args.twin:
         if args.camera:
             raise ValueError("--camera is for a real arm's PORT; --twin renders its own cameras")
@@ -182,6 +211,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------ cameras
 def cmd_cameras(args: argparse.Namespace) -> int:
     cams = find_cameras(args.max_index, probe_resolutions=args.resolutions)
+    if args.json:
+        print_json([{"index": c.index, "path": c.path, "resolution": list(c.resolution), "backend": c.backend,
+                     "resolutions": [list(r) for r in c.resolutions]} for c in cams])
+        return 0
     if not cams:
         print(f"no cameras found (probed indices 0..{args.max_index - 1})")
         return 0
@@ -193,13 +226,13 @@ def cmd_cameras(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------ sources
 def _config(args: argparse.Namespace) -> VisionConfig:
-    return load_config(args.config) if getattr(args, "config", None) else VisionConfig()
+    return load_config(args.vision) if getattr(args, "vision", None) else VisionConfig()
 
 
 def _sources(args: argparse.Namespace) -> list:
-    specs = args.source
-    if len(specs) > 2:
-        raise ValueError("give one or two --source")
+    specs = args.camera
+    if not specs or len(specs) > 2:
+        raise UsageError("give one or two --camera")
     if len(specs) == 1 and is_session(specs[0]):
         return list(session_sources(specs[0]))
     return [open_source(s, camera=k, fps=args.fps, width=args.width, height=args.height) for k, s in enumerate(specs)]
@@ -276,7 +309,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     grabber = StereoGrabber(sources[0], sources[1], config=_config(args).stereo)
     try:
         n = record(grabber, args.out, count=args.count, duration=args.duration, timeout=args.timeout,
-                   image_format=args.format, overwrite=args.overwrite)
+                   image_format=args.format, overwrite=args.fresh)
     finally:
         grabber.stop()
     print(f"recorded {n} pairs to {args.out}")
