@@ -97,7 +97,7 @@ def test_a_corrupt_base_is_refused_and_kept(tmp_path, name):
     with pytest.raises(KnowledgeBaseFileError):
         run_campaign(CampaignConfig(trials=1, strategies=("paper",), backend="inprocess", workers=1, kb_dir=str(tmp_path)), show_progress=False)
     assert path.read_bytes().startswith(b'{"format"')
-    assert rvm2(["campaign", "--trials", "1", "--strategies", "paper", "--backend", "inprocess", "--kb-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "1"]) == 1
+    assert rvm2(["campaign", "--trials", "1", "--strategies", "paper", "--backend", "inprocess", "--kb-dir", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "1"]) == 3
 
 
 def test_cli_campaign_writes_json(tmp_path, capsys):

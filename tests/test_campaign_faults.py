@@ -100,7 +100,7 @@ def test_a_noisy_line_costs_at_most_a_trial_not_the_campaign(tmp_path, caplog):
 ])
 def test_bad_arguments_are_refused_before_the_first_grasp(argv, words, tmp_path, capsys):
     out = tmp_path / "o"
-    assert rvm2(["campaign", "--trials", "2", "--out", str(out), *argv]) == 1
+    assert rvm2(["campaign", "--trials", "2", "--out", str(out), *argv]) == 3
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err
     assert not RunDir(out).journal.exists()  # nothing ran
@@ -124,10 +124,10 @@ def test_bad_numbers_are_usage_errors_before_the_first_grasp(argv, words, tmp_pa
 def test_an_unwritable_out_folder_is_refused_before_the_first_grasp(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    assert rvm2(["campaign", "--trials", "2", "--strategies", "oracle", "--out", str(blocker / "sub")]) == 1
+    assert rvm2(["campaign", "--trials", "2", "--strategies", "oracle", "--out", str(blocker / "sub")]) == 3
     assert "--out" in capsys.readouterr().err
     assert rvm2(["campaign", "--trials", "2", "--strategies", "paper", "--out", str(tmp_path / "ok"),
-                 "--kb-dir", str(blocker / "kb")]) == 1
+                 "--kb-dir", str(blocker / "kb")]) == 3
     assert "--kb-dir" in capsys.readouterr().err
     assert not RunDir(tmp_path / "ok").journal.exists()
 

@@ -50,7 +50,7 @@ def test_a_second_campaign_on_a_running_ones_folder_is_refused_and_its_journal_k
         head = journal.read_bytes().split(b"\n", 1)[0]
         before = journal.stat().st_size
         for extra in ([], ["--fresh"]):  # resuming or starting anew: refused alike
-            assert rvm2([*QUICK[:2], "5", *QUICK[3:], "--out", str(out), *extra]) == 1
+            assert rvm2([*QUICK[:2], "5", *QUICK[3:], "--out", str(out), *extra]) == 3
             err = capsys.readouterr().err
             assert str(out) in err and "in use by another campaign" in err and f"pid {first.pid}" in err, err
             assert "Traceback" not in err
@@ -77,7 +77,7 @@ def test_one_strategys_error_mode_one_stops_it_only_and_keeps_the_instruction(tm
     code = rvm2(["campaign", "--trials", "4", "--strategies", "paper,trial-and-error", "--workers", "2", "--no-plots",
                  "--out", str(tmp_path / "run")])
     captured = capsys.readouterr()
-    assert code == 1
+    assert code == 3
     assert "strategy paper stopped early: ControllerError" in captured.err and "power-cycle the drive unit" in captured.err
     assert "trial-and-error stopped" not in captured.err and "Traceback" not in captured.err
     assert "BrokenProcessPool" not in captured.err
@@ -92,7 +92,7 @@ def test_an_output_through_a_symbolic_link_is_refused_before_the_run(tmp_path: P
     out = tmp_path / "run"
     out.mkdir()
     (out / name).symlink_to(victim)
-    assert rvm2([*QUICK, "--out", str(out)]) == 1
+    assert rvm2([*QUICK, "--out", str(out)]) == 3
     err = capsys.readouterr().err
     assert "symbolic link" in err and name in err and "Traceback" not in err
     assert victim.read_text() == "keep me\n" and (out / name).is_symlink()
@@ -105,7 +105,7 @@ def test_a_session_log_through_a_symbolic_link_is_refused_before_the_run(tmp_pat
     (tmp_path / "lines-trial-and-error.jsonl").symlink_to(victim)
     argv = ["campaign", "--trials", "1", "--strategies", "trial-and-error", "--workers", "1", "--no-plots",
             "--log", str(tmp_path / "lines.jsonl"), "--out", str(tmp_path / "run")]
-    assert rvm2(argv) == 1
+    assert rvm2(argv) == 3
     err = capsys.readouterr().err
     assert "--log" in err and "symbolic link" in err and "Traceback" not in err
     assert victim.read_text() == "keep me\n" and not RunDir(tmp_path / "run").journal.exists()
@@ -118,7 +118,7 @@ def test_a_session_log_through_a_symbolic_link_is_refused_before_the_run(tmp_pat
 def test_an_unwritable_json_path_fails_before_the_campaign_runs(tmp_path: Path, where: str, capsys) -> None:
     path = where if where.startswith("/") else str(tmp_path / where)
     t0 = time.perf_counter()
-    assert rvm2([*QUICK, "--out", str(tmp_path / "run"), "--json", path]) == 1
+    assert rvm2([*QUICK, "--out", str(tmp_path / "run"), "--json", path]) == 3
     err = capsys.readouterr().err
     assert "--json" in err and path in err and "Traceback" not in err
     assert not RunDir(tmp_path / "run").journal.exists() and time.perf_counter() - t0 < 30

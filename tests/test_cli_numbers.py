@@ -108,7 +108,7 @@ def test_the_named_options_are_usage_errors(argv: list[str], option: str, tmp_pa
     (["arm", "rvm2sim://", "home", "jog", "waist", "nan"], "jog waist: 'nan' is not a finite number"),
 ])
 def test_port_options_and_jog_degrees_are_clean_errors(argv: list[str], words: str, capsys) -> None:
-    assert rvm2(argv) == 1
+    assert rvm2(argv) == 3
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err, err
 
@@ -116,7 +116,7 @@ def test_port_options_and_jog_degrees_are_clean_errors(argv: list[str], words: s
 def test_a_model_with_a_link_of_1e300_mm_is_refused_naming_file_and_key(tmp_path: Path, capsys) -> None:
     model = tmp_path / "big.toml"
     model.write_text('base = "RV-M2"\nupper_arm_mm = 1e300\n', encoding="utf-8")
-    assert rvm2(["arm", "rvm2sim://", "--model", str(model), "home", "jog", "waist", "10"]) == 1
+    assert rvm2(["arm", "rvm2sim://", "--model", str(model), "home", "jog", "waist", "10"]) == 3
     err = capsys.readouterr().err
     assert f"{model}: upper_arm_mm: must be <= 2000" in err and "Traceback" not in err, err
 

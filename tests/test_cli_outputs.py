@@ -13,7 +13,7 @@ def test_fit_timing_refuses_a_linked_out_before_the_probe_moves_the_arm(tmp_path
     victim.write_text("keep me\n")
     out = tmp_path / "fit.toml"
     out.symlink_to(victim)
-    assert rvm2(["fit-timing", "--out", str(out), "--probe", "rvm2sim://"]) == 1
+    assert rvm2(["fit-timing", "--out", str(out), "--probe", "rvm2sim://"]) == 3
     err = capsys.readouterr().err
     assert "--out" in err and "symbolic link" in err and "Traceback" not in err
     assert victim.read_text() == "keep me\n" and not (tmp_path / "fit-probe.jsonl").exists()  # no probe ran
@@ -25,7 +25,7 @@ def test_snapshot_images_are_not_written_through_a_link(tmp_path: Path, capsys) 
     out = tmp_path / "snap"
     out.mkdir()
     (out / "camera1.png").symlink_to(victim)
-    assert rvm2(["snapshot", "--out", str(out)]) == 1
+    assert rvm2(["snapshot", "--out", str(out)]) == 3
     err = capsys.readouterr().err
     assert "symbolic link" in err and "camera1.png" in err and "Traceback" not in err
     assert victim.read_bytes() == b"keep me"

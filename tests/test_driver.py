@@ -431,7 +431,7 @@ def test_cli_jog_without_home_is_refused(capsys: pytest.CaptureFixture[str]) -> 
     pytest.importorskip("sim_twin")
     from tools.cli import main
 
-    assert main(["arm", "rvm2sim://", "jog", "waist", "10"]) == 1
+    assert main(["arm", "rvm2sim://", "jog", "waist", "10"]) == 3
     assert "jog needs `home` first" in capsys.readouterr().err
 
 
@@ -462,7 +462,7 @@ def test_cli_bad_arguments_are_refused_before_the_port_opens(tokens: list[str], 
 
     ctl = sessions.register("cli-bad-args", replace=True)
     try:
-        assert main(["arm", "rvm2sim://?session=cli-bad-args", *tokens]) == 1
+        assert main(["arm", "rvm2sim://?session=cli-bad-args", *tokens]) == 3
         err = capsys.readouterr().err
         assert words in err and "Traceback" not in err
         assert ctl.lines_received == 0 and not ctl.homed  # nothing was sent, NT included

@@ -137,13 +137,13 @@ def test_what_a_session_does_not_exercise_keeps_the_bases_value(tmp_path):
 def test_a_session_without_motions_is_refused_clearly(tmp_path, capsys):
     log = tmp_path / "quiet.jsonl"
     assert main(["arm", "rvm2sim://", "errors", "--log", str(log)]) == 0
-    assert main(["fit-timing", str(log), "--out", str(tmp_path / "x.toml")]) == 1
+    assert main(["fit-timing", str(log), "--out", str(tmp_path / "x.toml")]) == 3
     assert "no usable motion" in capsys.readouterr().err
 
 
 def test_probing_a_real_port_needs_the_users_yes(tmp_path, capsys):
-    assert main(["fit-timing", "--probe", "/dev/ttyUSB9", "--out", str(tmp_path / "x.toml")]) == 1
-    assert "--yes-move-the-arm" in capsys.readouterr().err
+    assert main(["fit-timing", "--probe", "/dev/ttyUSB9", "--out", str(tmp_path / "x.toml")]) == 3
+    assert "add --yes" in capsys.readouterr().err
 
 
 #: NT's search on the lab's arm, against RV-M2's 0.3, 3 deg, 10 deg/s.

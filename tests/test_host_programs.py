@@ -224,4 +224,4 @@ def test_virtual_port_link_option_and_a_clear_error(tmp_path):
     blocked.write_text("")
     done = subprocess.run([sys.executable, "-m", "tools.cli", "virtual-port", "--link", str(blocked)], cwd=ROOT,
                           capture_output=True, text=True, timeout=30)
-    assert done.returncode == 1 and "not a symlink" in done.stderr and "Traceback" not in done.stderr
+    assert done.returncode == 3 and "not a symlink" in done.stderr and "Traceback" not in done.stderr

@@ -100,7 +100,7 @@ def test_a_blind_scene_ends_a_campaign_with_the_file_and_key(tmp_path: Path, cap
     code = rvm2(["campaign", "--trials", "1", "--strategies", "trial-and-error", "--backend", "inprocess", "--workers", "1",
                  "--no-plots", "--scene", str(path), "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err
-    assert code == 1 and str(path) in err and "[cameras #2]" in err and "Traceback" not in err, err
+    assert code == 3 and str(path) in err and "[cameras #2]" in err and "Traceback" not in err, err
 
 
 @pytest.mark.parametrize("old, new, words", [

@@ -254,10 +254,10 @@ def test_cli_kb_prints_statistics_and_refuses_a_corrupt_file(tmp_path, capsys):
     assert "format version 2" in out and "journal records" in out
     bad = tmp_path / "bad.json"
     bad.write_bytes(path.read_bytes()[:500])
-    assert rvm2(["kb", str(bad)]) == 1
+    assert rvm2(["kb", str(bad)]) == 3
     assert "bad.json is truncated" in capsys.readouterr().err
     bad.write_bytes(b'{"format": "other"}')
-    assert rvm2(["kb", str(bad)]) == 1
+    assert rvm2(["kb", str(bad)]) == 3
     assert "not a knowledge-base file" in capsys.readouterr().err
 
 

@@ -249,11 +249,12 @@ def test_virtual_port_prints_the_path_first_and_exits_0_on_a_signal(sig, args, m
 
 def test_virtual_port_twin_without_a_factory_fails_clearly(monkeypatch, capsys):
     from sim_twin import sessions
-    from tools.cli import build_parser, main
+    from tools.cli import main
 
-    build_parser()  # imports the twin (the campaign's strategy list), which registers itself: before the patch
+    # Neither rvm2's parser nor virtual-port --twin imports the twin (which would register
+    # itself into the patched factories): the command finds no twin backend.
     monkeypatch.setattr(sessions, "_factories", {})
     monkeypatch.setattr(sessions, "BACKEND_PROVIDERS", {})
-    assert main(["virtual-port", "--twin"]) == 1
+    assert main(["virtual-port", "--twin"]) == 3
     out, err = capsys.readouterr()
     assert out == "" and "twin" in err and "register_backend_factory" in err

@@ -145,8 +145,8 @@ def test_recorded_pacing_keeps_a_sleeping_hosts_times_on_a_real_clock(tmp_path):
 
 
 def test_replay_asks_before_moving_a_real_arm(host_log, capsys):
-    assert main(["replay", str(host_log), "--against", "/dev/ttyUSB9"]) == 1
-    assert "--yes-move-the-arm" in capsys.readouterr().err
+    assert main(["replay", str(host_log), "--against", "/dev/ttyUSB9"]) == 3
+    assert "add --yes" in capsys.readouterr().err
 
 
 def test_format_number_and_the_twin_agree_on_the_recorded_format():

@@ -28,5 +28,5 @@ def test_snapshot_writes_both_cameras_with_detections_near_the_truth(tmp_path, c
 
 
 def test_snapshot_refuses_bad_joints(tmp_path, capsys):
-    assert rvm2(["snapshot", "--out", str(tmp_path), "--joints", "0,0,0"]) == 1
+    assert rvm2(["snapshot", "--out", str(tmp_path), "--joints", "0,0,0"]) == 2
     assert "five" in capsys.readouterr().err

@@ -132,4 +132,4 @@ def test_rvm2_spy_prints_the_device_first_logs_and_exits_0_on_sigterm(tmp_path):
 def test_rvm2_spy_fails_clearly_on_a_port_that_does_not_open(tmp_path):
     done = subprocess.run([sys.executable, "-m", "tools.cli", "spy", str(tmp_path / "no-such-port"), "--log",
                            str(tmp_path / "x.jsonl")], cwd=ROOT, capture_output=True, text=True, timeout=30)
-    assert done.returncode == 1 and "cannot open" in done.stderr and "Traceback" not in done.stderr
+    assert done.returncode == 3 and "cannot open" in done.stderr and "Traceback" not in done.stderr

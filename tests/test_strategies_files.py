@@ -223,7 +223,7 @@ def test_rvm2_kb_prints_any_memorys_statistics_and_refuses_a_corrupt_one(name: s
     raw = bytearray(path.read_bytes())
     raw[-40] ^= 0xFF  # a byte of the arrays changed: the checksum refuses it
     path.write_bytes(bytes(raw))
-    assert rvm2(["kb", str(path)]) == 1
+    assert rvm2(["kb", str(path)]) == 3
     assert "checksum" in capsys.readouterr().err
 
 

@@ -212,7 +212,7 @@ def test_the_dask_engine_serves_no_dashboard_unless_asked_and_then_on_loopback_o
 
 def test_a_dashboard_is_for_a_local_dask_cluster_only(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = _sweep_file(tmp_path, 'trials = 2\nstrategies = ["oracle"]\n')
-    assert rvm2(["sweep", str(path), "--out", str(tmp_path / "out"), "--dashboard"]) == 1
+    assert rvm2(["sweep", str(path), "--out", str(tmp_path / "out"), "--dashboard"]) == 3
     assert "--dashboard is for --engine dask" in capsys.readouterr().err
     with pytest.raises(ValueError, match="its own"):
         make_engine("dask", scheduler="tcp://127.0.0.1:1", dashboard=True)

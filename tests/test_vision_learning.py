@@ -104,7 +104,7 @@ def test_vision_learn_refuses_an_ambiguous_object_with_the_learners_reason(tmp_p
     # Realistic scene, seed 1: an orange look-alike stands in view beside the object.
     code = rvm2(["vision", "learn", "--twin", "--scene", str(SCENES / "realistic.toml"), "--seed", "1", "--rule", "refuse",
                  "--out", str(tmp_path / "x.toml")])
-    assert code == 1 and "give a hint" in capsys.readouterr().err
+    assert code == 3 and "give a hint" in capsys.readouterr().err
     assert not (tmp_path / "x.toml").exists()
 
 
@@ -119,7 +119,7 @@ def test_vision_learn_refuses_an_ambiguous_object_with_the_learners_reason(tmp_p
 ])
 def test_bad_vision_flags_are_refused_before_any_grasp(tmp_path, capsys, args, message) -> None:
     code = rvm2(["campaign", "--trials", "1", "--out", str(tmp_path / "out"), "--no-plots", *args])
-    assert code == 1 and message in capsys.readouterr().err
+    assert code == 3 and message in capsys.readouterr().err
     assert not (tmp_path / "out" / "campaign.jsonl").exists()
 
 

@@ -197,7 +197,7 @@ def test_cli_view_record_tune_cameras_config(tmp_path, capsys) -> None:
         for k in range(3):
             img, _ = S.scene(gripper=(150.0 + shift + 8 * k, 200.0, 8.0), obj=(330.0 + shift, 300.0, 14.0, 24.0), noise=2.0, seed=k)
             cv2.imwrite(str(tmp_path / cam / f"{k}.png"), img)
-    assert main(["vision", "view", "--source", str(tmp_path / "A"), "--source", str(tmp_path / "B"), "--out", str(tmp_path / "v"), "--count", "2"]) == 0
+    assert main(["vision", "view", "--camera", str(tmp_path / "A"), "--camera", str(tmp_path / "B"), "--out", str(tmp_path / "v"), "--count", "2"]) == 0
     out = capsys.readouterr().out
     assert "cam1 gripper: ok" in out and "cam2 object: ok" in out
     assert sorted(p.name for p in (tmp_path / "v").iterdir()) == ["view-0000-cam1.png", "view-0000-cam2.png", "view-0001-cam1.png", "view-0001-cam2.png"]
@@ -218,5 +218,5 @@ def test_cli_view_record_tune_cameras_config(tmp_path, capsys) -> None:
     assert main(["cameras"]) == 0
     assert main(["vision", "config"]) == 0
     assert "[gripper]" in capsys.readouterr().out
-    assert main(["vision", "view", "--source", "57", "--source", "58", "--out", str(tmp_path / "x")]) == 1
+    assert main(["vision", "view", "--source", "57", "--source", "58", "--out", str(tmp_path / "x")]) == 3
     assert "cannot open camera 57" in capsys.readouterr().err

@@ -31,7 +31,7 @@ def parse_strategies(text: str) -> tuple[str, ...]:
 def add_vision_options(p: argparse.ArgumentParser, where: str = "", *, default: str = "auto") -> None:
     """``--vision builtin|learn|FILE`` and ``--object-hint CAM:U,V`` (campaign, grasp).
     ``default``: ``auto`` (a campaign: learn with rendered cameras) or ``builtin``."""
-    said = ("learn (the default with rendered cameras: " if default == "auto" else "learn (")
+    said = ("learn (what the default, auto, does with rendered cameras: " if default == "auto" else "learn (")
     p.add_argument("--vision", default=default, metavar="builtin|learn|FILE",
                    help=where + "the colours the cameras' images are read with: " + said + "learned from a dozen small "
                         "motions at the ready pose before the first grasp, the object standing below it; a resumed "
@@ -60,7 +60,7 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=options.seed, default=1, help="seed of the placements and image noise")
     p.add_argument("--scene", help="scene TOML file (default: the built-in scene)")
     p.add_argument("--model", help="robot model name (RV-M2, RV-M1) or TOML file")
-    p.add_argument("--backend", choices=("serial", "inprocess"), default="serial", help="drive the twin through rvm2sim:// (default) or in-process")
+    p.add_argument("--backend", choices=("serial", "inprocess"), default="serial", help="serial: drive the twin through rvm2sim:// (the real driver's code path; default serial); inprocess: call it in-process")
     p.add_argument("--cameras", choices=("geometric", "rendered"), default="geometric", help="camera mode (rendered: TinyRenderer frames through the vision pipeline)")
     add_vision_options(p, "rendered mode: ")
     p.add_argument("--event", action="append", default=[], metavar="EVENT", help='scene event, e.g. "camera1.yaw+5@100" (repeatable)')
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         args.json_path, args.json = args.json_path or args.json, None
     cfg.validate()
     if args.json_path:  # every output is checked before the first grasp, not after the last
-        check_output(args.json_path, "--json")
+        check_output(args.json_path, "--json-file")
     check_writable(Path(args.out), "--out")
     held = RunDir(args.out).hold()  # the folder is this campaign's until its files are written
     try:
@@ -178,9 +178,8 @@ def register_grasp(sub: argparse._SubParsersAction) -> None:
     # A real arm's cameras: its colours come from rvm2 vision learn / tune (a file) or are
     # learned here when asked; the built-in ones stay the default of a session with them.
     add_vision_options(p, default="builtin")
-    former_names(p, "--vision-config", "--config", dest="vision")  # the former spellings of --vision FILE
+    former_names(p, "--vision-config", dest="vision")  # the former spelling of --vision FILE
     p.add_argument("--yes", action="store_true", help="do not ask before homing and before each grasp")
-    former_names(p, "--yes-move-the-arm", dest="yes", action="store_true")
     add_log_option(p)
     p.set_defaults(func=_run_grasp)
 

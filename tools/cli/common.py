@@ -190,11 +190,12 @@ def former_names(p: argparse.ArgumentParser | argparse._ArgumentGroup, *names: s
     p.add_argument(*names, dest=dest, action=action, help=argparse.SUPPRESS, default=argparse.SUPPRESS, **kwargs)
 
 
-def add_camera_option(p: argparse.ArgumentParser, help: str) -> None:
+def add_camera_option(p: argparse.ArgumentParser, help: str, *, former: Sequence[str] = ()) -> None:
     """``--camera SPEC`` (repeatable: camera 1, then camera 2), the one name of a frame
-    source in every command; ``--source``, its former name in ``rvm2 vision``, still works."""
+    source in every command; ``former``: names it had before (``--source`` in ``rvm2 vision``)."""
     p.add_argument("--camera", action="append", default=[], metavar="SPEC", help=help)
-    former_names(p, "--source", dest="camera", action="append")
+    if former:
+        former_names(p, *former, dest="camera", action="append")
 
 
 def add_json_option(p: argparse.ArgumentParser, what: str) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from kb.atomicfile import write_atomic
 from tools.cli import options
+from tools.cli.common import UsageError
 from tools.rundir import write_image
 
 #: Drawing colours (BGR) and sizes of the annotations.
@@ -67,7 +68,7 @@ def run_snapshot(args: argparse.Namespace) -> int:
         if args.joints and args.joints != "hover":
             joints = [float(v) for v in args.joints.split(",")]
             if len(joints) != 5:
-                raise ValueError("--joints needs five comma-separated angles")
+                raise UsageError("--joints needs five comma-separated angles")
             twin.model.check_joints(joints, margin=0.0)
             twin.set_joints(joints)
         else:

@@ -78,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     def add_sources(q: argparse.ArgumentParser) -> None:
         add_camera_option(q, "camera index, /dev/videoN, URL, video file, image folder, or recorded session "
-                             "(required; give twice for two cameras)")
+                             "(required; give twice for two cameras)", former=("--source",))
         q.add_argument("--fps", type=options.number(float, gt=0, le=options.MAX_FPS), help="frame rate for image folders (timestamps)")
         q.add_argument("--width", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request: width")
         q.add_argument("--height", type=options.number(int, ge=1, le=MAX_IMAGE_SIDE_PX, unit="pixels"), help="camera resolution to request: height")
@@ -133,7 +133,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--out-file", dest="out", type=Path, metavar="TOML", help="the vision configuration TOML to write (required)")
     former_names(q, "--out", dest="out", type=Path, metavar="TOML")
     q.add_argument("--yes", action="store_true", help="with PORT: do not ask before homing")
-    former_names(q, "--yes-move-the-arm", dest="yes", action="store_true")
     q.set_defaults(func=cmd_learn)
 
     q = vs.add_parser("tune", help="suggest HSV ranges from a sample image of your markers",
@@ -156,7 +155,7 @@ def add_vision_file_option(q: argparse.ArgumentParser, help: str = "vision confi
                                                                     "colours)") -> None:
     """``--vision FILE``, a vision configuration (``--config``, its former name, still works)."""
     q.add_argument("--vision", type=Path, metavar="FILE", help=help)
-    former_names(q, "--config", "--vision-config", dest="vision", type=Path)
+    former_names(q, "--config", dest="vision", type=Path)
 
 
 # ------------------------------------------------------------------ learn

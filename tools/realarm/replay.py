@@ -13,7 +13,7 @@ host programs come and go, and so does the port here). Pacing:
 
 The replies, the error latches and every motion's barrier time are compared with the
 recording (:mod:`tools.realarm.replay_diff`). PORT may be the virtual controller (``rvm2sim://``)
-or a real arm, which moves: then ``--yes-move-the-arm`` is required. Exit status 0 when
+or a real arm, which moves: then ``--yes`` is required. Exit status 0 when
 nothing differs, 1 when something does.
 """
 
@@ -39,7 +39,7 @@ QUIET_S = 0.1
 #: Wall seconds between polls of the port while waiting.
 POLL_S = 0.001
 
-#: Port names that need no ``--yes-move-the-arm`` (no arm moves behind them).
+#: Port names that need no ``--yes`` (no arm moves behind them).
 VIRTUAL_PREFIXES = ("rvm2sim:", "loop:")
 PACES = ("fast", "recorded")
 
