@@ -4,7 +4,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The tests also run the sweep's Dask engine: its optional extra, kept out of the default install.
+# The tests also run the sweep's Dask engine and the Gymnasium environment: their optional
+# extras, kept out of the default install.
 CLUSTER_STAMP := $(VENV)/.installed-cluster
 
 .PHONY: demo test bench venv clean
@@ -16,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 $(CLUSTER_STAMP): $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[test,cluster]'
+	$(BIN)/python -m pip install --quiet -e '.[test,cluster,gym]'
 	touch $(CLUSTER_STAMP)
 
 venv: $(STAMP)
@@ -25,7 +26,7 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/rvm2 campaign --trials 300 --strategies paper,trial-and-error --out results/demo --fresh
 
-## The test suite (with the cluster extra, so the sweep's Dask engine is tested too).
+## The test suite (with the cluster and gym extras, so the sweep's Dask engine and sim_twin.gym are tested too).
 test: $(CLUSTER_STAMP)
 	$(BIN)/python -m pytest -q
 

@@ -16,6 +16,8 @@ on a simulated clock, the geometric cameras by default, the rendered ones on req
 * **reward**: 1 for a grasp that lifts the object, else 0; with ``shaping`` > 0 also
   ``shaping`` times the decrease of the gripper-object image distance (both cameras,
   pixels / image diagonal) at each step, a documented option, off by default;
+* **making it**: ``TwinGraspEnv(...)``, or ``gymnasium.make("rvm2/TwinGrasp-v0", ...)``
+  once this module is imported (:data:`ENV_ID`);
 * **episodes**: start at the grasp controller's ready pose with the object placed as
   ``rvm2 campaign --seed S`` places it in trial *i*: ``reset(seed=S)`` starts that
   sequence at trial 1 and each later ``reset()`` takes the next trial; they are cut
@@ -56,6 +58,8 @@ MAX_STEP_DEG = 10.0
 MAX_STEPS = 50
 #: Where the observation has no point: the target is not seen in that camera.
 UNSEEN = -1.0
+#: The id ``gymnasium.make`` knows the environment by (keyword arguments as the class's).
+ENV_ID = "rvm2/TwinGrasp-v0"
 
 
 class TwinGraspEnv(gym.Env):
@@ -96,11 +100,21 @@ class TwinGraspEnv(gym.Env):
         self.action_space = spaces.Box(low=-1.0, high=1.0, shape=(4,), dtype=np.float32)
         self.trial = 0
         self.steps = 0
+        self._t0 = self.clock.now()
         self._last_points: np.ndarray | None = None
+
+    def _noise_seed(self) -> int:
+        return self.placement_seed * 1000 + 7  # the campaign's rule for its observer's seed
+
+    def _seed_noise(self) -> None:
+        """The geometric cameras' noise from the start of the seed's sequence, so that a
+        reset with a seed repeats itself (the rendered cameras' pixel noise is not re-seeded)."""
+        if isinstance(self.observer, GeometricObserver):
+            self.observer.rng = np.random.default_rng(self._noise_seed())
 
     def _make_observer(self) -> Observer:
         if self.cameras == "geometric":
-            return GeometricObserver(self.twin, seed=self.placement_seed * 1000 + 7)  # the campaign's seed rule
+            return GeometricObserver(self.twin, seed=self._noise_seed())
         from vision.pipeline import VisionObserver
 
         from .twin.observer import TwinCameraSource
@@ -113,8 +127,9 @@ class TwinGraspEnv(gym.Env):
         at the ready pose with the gripper open. ``options={"placement": (x_mm, y_mm)}``
         puts the object there instead."""
         super().reset(seed=seed)
-        if seed is not None:
+        if seed is not None:  # the campaign's sequence from its trial 1, the cameras' noise with it
             self.placement_seed, self.trial = int(seed), 0
+            self._seed_noise()
         self.trial += 1
         self.steps = 0
         self.arm.open_gripper()
@@ -124,8 +139,9 @@ class TwinGraspEnv(gym.Env):
         else:
             x, y = random_object_position(self.twin, np.random.default_rng([self.placement_seed, self.trial]))
         self.twin.place_object(x, y)
+        self._t0 = self.clock.now()
         obs, seen = self._observe()
-        return obs, {"trial": self.trial, "placement_mm": (x, y), "seen": seen, "sim_seconds": self.clock.now()}
+        return obs, {"trial": self.trial, "placement_mm": (x, y), "seen": seen, "sim_seconds": self._elapsed()}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
@@ -134,7 +150,7 @@ class TwinGraspEnv(gym.Env):
         if a[3] > 0.0:
             success, why = self._grasp()
             obs, seen = self._observe()
-            info.update(grasped=success, reason=why, seen=seen, sim_seconds=self.clock.now())
+            info.update(grasped=success, reason=why, seen=seen, sim_seconds=self._elapsed())
             return obs, float(success), True, False, info
         before = self._last_points
         try:
@@ -143,7 +159,7 @@ class TwinGraspEnv(gym.Env):
             info["refused"] = str(exc)
         obs, seen = self._observe()
         reward = self._shaped(before, self._last_points) if self.shaping > 0.0 else 0.0
-        info.update(seen=seen, sim_seconds=self.clock.now())
+        info.update(seen=seen, sim_seconds=self._elapsed())
         return obs, reward, False, self.steps >= self.max_steps, info
 
     def render(self) -> np.ndarray | None:
@@ -157,6 +173,11 @@ class TwinGraspEnv(gym.Env):
             part.close()
 
     # -- the parts ---------------------------------------------------------------------------------
+    def _elapsed(self) -> float:
+        """Simulated seconds since the episode's object was placed (motions and looks), to the
+        microsecond (a difference of two clock readings carries their rounding otherwise)."""
+        return round(self.clock.now() - self._t0, 6)
+
     def _observe(self) -> tuple[np.ndarray, bool]:
         """The observation, and whether both targets are seen in both cameras."""
         o: Observation = self.observer.observe()
@@ -200,4 +221,8 @@ class TwinGraspEnv(gym.Env):
         return False, "the object did not come up with the gripper"
 
 
-__all__ = ["LIFT_MM", "MAX_STEPS", "MAX_STEP_DEG", "READY_XYZ_MM", "TwinGraspEnv", "UNSEEN"]
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="sim_twin.gym:TwinGraspEnv")
+
+
+__all__ = ["ENV_ID", "LIFT_MM", "MAX_STEPS", "MAX_STEP_DEG", "READY_XYZ_MM", "TwinGraspEnv", "UNSEEN"]
