@@ -170,6 +170,12 @@ def test_rvm2_sweep_prints_the_summary(tmp_path: Path, capsys: pytest.CaptureFix
     assert rvm2(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1", "--no-plots"]) == 0
     printed = capsys.readouterr().out
     assert "| oracle | default | none | 1/1 |" in printed and "1 cells: 1 run now" in printed
+    # --json (issue 23): the same outcome as one JSON document; the text goes to stderr.
+    assert rvm2(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1", "--no-plots", "--json"]) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert doc["ran"] == [] and doc["skipped"] == doc["cells"] and len(doc["cells"]) == 1 and doc["failed"] == {}
+    assert all(Path(p).exists() for p in doc["paths"]) and "1 cells: 0 run now, 1 done before" in captured.err
 
 
 def _http_status(port: int, path: str) -> int:
