@@ -40,8 +40,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 DESCRIPTION = ("rvm2: the Movemaster RV-M2 stack's one command. It drives a real arm over RS-232 or the "
                "PyBullet twin through the same serial protocol, runs grasp campaigns and sweeps on the twin, "
                "and inspects sessions, cameras and knowledge bases.")
-EPILOG = ("rvm2 COMMAND --help describes each command. -v/-q may stand anywhere on the line.\n"
-          + EXIT_CODES_TEXT + ".")
+EPILOG = "rvm2 COMMAND --help describes each command. -v/-q may stand anywhere on the line.\n" + EXIT_CODES_TEXT
 
 
 def _version() -> str:

@@ -20,9 +20,12 @@ EXIT_USAGE = 2  # a usage error: argparse's own code, and :class:`UsageError`
 EXIT_FAILURE = 3  # a failure: a refused or vanished port, an unreadable file, a strategy or cell that failed
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM (128 + SIGINT, the shells' convention)
 
-EXIT_CODES_TEXT = ("exit status: 0 done; 1 a negative result (replay found differences, a prompt answered no); "
-                   "2 a usage error; 3 a failure (a refused or vanished port, a bad file, a strategy or sweep "
-                   "cell that failed); 130 interrupted")
+EXIT_CODES_TEXT = ("exit status:\n"
+                   "0 done\n"
+                   "1 a negative result: replay found differences, a prompt was answered no\n"
+                   "2 a usage error\n"
+                   "3 a failure: a refused or vanished port, a bad file, a strategy or sweep cell that failed\n"
+                   "130 interrupted")
 
 #: The attribute -v and -q count into: +1 per -v, -1 per -q, wherever they stand.
 VERBOSITY = "verbosity"
