@@ -62,10 +62,10 @@ class ApproachResult:
     @property
     def worth_restarting(self) -> bool:
         """Failed where a fresh start from the pose that first saw both targets may not:
-        on the joint limits, or with sight lost (the marker behind the arm, or among
-        look-alikes, at a pose the servo or a recall went to)."""
+        on the joint limits, with sight lost (the marker behind the arm, or among
+        look-alikes, at a pose the servo or a recall went to), or diverged (on a wrong Jacobian)."""
         reason = self.servo.reason or ""
-        return not self.servo.success and (self.hit_joint_limits or reason.startswith("lost sight"))
+        return not self.servo.success and (self.hit_joint_limits or reason.startswith(("lost sight", "diverged")))
 
 
 class Approach:
@@ -76,10 +76,12 @@ class Approach:
         self.servo = TrialAndError(arm, observer, config.servo, lookout=config.ready_joints)
 
     def run(self, ctx: GraspContext, obs: Observation, result: ServoResult, *, jacobian: np.ndarray | None = None,
-            vertical: np.ndarray | None = None, first: FirstView | None = None) -> ApproachResult:
+            vertical: np.ndarray | None = None, first: FirstView | None = None,
+            done_px: float | None = None) -> ApproachResult:
         """To the hover goal from the view ``obs``; ``result`` holds the motions made so far.
         ``jacobian`` and ``vertical``: recalled (else measured); ``first``: the view after
-        the recall motion (``obs`` itself), if one was made."""
+        the recall motion (``obs`` itself), if one was made; ``done_px``: done this close,
+        the descent correcting the rest (:attr:`ServoResult.remaining_px`) on its way."""
         cfg = self.config
         base = None
         if first is not None and not obs.object.valid and cfg.look_again_mm > 0:
@@ -91,8 +93,16 @@ class Approach:
             obs, base = self.servo.look_from_above(result, cfg.look_again_mm, ctx.track,
                                                    before=obs if vertical is not None else None)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical)
-        result = self.servo.run(goal, obs, jacobian, result, track=ctx.track, base=base)
+        result = self.servo.run(goal, obs, jacobian, result, track=ctx.track, base=base, done_px=done_px)
         return self._result(ctx, result, goal, first)
+
+    def finish(self, ctx: GraspContext, previous: ApproachResult) -> ApproachResult:
+        """The approach that stopped short of its goal (``done_px``) on to the servo's own
+        tolerance, from its last view and Jacobian, its motions counted on."""
+        servo = previous.servo
+        servo.success, servo.reason = False, ""
+        result = self.servo.run(previous.goal, servo.observation, servo.jacobian, servo, track=ctx.track)
+        return self._result(ctx, result, previous.goal, None)
 
     def again_from_ready(self, ctx: GraspContext, result: ServoResult, first: FirstView | None) -> ApproachResult:
         """After the servo ran into the joint limits or lost sight: back to where the grasp

@@ -104,6 +104,9 @@ class GraspOutcome:
     straight_descent: bool = False
     #: The recall motion was undone (it left the gripper further from the goal).
     recall_undone: bool = False
+    #: The approach's last step was made on the straight descent's way down (counted
+    #: in ``approach_motions`` and, as the descent's motion, in ``grasp_motions``).
+    last_step_down: bool = False
 
 
 #: The ready pose's key among the start poses (the others: indices of ``start_looks_mm``).
@@ -144,6 +147,9 @@ class GraspController:
         #: Per start pose (``READY`` or an index of ``start_looks_mm``): where the marker
         #: was last seen from there, per camera (a hint for the trackers).
         self._start_seen: dict[int, list[tuple[float, float] | None]] = {}
+        #: The lowest the hand was (z, mm) at the hover of any successful grasp: how low
+        #: a recall motion may take it (``recall_floor_margin_mm``). None before one.
+        self._hover_hand_z: float | None = None
 
     # -- the approach target -------------------------------------------------------------
     def key_point(self, obs: Observation) -> np.ndarray:
@@ -178,25 +184,39 @@ class GraspController:
         ctx, obs, motions = self._first_sighting()
         out.object_px, out.target_px = ctx.object_px.tolist(), ctx.key_px.tolist()
         recall = None
+        cfg = self.config
+        # With a learned descent to follow, the approach leaves its last step to it.
+        handoff = None
         if self.memory is not None:
             recall = self.memory.recall(ctx.key_px)
-        approach, reapproaches = self._approach(out, ctx, obs, motions, recall)
+            if cfg.straight_after > 0 and cfg.straight_handoff_px > 0 and self.memory.recall_descent(
+                    ctx.key_px, cfg.straight_after) is not None:
+                handoff = cfg.straight_handoff_px
+        approach, reapproaches = self._approach(out, ctx, obs, motions, recall, handoff)
         if not approach.success:
             out.reason = f"approach failed: {approach.servo.reason}"
             return
-        out.recall_close = out.used_kb and approach.servo.motions == 1
+        # The recall alone: one motion, within the approach servo's own tolerance.
+        out.recall_close = (out.used_kb and approach.servo.motions == 1
+                            and approach.servo.error_px <= cfg.servo.tolerance_px)
         out.approach_seconds = self.clock.now() - t0
         self._phase("approached", out)
         straight = None
         goal_vertical = approach.goal.vertical if approach.goal.measured or approach.goal.recalled else None
         if self.memory is not None and self.config.straight_after > 0:
             straight = self.memory.recall_descent(ctx.key_px, self.config.straight_after, goal_vertical)
-        result, control, descent = self._descend_over_the_object(out, ctx, approach.servo, reapproaches, check, straight)
+        result, control, descent = self._descend_over_the_object(out, ctx, approach, reapproaches, check, straight)
+        if control is None:  # the approach, finishing what the descent could not make on its way, failed
+            return
         # Learned once the descent has measured the vertical at the target (or, if it did
         # not get that far, with the approach's own measurement).
         goal = approach.goal
         vertical = descent.secant if descent.secant is not None else (goal.vertical if goal.measured or goal.recalled else None)
         self._learn(out, ctx.key_px, control, recall, result.jacobian, vertical)
+        if out.success:
+            q = self.arm.joints
+            low = self.arm.model.hand_low_z(self.arm.model.vertical_joints(ctx.start_waist + control[0], control[1], control[2], q[4]))
+            self._hover_hand_z = low if self._hover_hand_z is None else min(self._hover_hand_z, low)
         # Learned from measured descents only: a straight one closes on the recall's own
         # aim, and learning it would spread that aim over the neighbourhood.
         if (self.memory is not None and out.success and not descent.straight and descent.closed_depth_mm is not None
@@ -204,9 +224,10 @@ class GraspController:
             self.memory.learn_descent(ctx.key_px, descent.closed_depth_mm, descent.closed_offset_px, goal_vertical)
 
     def _approach(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, motions: int,
-                  recall: Recalled | None) -> tuple[ApproachResult, int]:
-        """The recall motion (if the memory recalled usable control words), the approach,
-        and once more from the ready pose if it ran into the joint limits; reported into
+                  recall: Recalled | None, done_px: float | None = None) -> tuple[ApproachResult, int]:
+        """The recall motion (if the memory recalled usable control words), the approach
+        (done ``done_px`` from its goal, if given: the descent makes its last step), and
+        once more from the ready pose if it ran into the joint limits; reported into
         ``out``. The approach and the re-approaches left for the descent."""
         result = ServoResult(success=False, motions=motions)
         jacobian = vertical = None
@@ -232,7 +253,7 @@ class GraspController:
                 obs = after
                 first = FirstView(obs, self.arm.joints[0])
                 jacobian, vertical = recall.jacobian, recall.vertical
-        approach = self.approach.run(ctx, obs, result, jacobian=jacobian, vertical=vertical, first=first)
+        approach = self.approach.run(ctx, obs, result, jacobian=jacobian, vertical=vertical, first=first, done_px=done_px)
         reapproaches = self.config.reapproaches
         if reapproaches > 0 and (approach.worth_restarting or (not approach.success and "convergence" in (approach.servo.reason or ""))):
             # (A servo that did not converge on a recalled Jacobian, or on the one kept from
@@ -243,20 +264,28 @@ class GraspController:
         self._report_approach(out, approach)
         return approach, reapproaches
 
-    def _descend_over_the_object(self, out: GraspOutcome, ctx: GraspContext, result: ServoResult, reapproaches: int,
+    def _descend_over_the_object(self, out: GraspOutcome, ctx: GraspContext, approach: ApproachResult, reapproaches: int,
                                  check: GraspCheck | None, straight: DescentRecall | None = None
-                                 ) -> tuple[ServoResult, tuple[float, float, float], DescentResult]:
+                                 ) -> tuple[ServoResult, tuple[float, float, float] | None, DescentResult]:
         """The descent from the hover ``result`` reached (straight down to the recalled
-        depth if ``straight``, the first time); approached again from above (at most
-        ``reapproaches`` times) while the descent finds the gripper beside the object.
-        The last approach, its control words (the hover, relative to the start waist) and
-        the last descent."""
+        depth if ``straight``, the first time, making the approach's last step on the way
+        if it left one); approached again from above (at most ``reapproaches`` times)
+        while the descent finds the gripper beside the object. The last approach, its
+        control words (the hover, relative to the start waist; None if the approach
+        failed finishing a step the descent could not make) and the last descent."""
+        result, last_step = approach.servo, None
+        if straight is not None:
+            result, last_step = self._last_step(out, ctx, approach)
+            if not result.success:
+                return result, None, DescentResult(reason=out.reason)
         while True:
             q = self.arm.joints
-            control = (q[0] - ctx.start_waist, q[1], q[2])
             if result.observation is None or result.jacobian is None:  # a successful servo always has both
                 raise RuntimeError("the servo reported success without an observation and a Jacobian")
-            descent = self._descend(out, ctx, result.observation, result.jacobian, check, straight)
+            descent = self._descend(out, ctx, result.observation, result.jacobian, check, straight, last_step)
+            if descent.hover_joints is not None:  # the hover its last step, made on the way down, reached
+                q = descent.hover_joints
+            control = (q[0] - ctx.start_waist, q[1], q[2])
             if straight is not None and descent.straight and not out.success and descent.closed_depth_mm is not None:
                 # The straight descent closed where the recall said and the object did not
                 # come up: back to the hover and measure the descent, as without the recall.
@@ -279,6 +308,26 @@ class GraspController:
                 break
         return result, control, descent
 
+    def _last_step(self, out: GraspOutcome, ctx: GraspContext, approach: ApproachResult
+                   ) -> tuple[ServoResult, tuple[np.ndarray, tuple[float, ...]] | None]:
+        """What the approach (done short of its goal, ``straight_handoff_px``) leaves for
+        the straight descent to make on its way down: its last step, or nothing if it
+        is within the servo's tolerance already. A step the descent may not make (too
+        far sideways, off the limits) the approach makes, to its own tolerance."""
+        result = approach.servo
+        remaining = result.remaining_px
+        if remaining is None or result.observation is None or result.jacobian is None or \
+                max_camera_error(remaining) <= self.config.servo.tolerance_px:
+            return result, None
+        step = self.descent.last_step(result.observation, result.jacobian, remaining)
+        if step is not None:
+            return result, step
+        finished = self.approach.finish(ctx, approach)
+        self._report_approach(out, finished)
+        if not finished.success:
+            out.reason = f"approach failed: {finished.servo.reason}"
+        return finished.servo, None
+
     def _first_sighting(self) -> tuple[GraspContext, Observation, int]:
         """From the ready pose, the gripper open, the first look at the object: the
         grasp's context, the observation, and the motions made to see both targets
@@ -286,7 +335,7 @@ class GraspController:
         cfg = self.config
         if cfg.ready_joints is not None and tuple(self.arm.joints) != tuple(cfg.ready_joints):
             self.arm.move_to_joints(cfg.ready_joints)
-        self.arm.open_gripper()
+        self.arm.ensure_gripper_open()
         self.observer.reset()  # a new grasp, a new object: trackers start with a full search
         obs = self._look(READY)
         self._remember_start(READY, obs)
@@ -389,7 +438,8 @@ class GraspController:
             self._start_seen[pose] = list(obs.gripper.uv)
 
     def _descend(self, out: GraspOutcome, ctx: GraspContext, obs: Observation, jacobian: np.ndarray,
-                 check: GraspCheck | None, straight: DescentRecall | None = None) -> DescentResult:
+                 check: GraspCheck | None, straight: DescentRecall | None = None,
+                 last_step: tuple[np.ndarray, tuple[float, ...]] | None = None) -> DescentResult:
         """The descent from the hover the approach reached (its last view and Jacobian).
         Its figures go into ``out`` before each phase callback and at its end, an error's
         included."""
@@ -411,9 +461,12 @@ class GraspController:
             self._phase(name, out)
 
         try:
-            self.descent.run(result, ctx, obs, jacobian, check, phase, recalled=straight)
+            self.descent.run(result, ctx, obs, jacobian, check, phase, recalled=straight, last_step=last_step)
         finally:
             out.straight_descent = result.straight
+            if result.last_step_down and not out.last_step_down:  # the approach's motion, made on the way down
+                out.last_step_down = True
+                out.approach_motions += 1
             report()
         return result
 
@@ -424,7 +477,7 @@ class GraspController:
         self.arm.move_straight(0.0, 0.0, off.depth_mm)
         out.grasp_motions += 1
         again = self.approach.again_from_above(ctx, off.secant, previous)
-        out.approach_motions = again.servo.motions
+        out.approach_motions = again.servo.motions + int(out.last_step_down)
         out.test_motions += again.servo.test_motions
         out.final_error_px = again.servo.error_px if again.servo.errors else out.final_error_px
         out.unreachable_px = again.servo.unreachable_px if again.servo.errors else out.unreachable_px
@@ -506,5 +559,11 @@ class GraspController:
         except LimitError as exc:
             log.info("%s: trial and error instead", exc)
             return False
+        if self._hover_hand_z is not None:
+            low, _ = self.arm.model.lowest_hand_on_path(q, target)
+            if low < self._hover_hand_z - self.config.recall_floor_margin_mm:
+                log.info("recalled motion takes the hand to z = %.0f mm, %.0f mm below the lowest hover's: trial and error "
+                         "instead", low, self._hover_hand_z - low)
+                return False
         self.arm.move_joints(delta)
         return True

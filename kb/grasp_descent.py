@@ -34,8 +34,8 @@ from .goals import FixedGoal, height_above
 from .grasp_types import GraspCheck, GraspConfig, GraspContext
 from .memory import DescentRecall
 from .object_memory import ObjectMemory
-from .servo import TrialAndError, turn_roll
-from .servo_maths import hidden_not_ambiguous, max_camera_error, split_uv, untrusted
+from .servo import TrialAndError, step_within_limits, turn_roll
+from .servo_maths import camera_weights, hidden_not_ambiguous, limited_step, max_camera_error, split_uv, untrusted
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +69,10 @@ class DescentResult:
     #: of the descent (:meth:`kb.memory.Memory.learn_descent`). None until it closed.
     closed_depth_mm: float | None = None
     closed_offset_px: np.ndarray | None = None
+    #: The straight descent made the approach's last step on its way down, and the joints
+    #: that step would have reached at the hover (what the memory learns as the hover).
+    last_step_down: bool = False
+    hover_joints: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -91,7 +95,8 @@ class Descent:
 
     def run(self, result: DescentResult, ctx: GraspContext, obs: Observation, jac: np.ndarray,
             check: GraspCheck | None = None, phase: Callable[[str], None] = lambda name: None,
-            recalled: DescentRecall | None = None) -> DescentResult:
+            recalled: DescentRecall | None = None,
+            last_step: tuple[np.ndarray, tuple[float, ...]] | None = None) -> DescentResult:
         """Descend with the arm's straight tool motion, measuring the vertical in the
         images, servo onto the grasp point, close, lift and check; ``result`` is filled
         (and returned). ``phase`` is called with "at_grasp" and "lifted".
@@ -99,10 +104,11 @@ class Descent:
         ``recalled``: how grasps near this one ended (the memory's). Then the descent is
         one straight motion to that depth, a look, at most a small correction onto the
         recalled offset, close; back at the hover and measured as above when the look
-        disagrees (the gripper not over the object, or not at the height)."""
+        disagrees (the gripper not over the object, or not at the height). ``last_step``:
+        the approach's last step (:meth:`last_step`), made on the way down."""
         z_hover = self.arm.model.forward(self.arm.joints)[2]
         if recalled is not None:
-            at = self._straight_down(result, ctx.track, obs, jac, recalled)
+            at = self._straight_down(result, ctx.track, obs, jac, recalled, last_step)
             if at is not None:
                 obs_at, goal = at
                 self._closed(result, z_hover, goal)
@@ -133,9 +139,11 @@ class Descent:
         result.closed_offset_px = np.asarray(goal, dtype=float).copy()
 
     def _straight_down(self, result: DescentResult, track: ObjectMemory, obs: Observation, jac: np.ndarray,
-                       recalled: DescentRecall) -> tuple[Observation, np.ndarray] | None:
+                       recalled: DescentRecall, last_step: tuple[np.ndarray, tuple[float, ...]] | None = None
+                       ) -> tuple[Observation, np.ndarray] | None:
         """The learned descent: straight down to the recalled depth (never below the
-        fingertips' clearance above the table), a look, and the grasp servo only if the
+        fingertips' clearance above the table), making on the way the approach's last
+        step (``last_step``: its tool displacement and the joints it reaches), a look, and the grasp servo only if the
         gripper is off the recalled offset G - O by more than its tolerance. The view to
         close on and the offset aimed at; None, the arm back at the hover, if the look
         disagrees with the recall (not over the object, not at the height, not seen), or
@@ -144,14 +152,18 @@ class Descent:
         g0 = self._one_gripper(obs)
         if g0 is None:
             return None
-        z0 = self.arm.model.forward(self.arm.joints)[2]
+        side, hover = last_step if last_step is not None else (np.zeros(3), None)
+        z0 = self.arm.model.forward(self.arm.joints)[2] + side[2]  # the hover the last step would have reached
         floor = self._floor_z()
         step = round(-min(recalled.depth_mm, z0 - floor) / RESOLUTION) * RESOLUTION  # what DW sends
         if step >= 0:
             return None
-        self.arm.move_straight(0.0, 0.0, step)
+        step = float(np.round((side[2] + step) / RESOLUTION) * RESOLUTION)
+        self.arm.move_straight(float(side[0]), float(side[1]), step)
         result.motions += 1
         result.straight = True
+        if hover is not None:
+            result.last_step_down, result.hover_joints = True, hover
         o0 = track.object_point(obs, self.arm.joints[0], jac)
         self._expect(o0 + recalled.offset_px)  # where the recall says the gripper is now
         obs1 = self.observer.observe()
@@ -166,11 +178,12 @@ class Descent:
             e = g1 - track.object_point(obs1, self.arm.joints[0], jac) - recalled.offset_px
             err = max_camera_error(e)
             result.hover_lateral_px = err
+            log.debug("straight descent: %.2f px off the recalled grasp offset (%s)", err, np.round(e, 2))
             if err > cfg.straight_tolerance_px:
                 why = f"{err:.1f} px off the recalled grasp offset"
         if why:
             log.info("straight descent to the recalled depth (%.1f mm): %s; back to the hover to measure it", -step, why)
-            self.arm.move_straight(0.0, 0.0, -step)
+            self.arm.move_straight(0.0, 0.0, -step)  # above where it went down (the last step's correction kept)
             result.motions += 1
             result.straight = False
             self._expect(g0)
@@ -181,6 +194,29 @@ class Descent:
         gp = GraspPoint((math.nan, math.nan), math.nan, (math.nan, math.nan), recalled.offset_px, 0.0)
         at = self._onto_grasp_point(result, track, gp, obs1, jac)
         return None if at is None else (at, recalled.offset_px)  # None: result.reason says why
+
+    def last_step(self, obs: Observation, jac: np.ndarray, remaining: np.ndarray
+                  ) -> tuple[np.ndarray, tuple[float, ...]] | None:
+        """The approach's last step, to be made on the straight descent's way down: the
+        tool displacement (mm, x y z, from the arm's own kinematics) of the step the
+        approach servo would make next on ``remaining`` (its error, d - goal, px) and the
+        joints it reaches; None if it would leave the joint limits or move more than
+        ``straight_handoff_max_mm`` sideways (then the approach makes it itself)."""
+        cfg, scfg = self.config, self.config.servo
+        q = tuple(self.arm.joints)
+        model = self.arm.model
+        dq, _ = limited_step(jac, np.asarray(remaining, dtype=float), camera_weights(obs, scfg.nominal_sigma_px),
+                             scfg.damping, scfg.max_step_deg,
+                             lambda d: step_within_limits(self.arm, q, d, scfg.limit_margin_deg))
+        if dq is None:
+            return None
+        after = [a + b for a, b in zip(q, self.arm.vertical_delta(*(float(x) for x in dq)))]
+        side = np.subtract(model.forward(after)[:3], model.forward(q)[:3])
+        if float(np.hypot(side[0], side[1])) > cfg.straight_handoff_max_mm:
+            log.info("the approach's last %.1f px would move %.1f mm sideways: the approach makes it",
+                     max_camera_error(remaining), float(np.hypot(side[0], side[1])))
+            return None
+        return np.round(side / RESOLUTION) * RESOLUTION, tuple(float(x) for x in after)
 
     # -- the steps ------------------------------------------------------------------------
     def _measure_vertical(self, result: DescentResult, track: ObjectMemory, obs: Observation,

@@ -81,6 +81,24 @@ class GraspConfig:
     #: fingers' 40 mm of play and the 10 px the measured descent's first step allows.
     straight_after: int = 2
     straight_tolerance_px: float = 8.0
+    #: A recall motion whose path takes the hand more than this below the lowest hand
+    #: height at any hover this session reached (mm, the arm's own kinematics) is not
+    #: made: the hover is ``hover_mm`` above the object, so a hand well below it, on
+    #: the way or at the end, may strike the object. Extrapolated control words (broyden)
+    #: put the fingers beside the object and the servo's first test motion knocked it
+    #: away, 8 of 600 grasps; the hands at the hovers of one object lie within a few mm.
+    recall_floor_margin_mm: float = 15.0
+    #: With a learned descent to follow, the approach stops this close to the hover goal
+    #: (px, the larger camera's) and the straight descent corrects the rest on its way
+    #: down: one tool motion sideways and down instead of a step, a look and the drop.
+    #: A Jacobian step leaves 10-30 % of its error: from 12 px it lands within 4 px of
+    #: the recall plus the recall's own error, inside ``straight_tolerance_px`` (paper,
+    #: seed 1, late: 6 px 5.10 s a grasp, 12 px 4.98 s; 20 px 6.9 s, 30 % of the
+    #: landings outside it and measured after all); 0: never.
+    straight_handoff_px: float = 12.0
+    #: The most the straight descent moves sideways on its way (mm, from the arm's own
+    #: kinematics): past it the approach's error is not what a last step corrects.
+    straight_handoff_max_mm: float = 12.0
     #: The two cameras' estimates of the remaining height must agree this well (mm).
     height_agreement_mm: float = 15.0
     #: Past ``height_agreement_mm`` and up to this, the descent's grasp height is the two

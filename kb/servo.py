@@ -28,7 +28,7 @@ starts from while the arm looks from above, and the loop's progress (:class:`_Pr
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -79,6 +79,9 @@ class ServoResult:
     #: The part of the last error no motion could change (px, :func:`reachable_part`):
     #: ``error_px`` is the rest.
     unreachable_px: float = 0.0
+    #: The last error itself (d - goal, px, u1 v1 u2 v2, that part set aside): what a
+    #: run that stopped short (``done_px``) leaves for the caller's next motion to correct.
+    remaining_px: np.ndarray | None = None
 
 
 class Look(NamedTuple):
@@ -155,20 +158,27 @@ class TrialAndError:
         *,
         track: ObjectMemory | None = None,
         base: tuple[float, ...] | None = None,
+        done_px: float | None = None,
     ) -> ServoResult:
         """Bring d = G - O to ``goal`` within the tolerance in both images, on points the
         vision trusts; the cameras count by how certain their points are.
 
         ``track``: the object's track to bridge its gaps with and keep up to date (a new
         one if not given); ``result``: counts to go on from; ``base``: the pose the first
-        step starts from when the arm looked from above and stayed there (:meth:`look_from_above`).
+        step starts from when the arm looked from above and stayed there (:meth:`look_from_above`);
+        ``done_px``: done already this close (px), when the caller's next motion corrects
+        what is left (:attr:`ServoResult.remaining_px`) on its way.
 
         The goal is evaluated when a Jacobian is first known and again after each fresh
         measurement, and held fixed in between: a goal that followed every Broyden
         correction would move under the servo's feet. A successful run ends at the pose
         it reports; one that fails ends wherever the arm is.
         """
-        run = _Run(self, track if track is not None else ObjectMemory(), result or ServoResult(success=False), base)
+        config = self.config
+        if done_px is not None and done_px > config.tolerance_px:
+            config = replace(config, tolerance_px=done_px, accept_px=max(done_px, config.accept_px or 0.0))
+        run = _Run(self, track if track is not None else ObjectMemory(), result or ServoResult(success=False), base,
+                   config)
         return run.approach(goal, obs, jacobian)
 
     def measure_jacobian(self, result: ServoResult, obs: Observation, scale: float = 1.0, *,
@@ -196,6 +206,7 @@ class _Progress:
     trust_looks: int = 0  # looks again at a point close enough but not trusted
     resights: int = 0  # looks from above at an object hidden in a camera
     shorter: float = 1.0  # the next step's length, halved after each that lost sight
+    best: float = float("inf")  # the smallest error of the run so far (px)
 
 
 class _Run:
@@ -206,8 +217,9 @@ class _Run:
     pose the next step starts from while the arm is up where it looked from above."""
 
     def __init__(self, servo: TrialAndError, track: ObjectMemory, result: ServoResult,
-                 base: tuple[float, ...] | None = None) -> None:
-        self.servo, self.arm, self.observer, self.config = servo, servo.arm, servo.observer, servo.config
+                 base: tuple[float, ...] | None = None, config: ServoConfig | None = None) -> None:
+        self.servo, self.arm, self.observer = servo, servo.arm, servo.observer
+        self.config = config or servo.config
         self.track, self.result, self.base = track, result, base
         self.last_seen: tuple[float, ...] | None = None  # joints of the last view of both targets
         self.seen_at: list[list[tuple[float, float] | None] | None] | None = None  # both targets there
@@ -450,8 +462,15 @@ class _Run:
                     self._probe(goal, p)
                     continue
                 result.error_px, result.observation, result.jacobian, result.goal = err, p.obs, p.jac, p.target
-                result.unreachable_px = off
+                result.unreachable_px, result.remaining_px = off, e
                 result.errors.append(err)
+                if err > cfg.diverge_ratio * p.best and err - p.best > cfg.diverge_px:
+                    # The steps lead away (a Jacobian measured on a hidden target, or
+                    # recalled from elsewhere): stop before the gripper wanders into the
+                    # object; the caller starts again from where both were seen first.
+                    result.reason = f"diverged: error {err:.0f} px, {p.best:.0f} px at best"
+                    return result
+                p.best = min(p.best, err)
                 out_of_motions = result.motions >= cfg.max_motions
                 # Within the accepted error, running out of motions or of progress is done:
                 # a re-measurement's test motions would only leave the point reached.

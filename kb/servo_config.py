@@ -55,6 +55,13 @@ class ServoConfig:
     #: Looks again without moving when a target is not seen or not trusted, before
     #: doing anything else about it.
     relooks: int = 2
+    #: The run has diverged, and stops, when its error grows past ``diverge_ratio``
+    #: times the smallest it reached and by more than ``diverge_px``: steps on a wrong
+    #: Jacobian (one measured while a finger hid the object, or recalled from far
+    #: away) went 21 -> 84 -> 168 px and pushed the object out of both views before the
+    #: 40 motions ran out (broyden, 8 of 600 grasps). A sound servo's error falls.
+    diverge_ratio: float = 2.0
+    diverge_px: float = 30.0
     #: When a target stays out of sight after a motion, go back to the last pose at
     #: which both were seen and look from there, at most this often per approach.
     max_returns: int = 3

@@ -147,11 +147,13 @@ class Arm(ABC):
         self._speed_level = POWER_ON_SPEED_LEVEL
         self._high_accel = True
         self._connected = False
+        self._gripper_open: bool | None = None
 
     # -- life cycle -----------------------------------------------------------------
     def connect(self) -> None:
         """Open the connection. Never moves the arm."""
         if not self._connected:
+            self._gripper_open = None  # whatever the hand did before this connection is not known
             self._do_connect()
             self._connected = True
 
@@ -188,6 +190,14 @@ class Arm(ABC):
     @property
     def speed_level(self) -> int:
         return self._speed_level
+
+    @property
+    def gripper_commanded_open(self) -> bool | None:
+        """What this host last made the hand do on this connection: True after GO, False
+        after GC (or an MO with a hand), None before either, or after one that failed.
+        The unit cannot report it (no read-back), so this holds only while nothing else
+        drives the hand (a teaching box, a stored program run)."""
+        return self._gripper_open
 
     # -- motions --------------------------------------------------------------------
     def home(self) -> JointVector:
@@ -285,14 +295,27 @@ class Arm(ABC):
 
     # -- gripper and settings ---------------------------------------------------------
     def open_gripper(self) -> None:
-        """GO. The state cannot be read back."""
+        """GO. The state cannot be read back (:attr:`gripper_commanded_open` is what was sent)."""
         self._require_connected()
+        self._gripper_open = None
         self._do_gripper(True)
+        self._gripper_open = True
 
     def close_gripper(self) -> None:
-        """GC. The state cannot be read back."""
+        """GC. The state cannot be read back (:attr:`gripper_commanded_open` is what was sent)."""
         self._require_connected()
+        self._gripper_open = None
         self._do_gripper(False)
+        self._gripper_open = False
+
+    def ensure_gripper_open(self) -> bool:
+        """GO unless this host's last hand command on this connection was a GO that
+        succeeded (:attr:`gripper_commanded_open`): the hand takes ``gripper_seconds`` to act, and
+        every grasp begins with an open hand. True if GO was sent."""
+        if self._gripper_open is True and self._connected:
+            return False
+        self.open_gripper()
+        return True
 
     def set_grip_force(self, start: int, retained: int, start_time: int) -> None:
         """GP: start force 0-15, retained force 0-15, start-force time 0-99."""

@@ -454,5 +454,9 @@ class MovemasterArm(Arm):
         self.model.check_joints(target)
         self.model.check_joint_path(start, target, f"the MO move to position {n}")
         seconds = self._joint_seconds(start, target) + (self.model.gripper_seconds if hand else 0.0)
+        if hand:
+            self._gripper_open = None
         self._motion(P.encode_mo(n, hand, limits=self.limits), seconds, start, target)
+        if hand:
+            self._gripper_open = hand.upper() == "O"
         return target

@@ -225,6 +225,13 @@ class RobotModel:
         turn = sum(abs(math.radians(b - a)) for a, b in zip(start[:4], target[:4]))
         return max(1, math.ceil(turn * lever / PATH_SAMPLE_MM))
 
+    def lowest_hand_on_path(self, start: Sequence[float], target: Sequence[float]) -> tuple[float, float]:
+        """The lowest z of the hand (mm, :meth:`hand_low_z`) on the joint-interpolated path
+        from ``start`` to ``target``, end poses included, and how far along it is (0..1)."""
+        n = self.joint_path_samples(start, target)
+        delta = [b - a for a, b in zip(start, target)]
+        return min((self.hand_low_z([a + d * i / n for a, d in zip(start, delta)]), i / n) for i in range(n + 1))
+
     def check_joint_path(self, start: Sequence[float], target: Sequence[float], what: str = "the move") -> None:
         """Raise :class:`LimitError` if the hand dips below :attr:`workspace_floor_mm`
         anywhere on the joint-interpolated path (MJ, MP, DJ, MO: every joint turns in
@@ -233,9 +240,8 @@ class RobotModel:
         well below it (a waist, shoulder and elbow turning together). A hand already below
         the floor may move as long as it goes no lower than it starts (the way out)."""
         self.check_hand_clear(target, what)
-        n = self.joint_path_samples(start, target)
+        low, f = self.lowest_hand_on_path(start, target)
         delta = [b - a for a, b in zip(start, target)]
-        low, f = min((self.hand_low_z([a + d * i / n for a, d in zip(start, delta)]), i / n) for i in range(n + 1))
         floor = min(self.workspace_floor_mm, self.hand_low_z(start))
         if low < floor - 1e-9:
             x, y, z = self.forward([a + d * f for a, d in zip(start, delta)])[:3]

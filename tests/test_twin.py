@@ -74,6 +74,7 @@ def test_physical_move_follows_the_trapezoid_and_ends_on_target() -> None:
         target = vertical_ik(twin.model, 120.0, 360.0, 60.0)
         assert start is not None and target is not None
         twin.set_joints(start)
+        t0 = twin.sim_time  # the placement's settling has passed already
         duration = twin.model.move_duration([b - a for a, b in zip(start, target)], 4)
         samples: list[tuple[float, tuple[float, ...]]] = []
         twin.move(start, target, duration, pace=lambda t: samples.append((t, twin.physical_joints())))
@@ -82,7 +83,7 @@ def test_physical_move_follows_the_trapezoid_and_ends_on_target() -> None:
         t_mid, q_mid = min(samples, key=lambda s: abs(s[0] - duration / 2))
         frac = (q_mid[0] - start[0]) / (target[0] - start[0])
         assert 0.4 < frac < 0.6, frac
-        assert twin.sim_time == pytest.approx(duration + twin.scene.physics.settle_s, abs=2 * twin.dt)
+        assert twin.sim_time - t0 == pytest.approx(duration + twin.scene.physics.settle_s, abs=2 * twin.dt)
         got = twin.gripper_position_mm()
         assert np.linalg.norm(got - twin.model.tool_point(target)) < FK_TOLERANCE_MM
         assert twin.commanded_joints == tuple(target)

@@ -132,7 +132,7 @@ class OracleController:
         try:
             if cfg.ready_joints is not None and tuple(arm.joints) != tuple(cfg.ready_joints):
                 arm.move_to_joints(cfg.ready_joints)
-            arm.open_gripper()
+            arm.ensure_gripper_open()
             obs = self.observer.observe()
             o = obs.object.point("object")
             out.object_px = o.tolist()

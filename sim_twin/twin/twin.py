@@ -64,7 +64,7 @@ from .changes import apply_camera_event, apply_scene_event
 from .events import SCENE_TARGETS, Event, events_due
 from .paths import FingerPath, JointPath, steps_for
 from .placement import place_object_random
-from .world import World, locked
+from .world import OBJECT_SETTLE_STEPS, World, locked
 
 log = logging.getLogger(__name__)
 
@@ -80,9 +80,6 @@ FREE_CHECK_STEPS = 12
 #: Under constant set-points (a gripper holding its target, a motion's settle) the twin
 #: asks this often whether everything has come to rest: then the rest passes unstepped.
 STEADY_CHECK_STEPS = 6
-#: A newly placed object settles onto the table (its contact lifts it by the collision
-#: margins) in this many physics steps; no motion skips the physics before.
-OBJECT_SETTLE_STEPS = 64
 
 
 class Twin(World):

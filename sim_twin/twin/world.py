@@ -115,6 +115,12 @@ def locked(fn: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
+#: A newly placed object settles onto the table (its contact lifts it by the collision
+#: margins) in this many physics steps (:meth:`World.place_object` steps them); no
+#: motion skips the physics before.
+OBJECT_SETTLE_STEPS = 64
+
+
 class World:
     """The PyBullet world of one twin: its bodies, cameras and state. Use as a context
     manager (or :meth:`close` it).
@@ -338,14 +344,17 @@ class World:
     def place_object(self, x_mm: float, y_mm: float, yaw_deg: float = 0.0) -> None:
         """Stand the object upright at (x, y) on the table, at rest.
 
-        PyBullet's contact then lifts it by the collision margins (~1 mm over the next
-        ~60 steps): until it has had :data:`~.twin.OBJECT_SETTLE_STEPS` of physics, every
-        motion steps the physics, as it would without the fast path."""
+        PyBullet's contact lifts it by the collision margins (~1 mm over ~60 steps): the
+        placement steps the physics :data:`OBJECT_SETTLE_STEPS` (off the clock, the arm
+        holding still) so the object stands where it will stay before anything looks at
+        it. (Settled by the first motion instead, a look before any motion saw it 1 mm
+        off: the oracle's error at the grasp point went from 0.4 to 1.0 mm median.)"""
         h = self.scene.object.height_mm
         q = self.client.getQuaternionFromEuler([0.0, 0.0, math.radians(yaw_deg)])
         self.client.resetBasePositionAndOrientation(self.object_id, [x_mm * 1e-3, y_mm * 1e-3, h / 2.0 * 1e-3], q)
         self.client.resetBaseVelocity(self.object_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self._object_steps = 0
+        self.step(OBJECT_SETTLE_STEPS)
 
     @locked
     def swap_object(self, spec: ObjectSpec) -> None:
