@@ -55,6 +55,9 @@ class TrialRecord:
     looks: int = 0  # stereo looks of the whole grasp (each a frame time on a real arm)
     straight_descent: bool = False  # the descent went straight down to the depth the memory recalled
     recall_undone: bool = False  # the recall motion left the gripper further off and was undone
+    #: The approach's last step was made on the straight descent's way down: the approach
+    #: ended within GraspConfig.straight_handoff_px, approach_error_px is what it left.
+    last_step_down: bool = False
     reason: str = ""
     events: list[str] = field(default_factory=list)
     seed: int = 0
@@ -116,6 +119,7 @@ def window_summary(records: Sequence[TrialRecord]) -> dict:
         "grasp_motions": _mean(r.grasp_motions for r in records),
         "looks": _mean(r.looks for r in records),
         "straight_descent": _mean(float(r.straight_descent) for r in records),
+        "last_step_down": _mean(float(r.last_step_down) for r in records),
         "approach_error_px_mean": _mean(r.approach_error_px for r in records if r.success),
         "approach_error_px_max": _max(r.approach_error_px for r in records if r.success),
         **spread("approach_error_mm", [r.approach_error_mm for r in records if r.success]),

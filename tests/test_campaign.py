@@ -8,6 +8,7 @@ import json
 import pytest
 
 from kb.knowledge_base import KnowledgeBase, KnowledgeBaseFileError
+from kb.grasp_types import GraspConfig
 from tools.campaign import run as campaign
 from tools.campaign.run import CampaignConfig, format_table, run_campaign, write_outputs
 from tools.cli import main as rvm2
@@ -33,12 +34,15 @@ def test_serial_campaign_grasps_and_learns(serial_result):
     assert not paper[0].used_kb and any(r.used_kb for r in paper[4:])
     assert paper[-1].kb_filled > 16
     assert sum(r.approach_motions for r in paper[6:]) < sum(r.approach_motions for r in tae[6:])
+    handoff = GraspConfig().straight_handoff_px
     for r in paper + tae:
         if r.success:
-            assert r.approach_error_px <= 1.5 and r.sim_seconds > 1.0
+            # An approach whose last step the straight descent made ended within the handoff.
+            assert r.approach_error_px <= (handoff if r.last_step_down else 1.5) and r.sim_seconds > 1.0
+            assert not (r.last_step_down and r.strategy == "trial-and-error")  # no memory, no learned descent
             # "hover_mm above" is expressed in the images with a secant's scale: the hover
             # point is off by a few mm, mostly in height; the descent measures real heights.
-            assert r.approach_error_mm < 20.0 and r.hover_lateral_mm < 6.0
+            assert r.approach_error_mm < 20.0 and (r.last_step_down or r.hover_lateral_mm < 6.0)
             # The descent measures its line's perspective (kb.descent): the gripper closes
             # within a few mm of the grasp point (issue 14: max 3 mm over 600 grasps).
             assert r.grasp_error_mm is not None and r.grasp_error_mm < 3.0

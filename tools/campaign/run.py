@@ -414,7 +414,8 @@ def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, filled: int
         kb_filled=filled, approach_error_mm=ev.approach_error_mm,
         hover_lateral_mm=ev.hover_lateral_mm, grasp_error_mm=ev.grasp_error_mm,
         grasp_error_px=getattr(out, "grasp_error_px", None), approach_unreachable_px=out.unreachable_px,
-        looks=out.looks, straight_descent=out.straight_descent, recall_undone=out.recall_undone, reason=out.reason, events=[str(e) for e in due],
+        looks=out.looks, straight_descent=out.straight_descent, recall_undone=out.recall_undone,
+        last_step_down=out.last_step_down, reason=out.reason, events=[str(e) for e in due],
         seed=seed, wall_seconds=wall,
     )
 
