@@ -88,14 +88,15 @@ class GraspConfig:
     #: put the fingers beside the object and the servo's first test motion knocked it
     #: away, 8 of 600 grasps; the hands at the hovers of one object lie within a few mm.
     recall_floor_margin_mm: float = 15.0
-    #: With a learned descent to follow, the approach stops this close to the hover goal
-    #: (px, the larger camera's) and the straight descent corrects the rest on its way
-    #: down: one tool motion sideways and down instead of a step, a look and the drop.
-    #: A Jacobian step leaves 10-30 % of its error: from 12 px it lands within 4 px of
-    #: the recall plus the recall's own error, inside ``straight_tolerance_px`` (paper,
-    #: seed 1, late: 6 px 5.10 s a grasp, 12 px 4.98 s; 20 px 6.9 s, 30 % of the
-    #: landings outside it and measured after all); 0: never.
-    straight_handoff_px: float = 12.0
+    #: With a learned descent to follow, the approach may stop this close to the hover
+    #: goal (px, the larger camera's) and the straight descent make its last step on its
+    #: way down: one tool motion sideways and down instead of a step, a look and the
+    #: drop. Off (0) by default: the memory then learns the hover the step predicts, not
+    #: one the servo saw, and its recalls get worse. Measured (geometric, seed 1, late):
+    #: paper 5.10 s a grasp at 6 px and 4.98 s at 12 px (20 px: 6.9 s, a third of the
+    #: landings outside ``straight_tolerance_px``), but adaptive's recall alone fell from
+    #: 94 % to 82 % at 12 px for the same 4.78 s.
+    straight_handoff_px: float = 0.0
     #: The most the straight descent moves sideways on its way (mm, from the arm's own
     #: kinematics): past it the approach's error is not what a last step corrects.
     straight_handoff_max_mm: float = 12.0
