@@ -608,3 +608,38 @@ def test_cameras_that_disagree_on_the_depth_a_little_grasp_at_the_weighted_one_a
     assert small[0].success, small[0].reason
     assert any("the lift check decides" in m and "disagree" in m for m in small[1]), small[1]
     assert not big[0].success and "cameras disagree on the" in big[0].reason, big[0].reason
+
+
+def test_with_a_handoff_the_straight_descent_makes_the_approachs_last_step_on_its_way_down():
+    """``straight_handoff_px``: with a learned descent to follow, the approach stops that
+    close to its goal and the straight descent corrects the rest in the same tool motion
+    down; every grasp still succeeds and closes as near the grasp point, in fewer looks."""
+    runs = {}
+    for handoff in (0.0, 12.0):
+        arm, cams, ctl = rig(kb=KnowledgeBase(), straight_handoff_px=handoff)
+        closed: list[float] = []
+        real_close = arm.close_gripper
+
+        def close(real_close=real_close, cams=cams, closed=closed):
+            closed.append(_grasp_height_error(cams))
+            real_close()
+
+        arm.close_gripper = close
+        outs = []
+        for obj in placements(60, seed=8):
+            cams.object_xyz = obj
+            out = ctl.grasp(check=over_object(cams))
+            outs.append((out, closed[-1]))
+        runs[handoff] = outs
+    off, on = runs[0.0], runs[12.0]
+    assert all(o.success for o, _ in off + on), [o.reason for o, _ in on if not o.success]
+    assert not any(o.last_step_down for o, _ in off)
+    handed = [(o, e) for o, e in on if o.last_step_down]
+    assert len(handed) >= 10, len(handed)
+    for o, _ in handed:
+        assert o.straight_descent and 1.0 < o.final_error_px <= 12.0
+        assert not o.recall_close  # the recall alone did not bring it within the servo's tolerance
+    # A look fewer than the same placements without it (where those went straight too).
+    pairs = [(o.looks, off[i][0].looks) for i, (o, _) in enumerate(on) if o.last_step_down and off[i][0].straight_descent]
+    assert len(pairs) >= 5 and np.mean([a for a, _ in pairs]) < np.mean([b for _, b in pairs]), pairs
+    assert max(e for _, e in handed) < 5.0, [round(e, 2) for _, e in handed]
