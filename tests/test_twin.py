@@ -74,7 +74,6 @@ def test_physical_move_follows_the_trapezoid_and_ends_on_target() -> None:
         target = vertical_ik(twin.model, 120.0, 360.0, 60.0)
         assert start is not None and target is not None
         twin.set_joints(start)
-        t0 = twin.sim_time  # the placement's settling has passed already
         duration = twin.model.move_duration([b - a for a, b in zip(start, target)], 4)
         samples: list[tuple[float, tuple[float, ...]]] = []
         twin.move(start, target, duration, pace=lambda t: samples.append((t, twin.physical_joints())))
@@ -83,7 +82,7 @@ def test_physical_move_follows_the_trapezoid_and_ends_on_target() -> None:
         t_mid, q_mid = min(samples, key=lambda s: abs(s[0] - duration / 2))
         frac = (q_mid[0] - start[0]) / (target[0] - start[0])
         assert 0.4 < frac < 0.6, frac
-        assert twin.sim_time - t0 == pytest.approx(duration + twin.scene.physics.settle_s, abs=2 * twin.dt)
+        assert twin.sim_time == pytest.approx(duration + twin.scene.physics.settle_s, abs=2 * twin.dt)
         got = twin.gripper_position_mm()
         assert np.linalg.norm(got - twin.model.tool_point(target)) < FK_TOLERANCE_MM
         assert twin.commanded_joints == tuple(target)
@@ -323,3 +322,21 @@ def test_user_model_gives_its_own_arm() -> None:
         twin.set_joints(joints)
         assert np.linalg.norm(twin.gripper_position_mm() - longer.tool_point(joints)) < FK_TOLERANCE_MM
         assert np.linalg.norm(twin.gripper_position_mm() - RV_M2.tool_point(joints)) > 50.0
+
+
+def test_a_settled_object_stays_where_the_first_look_sees_it() -> None:
+    """``settle_object``: the contact's lift (~1 mm) happens at once, off the clock, so a
+    look before any motion sees the object where the grasp will find it."""
+    with Twin(seed=3) as twin:
+        twin.place_object(20.0, 380.0)
+        placed = np.array(twin.object_position_mm())
+        t_clock = twin.clock.now()
+        twin.settle_object()
+        settled = np.array(twin.object_position_mm())
+        assert twin.clock.now() == t_clock  # physics only
+        assert np.allclose(settled[:2], placed[:2], atol=0.05) and 0.2 < settled[2] - placed[2] < 2.0
+        twin.step(120)
+        assert np.allclose(twin.object_position_mm(), settled, atol=0.02)  # at rest
+        steps = twin.steps_stepped
+        twin.settle_object()  # settled already: nothing more to step
+        assert twin.steps_stepped == steps

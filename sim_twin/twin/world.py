@@ -329,17 +329,26 @@ class World:
     def place_object(self, x_mm: float, y_mm: float, yaw_deg: float = 0.0) -> None:
         """Stand the object upright at (x, y) on the table, at rest.
 
-        PyBullet's contact lifts it by the collision margins (~1 mm over ~60 steps): the
-        placement steps the physics :data:`OBJECT_SETTLE_STEPS` (off the clock, the arm
-        holding still) so the object stands where it will stay before anything looks at
-        it. (Settled by the first motion instead, a look before any motion saw it 1 mm
-        off: the oracle's error at the grasp point went from 0.4 to 1.0 mm median.)"""
+        PyBullet's contact then lifts it by the collision margins (~1 mm over the next
+        ~60 steps): until it has had :data:`OBJECT_SETTLE_STEPS` of physics, every motion
+        steps the physics, as it would without the fast path; :meth:`settle_object`
+        settles it at once."""
         h = self.scene.object.height_mm
         q = self.client.getQuaternionFromEuler([0.0, 0.0, math.radians(yaw_deg)])
         self.client.resetBasePositionAndOrientation(self.object_id, [x_mm * 1e-3, y_mm * 1e-3, h / 2.0 * 1e-3], q)
         self.client.resetBaseVelocity(self.object_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self._object_steps = 0
-        self.step(OBJECT_SETTLE_STEPS)
+
+    @locked
+    def settle_object(self) -> None:
+        """Step the physics (off the clock, the arm holding still) until the placed object
+        has settled onto the table (:data:`OBJECT_SETTLE_STEPS` since its placement), so
+        that a look before any motion sees it where it will stay. A grasp campaign calls
+        it before each grasp: once no grasp began with a gripper action (whose physics
+        had settled it), the oracle's first look saw the object 1 mm off and its grasp
+        point error went from 0.4 to 1.0 mm median."""
+        if self._object_steps < OBJECT_SETTLE_STEPS:
+            self.step(OBJECT_SETTLE_STEPS - self._object_steps)
 
     @locked
     def swap_object(self, spec: ObjectSpec) -> None:

@@ -259,6 +259,7 @@ def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: Vis
         use_object(twin, object_for_trial(objects, first))
     session.to_ready()
     twin.place_object(*learning_spot(twin, [cfg.seed, LEARNING_PLACEMENT]))
+    twin.settle_object()
     hint = cfg.hints() or None
     learned, cost = learn_with(session.arm, observer, clock=session.clock, hint=hint, ready=session.ready)
     return {"before_trial": first, **cost.to_dict(), "confidence": learned.report.confidence,
@@ -355,6 +356,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 session.to_ready()
                 x, y = random_object_position(twin, np.random.default_rng([cfg.seed, i]))
                 twin.place_object(x, y)
+                twin.settle_object()  # at rest before the grasp's first look (no gripper action may come first)
                 out = ctl.grasp(check=twin.object_held)
             except TRANSIENT as exc:  # the line failed between grasps: this trial is lost, not the campaign
                 log.warning("%s trial %d: %s: %s; resynchronising", strategy, i, type(exc).__name__, str(exc).splitlines()[0])
