@@ -32,7 +32,7 @@ from vision.observation import Observation, Observer
 from .descent import GraspPoint, grasp_point
 from .goals import FixedGoal, height_above
 from .grasp_types import GraspCheck, GraspConfig, GraspContext
-from .memory import DescentRecall
+from .memory import N_IMAGE, DescentRecall
 from .object_memory import ObjectMemory
 from .servo import TrialAndError, step_within_limits, turn_roll
 from .servo_maths import camera_weights, hidden_not_ambiguous, limited_step, max_camera_error, split_uv, untrusted
@@ -73,6 +73,10 @@ class DescentResult:
     #: that step would have reached at the hover (what the memory learns as the hover).
     last_step_down: bool = False
     hover_joints: tuple[float, ...] | None = None
+    #: What the straight drop alone changed in G - O (px, the step made on the way taken
+    #: out by the Jacobian), when its bottom look agreed with the recall: what the memory
+    #: learns of it (:meth:`kb.memory.Memory.learn_drop`).
+    drop_px: np.ndarray | None = None
 
 
 @dataclass
@@ -153,6 +157,20 @@ class Descent:
         if g0 is None:
             return None
         side, hover = last_step if last_step is not None else (np.zeros(3), None)
+        o0 = track.object_point(obs, self.arm.joints[0], jac)
+        d0 = g0 - o0
+        moved_px = np.zeros(N_IMAGE)  # what the step made on the way changes in d, by the Jacobian
+        if hover is not None:
+            moved_px = jac @ np.subtract(hover[:3], self.arm.joints[:3])
+        elif recalled.drop_px is not None:
+            # Where this drop should land (the hover's d plus what drops near here did):
+            # a step on the way makes up the difference from the recalled offset.
+            aim = d0 + recalled.drop_px - recalled.offset_px
+            if max_camera_error(aim) > cfg.grasp_servo.tolerance_px:
+                aimed = self.last_step(obs, jac, aim)
+                if aimed is not None:
+                    side = aimed[0]
+                    moved_px = jac @ np.subtract(aimed[1][:3], self.arm.joints[:3])
         z0 = self.arm.model.forward(self.arm.joints)[2] + side[2]  # the hover the last step would have reached
         floor = self._floor_z()
         step = round(-min(recalled.depth_mm, z0 - floor) / RESOLUTION) * RESOLUTION  # what DW sends
@@ -164,7 +182,6 @@ class Descent:
         result.straight = True
         if hover is not None:
             result.last_step_down, result.hover_joints = True, hover
-        o0 = track.object_point(obs, self.arm.joints[0], jac)
         self._expect(o0 + recalled.offset_px)  # where the recall says the gripper is now
         obs1 = self.observer.observe()
         g1 = self._one_gripper(obs1)
@@ -175,12 +192,15 @@ class Descent:
         if g1 is None:
             why = "gripper not seen there"
         else:
-            e = g1 - track.object_point(obs1, self.arm.joints[0], jac) - recalled.offset_px
+            d1 = g1 - track.object_point(obs1, self.arm.joints[0], jac)
+            e = d1 - recalled.offset_px
             err = max_camera_error(e)
             result.hover_lateral_px = err
             log.debug("straight descent: %.2f px off the recalled grasp offset (%s)", err, np.round(e, 2))
             if err > cfg.straight_tolerance_px:
                 why = f"{err:.1f} px off the recalled grasp offset"
+            else:
+                result.drop_px = d1 - d0 - moved_px  # the drop alone, for the memory
         if why:
             log.info("straight descent to the recalled depth (%.1f mm): %s; back to the hover to measure it", -step, why)
             self.arm.move_straight(0.0, 0.0, -step)  # above where it went down (the last step's correction kept)

@@ -129,6 +129,9 @@ class DescentRecall:
     depth_mm: float
     offset_px: np.ndarray
     count: int
+    #: What a straight drop to that depth did in the images, near here (px, the change of
+    #: G - O from the hover to the bottom; :meth:`Memory.learn_drop`), or None.
+    drop_px: np.ndarray | None = None
 
 
 #: The descents a memory keeps (the most recent), how near (px, in the 4-D index space)
@@ -159,6 +162,10 @@ class _Descents:
         self.depths = np.empty(0)
         self.offsets = np.empty((0, N_IMAGE))
         self.framed = np.empty((0, N_IMAGE))  # per camera (along, across); NaN without a vertical
+        # The straight drops seen (Memory.learn_drop): where, and the change of G - O, framed likewise.
+        self.drop_targets = np.empty((0, N_IMAGE))
+        self.drops = np.empty((0, N_IMAGE))
+        self.drops_framed = np.empty((0, N_IMAGE))
 
     def add(self, target: np.ndarray, depth_mm: float, offset_px: np.ndarray, vertical: np.ndarray | None) -> None:
         framed = np.full(N_IMAGE, np.nan) if vertical is None else _to_frame(offset_px, vertical)
@@ -167,22 +174,46 @@ class _Descents:
         self.offsets = np.vstack([self.offsets, offset_px])[-DESCENTS_KEPT:]
         self.framed = np.vstack([self.framed, framed])[-DESCENTS_KEPT:]
 
+    def add_drop(self, target: np.ndarray, drop_px: np.ndarray, vertical: np.ndarray | None) -> None:
+        framed = np.full(N_IMAGE, np.nan) if vertical is None else _to_frame(drop_px, vertical)
+        self.drop_targets = np.vstack([self.drop_targets, target])[-DESCENTS_KEPT:]
+        self.drops = np.vstack([self.drops, drop_px])[-DESCENTS_KEPT:]
+        self.drops_framed = np.vstack([self.drops_framed, framed])[-DESCENTS_KEPT:]
+
     def near(self, target: np.ndarray, min_count: int, vertical: np.ndarray | None) -> DescentRecall | None:
-        if len(self.depths) < min_count:
+        near = _nearest(self.targets, target, min_count)
+        if near is None:
             return None
-        dist = np.linalg.norm(self.targets - target, axis=1)
-        close = np.flatnonzero(dist <= DESCENT_NEAR_PX)
-        if len(close) < min_count or float(dist.min()) > DESCENT_TRUST_PX:
-            return None
-        close = close[np.argsort(dist[close])[:max(DESCENT_NEIGHBOURS, min_count)]]
-        w = 1.0 / (dist[close] + DESCENT_SOFTEN_PX) ** 2  # the nearest count most: the offset turns over the workspace
-        w /= w.sum()
-        framed = self.framed[close]
-        if vertical is not None and np.all(np.isfinite(framed)):
-            offset = _from_frame(w @ framed, vertical)
-        else:
-            offset = w @ self.offsets[close]
-        return DescentRecall(float(w @ self.depths[close]), offset, len(close))
+        close, w = near
+        offset = _weighted(w, self.offsets[close], self.framed[close], vertical)
+        drop = None
+        near_drops = _nearest(self.drop_targets, target, min_count)
+        if near_drops is not None:
+            drop = _weighted(near_drops[1], self.drops[near_drops[0]], self.drops_framed[near_drops[0]], vertical)
+        return DescentRecall(float(w @ self.depths[close]), offset, len(close), drop)
+
+
+def _nearest(targets: np.ndarray, target: np.ndarray, min_count: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The ``DESCENT_NEIGHBOURS`` of ``targets`` nearest ``target`` within
+    ``DESCENT_NEAR_PX`` (at least ``min_count`` of them, the nearest within
+    ``DESCENT_TRUST_PX``) and their weights (inverse square distance, softened: the
+    nearest count most, as the offset turns over the workspace); None if too few."""
+    if len(targets) < max(min_count, 1):
+        return None
+    dist = np.linalg.norm(targets - target, axis=1)
+    close = np.flatnonzero(dist <= DESCENT_NEAR_PX)
+    if len(close) < min_count or float(dist.min()) > DESCENT_TRUST_PX:
+        return None
+    close = close[np.argsort(dist[close])[:max(DESCENT_NEIGHBOURS, min_count)]]
+    w = 1.0 / (dist[close] + DESCENT_SOFTEN_PX) ** 2
+    return close, w / w.sum()
+
+
+def _weighted(w: np.ndarray, raw: np.ndarray, framed: np.ndarray, vertical: np.ndarray | None) -> np.ndarray:
+    """The weighted mean of image offsets, carried by ``vertical`` when all are framed by theirs."""
+    if vertical is not None and np.all(np.isfinite(framed)):
+        return _from_frame(w @ framed, vertical)
+    return w @ raw
 
 
 def _to_frame(offset: np.ndarray, vertical: np.ndarray) -> np.ndarray:
@@ -241,6 +272,16 @@ class Memory(ABC):
                                                                    and math.isfinite(depth_mm) and depth_mm > 0):
             return
         self._descent_store().add(t, float(depth_mm), off, v)
+
+    def learn_drop(self, target: Sequence[float], drop_px: Sequence[float], vertical: Sequence[float] | None = None) -> None:
+        """A straight drop from the hover to a recalled depth, for index point ``target``,
+        changed G - O by ``drop_px`` in the images (the lateral step made on the way
+        accounted for): the next straight descents near here aim by it. Values that are
+        not finite are ignored."""
+        t, d = np.asarray(target, dtype=float), np.asarray(drop_px, dtype=float)
+        if t.shape != (N_IMAGE,) or d.shape != (N_IMAGE,) or not (np.all(np.isfinite(t)) and np.all(np.isfinite(d))):
+            return
+        self._descent_store().add_drop(t, d, _finite4(vertical))
 
     def recall_descent(self, target: Sequence[float], min_count: int = 2, vertical: Sequence[float] | None = None
                        ) -> DescentRecall | None:

@@ -100,3 +100,23 @@ def test_the_papers_statistics_are_its_bases_own() -> None:
     st = memory.stats()
     assert st["items"] == st["filled"] == 16 and st["grasps_learned"] == 1
     assert st["memory_bytes"] == memory.kb.nbytes > 6561 * 7 * 8  # the whole grid's rows, at least
+
+
+def test_drops_are_recalled_with_the_descent_near_where_they_were_seen() -> None:
+    """``learn_drop``: what straight drops did in the images comes back with the descent
+    (the weighted mean of the nearest), only where enough were seen, and goes with forget."""
+    mem = make_memory("paper", image_size=(512, 512))
+    here = np.array([200.0, 300.0, 220.0, 310.0])
+    for k in range(3):
+        mem.learn_descent(here + k, 40.0, [0.0, 30.0, 0.0, 28.0])
+    assert mem.recall_descent(here, 2).drop_px is None  # no drop seen yet
+    mem.learn_drop(here + 1.0, [0.5, -40.0, -0.5, -38.0])
+    assert mem.recall_descent(here, 2).drop_px is None  # one is not enough
+    mem.learn_drop(here - 1.0, [1.5, -42.0, 0.5, -40.0])
+    mem.learn_drop(here + 500.0, [90.0, 90.0, 90.0, 90.0])  # far away: does not count
+    mem.learn_drop(here, [np.nan, 0.0, 0.0, 0.0])  # not finite: ignored
+    got = mem.recall_descent(here, 2)
+    assert got is not None and got.drop_px is not None
+    assert np.allclose(got.drop_px, [1.0, -41.0, 0.0, -39.0])  # equal distances: the plain mean
+    mem.forget()
+    assert mem.recall_descent(here, 2) is None
