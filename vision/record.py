@@ -12,6 +12,10 @@ replayed; ``session.json`` is rewritten on close. :func:`session_sources` gives 
 :class:`~vision.sources.ReplaySource` objects with the recorded timestamps, optionally
 paced at the original timing.
 
+:func:`write_video` writes frames as an MP4 that browsers and notebooks play: H.264
+(else AV1) through PyAV, the ``export`` extra; without PyAV, OpenCV's ``mp4v`` (MPEG-4
+Part 2, which most browsers do not play), with a warning.
+
 Imports ``errors``, ``frame``, ``sources`` and ``stereo``; :mod:`vision.opening` imports
 it to open sessions named on the command line.
 """
@@ -23,11 +27,14 @@ import datetime as _dt
 import json
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
 
 import cv2
+import numpy as np
 
 from .errors import CameraError, EndOfStream
 from .frame import Frame
@@ -43,6 +50,17 @@ TIMES_FILE = "timestamps.csv"
 CAMERA_DIRS = ("cam1", "cam2")
 CSV_FIELDS = ("pair", "t1", "t2", "index1", "index2", "file1", "file2")
 IMAGE_FORMATS = ("png", "jpg")
+#: PyAV encoders tried in order, with the codec's short name: H.264 plays in every
+#: browser and notebook; AV1 in current ones. ``yuv420p`` is the pixel format they all decode.
+VIDEO_ENCODERS = (("libx264", "h264"), ("libsvtav1", "av1"))
+VIDEO_PIXEL_FORMAT = "yuv420p"
+#: x264's constant-quality setting: 23 is its own default, visually clean for these scenes.
+H264_CRF = "23"
+#: x264's speed preset: "veryfast" encoded a 34-frame 1024x512 grasp in 0.25 s here,
+#: "medium" (x264's default) in 1.06 s; the file came out smaller too (75 kB, 136 kB).
+H264_PRESET = "veryfast"
+#: OpenCV's fallback when PyAV is missing: MPEG-4 Part 2 (plays in VLC, not in browsers).
+FALLBACK_FOURCC = "mp4v"
 
 
 class SessionRecorder:
@@ -118,6 +136,59 @@ def record(grabber: StereoGrabber, directory: str | Path, *, count: int | None =
             except EndOfStream:
                 break
         return rec.count
+
+
+def write_video(path: str | Path, frames: Sequence[np.ndarray], fps: float) -> str:
+    """Write BGR ``frames`` (all one size) as the MP4 file ``path``; the codec used
+    (``h264``, ``av1`` or ``mp4v``), also named in the log line. :class:`CameraError` if
+    no encoder can write it."""
+    if not frames:
+        raise ValueError("write_video needs at least one frame")
+    target = Path(path)
+    try:
+        import av
+    except ImportError:
+        log.warning("PyAV is not installed (pip install -e '.[export]'): %s is written as mp4v, "
+                    "which most browsers do not play", target)
+        return _write_mp4v(target, frames, fps)
+    for encoder, codec in VIDEO_ENCODERS:
+        if encoder not in av.codecs_available:
+            continue
+        _write_pyav(av, target, frames, fps, encoder)
+        log.info("wrote %s (%s, %d frames at %g fps)", target, codec, len(frames), fps)
+        return codec
+    log.warning("this PyAV has no H.264 or AV1 encoder: %s is written as mp4v", target)
+    return _write_mp4v(target, frames, fps)
+
+
+def _write_pyav(av: object, path: Path, frames: Sequence[np.ndarray], fps: float, encoder: str) -> None:
+    h, w = frames[0].shape[:2]
+    ew, eh = w + w % 2, h + h % 2  # 4:2:0 chroma needs even sides
+    with av.open(str(path), "w", options={"movflags": "+faststart"}) as container:  # type: ignore[attr-defined]
+        stream = container.add_stream(encoder, rate=Fraction(fps).limit_denominator(1000))
+        stream.width, stream.height, stream.pix_fmt = ew, eh, VIDEO_PIXEL_FORMAT
+        if encoder == "libx264":
+            stream.options = {"crf": H264_CRF, "preset": H264_PRESET}
+        for image in frames:
+            if (ew, eh) != (w, h):
+                image = cv2.copyMakeBorder(image, 0, eh - h, 0, ew - w, cv2.BORDER_REPLICATE)
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="bgr24")  # type: ignore[attr-defined]
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode(None))
+
+
+def _write_mp4v(path: Path, frames: Sequence[np.ndarray], fps: float) -> str:
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*FALLBACK_FOURCC), fps, (w, h))
+    if not writer.isOpened():
+        raise CameraError(f"cannot write {path}: no MP4 encoder in this OpenCV and no PyAV")
+    try:
+        for f in frames:
+            writer.write(f)
+    finally:
+        writer.release()
+    log.info("wrote %s (%s, %d frames at %g fps)", path, FALLBACK_FOURCC, len(frames), fps)
+    return FALLBACK_FOURCC
 
 
 @dataclass(frozen=True)

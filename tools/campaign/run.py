@@ -107,6 +107,8 @@ class CampaignConfig:
     #: (``tools.campaign.recording``); ``keep``: ``failures``, ``all`` or ``every:N``.
     record: str | None = None
     keep: str = "failures"
+    #: How a kept grasp is written: ``session`` (a replayable folder) or ``mcap`` (one file).
+    record_format: str = "session"
     #: Session log of each strategy's line: ``lines.jsonl`` -> ``lines-paper.jsonl`` (serial only).
     log: str | None = None
     #: Rendered mode: the targets' colours (:data:`BUILTIN`, :data:`LEARN` or a vision
@@ -145,9 +147,15 @@ class CampaignConfig:
         if self.record is not None:
             if self.cameras != "rendered":
                 raise ValueError("--record keeps camera frames: it needs --cameras rendered")
-            from tools.campaign.recording import parse_keep
+            from tools.campaign.recording import RECORD_FORMATS, parse_keep
 
             parse_keep(self.keep)
+            if self.record_format not in RECORD_FORMATS:
+                raise ValueError(f"--record-format must be one of {', '.join(RECORD_FORMATS)}, got {self.record_format!r}")
+            if self.record_format == "mcap":
+                from tools.export.mcapfile import require_mcap
+
+                require_mcap()  # a missing extra is named before the first grasp
         if self.backend not in ("serial", "inprocess"):
             raise ValueError(f"backend {self.backend!r} is not 'serial' or 'inprocess'")
         if self.cameras not in ("geometric", "rendered"):
@@ -319,9 +327,9 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     learning = None
     recorder = None
     if cfg.record is not None and isinstance(observer, VisionObserver):
-        from tools.campaign.recording import GraspRecorder, RecordingObserver
+        from tools.campaign.recording import GraspRecorder, RecordingObserver, twin_truth
 
-        recorder = GraspRecorder(cfg.record, cfg.keep)
+        recorder = GraspRecorder(cfg.record, cfg.keep, record_format=cfg.record_format, truth=twin_truth(twin), clock=clock)
         observer = RecordingObserver(observer, recorder)
     records: list[TrialRecord] = []
     fill: list[dict] = []
@@ -363,7 +371,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
             if not out.success and not arm.homed:  # a grasp that lost the joint count
                 _recover(arm, cfg.speed, RuntimeError(out.reason))
             if recorder is not None:
-                recorder.end(out.success, out.reason, out.approach_goal_px)
+                recorder.end(out.success, out.reason, out.approach_goal_px, outcome=out)
             stats = memory.stats() if memory is not None else None
             filled = int(stats.get("filled", 0)) if stats is not None else 0  # a grid's support points
             rec = _record(strategy, i, out, evaluator, filled, due, cfg.seed, time.perf_counter() - wall0)
@@ -396,10 +404,10 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
     return StrategyRun(records, fill, tuple(observer.image_size), learning)  # type: ignore[arg-type]
 
 
-def _both(first: Callable[[str, Any], None], second: Callable[[str], None]) -> Callable[[str, Any], None]:
+def _both(first: Callable[[str, Any], None], second: Callable[[str, Any], None]) -> Callable[[str, Any], None]:
     def call(name: str, out: Any) -> None:
         first(name, out)
-        second(name)
+        second(name, out)
 
     return call
 

@@ -27,6 +27,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tools.cli.campaign",  # campaign, grasp
     "tools.cli.sweep",  # sweep
     "tools.cli.kb",  # kb
+    "tools.cli.export",  # export
 )
 
 

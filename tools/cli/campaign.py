@@ -74,6 +74,9 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fresh", action="store_true", help="start anew in --out instead of resuming what is there")
     p.add_argument("--record", metavar="DIR", help="rendered mode: keep the frames of chosen grasps in DIR as replayable "
                                                    "sessions (rvm2 vision view) and MP4 videos with the detections drawn")
+    p.add_argument("--record-format", choices=("session", "mcap"), default="session",
+                   help="with --record: each kept grasp as a replayable session folder (default) or one MCAP file "
+                        "(Foxglove, Rerun; needs pip install -e '.[export]'); its video either way")
     p.add_argument("--keep", default="failures", metavar="WHICH",
                    help="with --record: failures (default), all, or every:N (every Nth trial and every failure)")
     p.add_argument("--log", metavar="FILE", help="a session log of each strategy's serial line: FILE with the "
@@ -105,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         faults=args.faults,
         record=args.record,
         keep=args.keep,
+        record_format=args.record_format,
         log=args.log,
         vision=args.vision,
         object_hint=HINT_SEPARATOR.join(args.object_hint) if args.object_hint else None,

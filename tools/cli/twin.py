@@ -24,6 +24,7 @@ CROSS_PX = 14
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this module's subcommands to `rvm2`."""
+    _register_twin(sub)
     p = sub.add_parser("snapshot", help="render both twin cameras and save the images with markers drawn",
                        description="Render both twin cameras and save the images, plain and annotated.")
     p.add_argument("--scene", default=None, help="scene TOML file (default: the packaged default scene)")
@@ -34,6 +35,40 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="arm pose: five joint angles 'w,s,e,p,r' in degrees, or 'hover' (default: above the object)")
     p.add_argument("--no-noise", action="store_true", help="render without pixel noise")
     p.set_defaults(func=run_snapshot)
+
+
+def _register_twin(sub: argparse._SubParsersAction) -> None:
+    """Add ``rvm2 twin urdf``."""
+    p = sub.add_parser("twin", help="the twin's robot description for viewers",
+                       description="The twin's robot description, so viewers (Foxglove, Rerun, RViz) draw the arm "
+                                   "from an exported recording's /joint_states.")
+    tsub = p.add_subparsers(dest="twin_command", metavar="COMMAND")
+    tsub.required = True
+    u = tsub.add_parser("urdf", help="write the arm's URDF with its gripper and marker",
+                        description="Write the twin's URDF (the arm from the robot model, the gripper and the marker "
+                                    "sphere from the scene) to FILE, and the marker's mesh (marker.obj) beside it. "
+                                    "Joint names and signs are those of an export's JointState messages.")
+    u.add_argument("--out", required=True, metavar="FILE", help="the URDF file to write (marker.obj goes beside it)")
+    u.add_argument("--scene", default=None, help="scene TOML file (default: the packaged default scene)")
+    u.add_argument("--model", default=None, help="robot model: RV-M2 (default), RV-M1 or a TOML file")
+    u.set_defaults(func=run_urdf)
+
+
+def run_urdf(args: argparse.Namespace) -> int:
+    from movemaster.model import get_model
+    from sim_twin.twin.scene import get_scene
+    from sim_twin.twin.urdf import MARKER_MESH, MM, arm_urdf, sphere_obj
+
+    model, scene = get_model(args.model), get_scene(args.scene)
+    target = Path(args.out)
+    if target.is_dir():
+        raise ValueError(f"--out {target} is a folder: name the URDF file to write")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    mesh = target.with_name(MARKER_MESH)
+    write_atomic(mesh, sphere_obj(scene.marker.radius_mm * MM))
+    write_atomic(target, arm_urdf(model, scene) + "\n")
+    print(f"wrote {target} ({model.name}) and its marker mesh {mesh}")
+    return 0
 
 
 def _annotate(image, gt_uv, det_uv, det_area: int, colour, label: str):  # type: ignore[no-untyped-def]
