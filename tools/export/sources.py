@@ -105,6 +105,9 @@ def collect(path: str | Path, *, record: str | Path | None = None, logs: Sequenc
 
 # -- recorded grasps ---------------------------------------------------------------------
 def _jpeg_reader(entries: Sequence[tuple[float, float, Path, Path]], quality: int):  # type: ignore[no-untyped-def]
+    """``jpeg(pair, camera)`` for a recorded session: its image read and re-encoded as JPEG
+    (reading the PNGs is most of an export's time: 8 ms a 512x512 frame here, and two
+    threads made it no faster on this loaded 2-core machine)."""
     import cv2
 
     params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
