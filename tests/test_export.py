@@ -21,10 +21,10 @@ import pytest
 from movemaster.model import JOINT_NAMES
 from movemaster.sessionlog import SessionLog, read_log
 from tools.campaign.recording import index_path, load_shots
-from tools.export import collect, export, kind_of
+from tools.export import export
 from tools.export.mcapfile import read_mcap, read_metadata
 from tools.export.messages import FINGER_JOINTS, joint_state, stamp
-from tools.export.sources import read_journal
+from tools.export.sources import collect, kind_of, read_journal
 from vision.record import load_session, write_video
 
 TRIALS = int(os.environ.get("RVM2_EXPORT_TRIALS", "3"))

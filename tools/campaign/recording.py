@@ -30,6 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from tools.export import DEFAULT_JPEG_QUALITY
 from vision.detect import Detection
 from vision.errors import CameraError
 from vision.draw import draw_detections
@@ -52,8 +53,6 @@ KEEP_MODES = ("failures", "all", "every")
 #: ``grasp.json``) or one MCAP file; the video either way.
 RECORD_FORMATS = ("session", "mcap")
 SHOTS_FILE, GRASP_FILE = "shots.jsonl", "grasp.json"
-#: JPEG quality of the images in an MCAP recording (OpenCV's scale, 0-100).
-JPEG_QUALITY = 90
 
 
 def parse_keep(text: str) -> tuple[str, int]:
@@ -141,7 +140,7 @@ class GraspRecorder:
 
     def __init__(self, directory: str | Path, keep: str = "failures", *, record_format: str = "session",
                  truth: Callable[[], dict | None] | None = None, clock: Any = None,
-                 jpeg_quality: int = JPEG_QUALITY) -> None:
+                 jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> None:
         if record_format not in RECORD_FORMATS:
             raise ValueError(f"--record-format must be one of {', '.join(RECORD_FORMATS)}, got {record_format!r}")
         self.directory = Path(directory)

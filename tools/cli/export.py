@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
+
+from tools.export import DEFAULT_JPEG_QUALITY  # a constant: the package imports nothing heavy
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +17,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "twin's ground truth (docs/recordings.md lists the topics). PATH: a campaign's --out folder, its "
                     "--record folder, one recorded grasp (a folder or .mcap), or a session log (.jsonl). "
                     "Needs the export extra: pip install -e '.[export]'.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("path", metavar="PATH", help="what to export")
     p.add_argument("--mcap", required=True, metavar="FILE", help="the MCAP file to write (replaced atomically)")
@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a campaign's session log: as given to campaign --log, or one strategy's file "
                         "(default: the campaign's own --log; repeatable)")
     p.add_argument("--strategy", default=None, help="export this strategy only (default: all; several go under /<strategy>/)")
-    p.add_argument("--jpeg-quality", type=_quality, default=None, metavar="Q", help="JPEG quality 1-100 of the images (default 90)")
+    p.add_argument("--jpeg-quality", type=_quality, default=DEFAULT_JPEG_QUALITY, metavar="Q",
+                   help="JPEG quality 1-100 of the images (default %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -41,14 +42,14 @@ def _quality(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.export import DEFAULT_JPEG_QUALITY, export
+    from tools.export import export
 
     t0 = time.perf_counter()
     got, stats = export(args.path, args.mcap, record=args.record, logs=args.log, strategy=args.strategy,
-                        jpeg_quality=args.jpeg_quality or DEFAULT_JPEG_QUALITY)
+                        jpeg_quality=args.jpeg_quality)
     seconds = time.perf_counter() - t0
     print(f"wrote {stats.path}: {got.kind}, {stats.messages} messages on {len(stats.topics)} topics, "  # type: ignore[attr-defined]
           f"{got.grasps} recorded grasps, {stats.bytes / 1e6:.2f} MB in {seconds:.2f} s")  # type: ignore[attr-defined]
     for name, n in sorted(stats.topics.items()):  # type: ignore[attr-defined]
-        print(f"  {name}: {n}", file=sys.stdout)
+        print(f"  {name}: {n}")
     return 0

@@ -4,22 +4,28 @@ it). ``rvm2 export PATH --mcap FILE``; docs/recordings.md lists the topics.
 
 :mod:`.messages`: pure functions from what a run wrote to messages; :mod:`.sources`:
 reading the run's files into them; :mod:`.mcapfile`: the writer and a reader. Needs the
-``export`` extra (``pip install -e '.[export]'``) to write or read MCAP.
+``export`` extra (``pip install -e '.[export]'``) to write or read MCAP. Importing this
+package imports none of them (the command line's ``--help`` stays light).
 """
 
 from __future__ import annotations
 
-from .messages import Message
-from .sources import DEFAULT_JPEG_QUALITY, KINDS, Collected, collect, kind_of
+from typing import Any
 
-__all__ = ["Collected", "DEFAULT_JPEG_QUALITY", "KINDS", "Message", "collect", "export", "kind_of"]
+#: JPEG quality of the images in an MCAP file (OpenCV's scale, 1-100): about 40 kB a
+#: 512x512 twin frame, within 3 grey levels of the PNG on average (tests/test_export.py).
+DEFAULT_JPEG_QUALITY = 90
+
+__all__ = ["DEFAULT_JPEG_QUALITY", "export"]
 
 
-def export(path: str, mcap: str, **options: object) -> tuple[Collected, object]:
-    """:func:`collect` ``path`` and write it to the MCAP file ``mcap``; (what was
-    collected, the writer's :class:`~.mcapfile.WriteStats`)."""
+def export(path: str, mcap: str, **options: Any) -> tuple[Any, Any]:
+    """Collect ``path`` (:func:`.sources.collect`, which takes ``options``) and write it to
+    the MCAP file ``mcap``; (the :class:`~.sources.Collected`, the writer's
+    :class:`~.mcapfile.WriteStats`)."""
     from .mcapfile import require_mcap, write_mcap
+    from .sources import collect
 
     require_mcap()  # before reading: a missing extra is named at once
-    got = collect(path, **options)  # type: ignore[arg-type]
+    got = collect(path, **options)
     return got, write_mcap(mcap, got.messages, metadata=got.metadata)

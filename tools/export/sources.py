@@ -17,13 +17,12 @@ from typing import Any
 from movemaster.sessionlog import LOG_FORMAT, read_log
 from tools.rundir import RunDir
 
+from . import DEFAULT_JPEG_QUALITY
 from .messages import (Message, grasp_messages, memory_events_from_record, memory_messages, serial_messages,
                        sorted_messages, topic, trial_messages)
 
 log = logging.getLogger(__name__)
 
-#: JPEG quality of the exported images (OpenCV's scale, 0-100): ~40 kB per 512x512 frame.
-DEFAULT_JPEG_QUALITY = 90
 KINDS = ("campaign", "record", "grasp", "grasp-mcap", "session-log")
 #: What the times of each kind of export are measured on (the file's metadata says it too).
 CLOCKS = {
