@@ -30,7 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from tools.export import DEFAULT_JPEG_QUALITY
+from tools.export.schemas import DEFAULT_JPEG_QUALITY
 from vision.detect import Detection
 from vision.errors import CameraError
 from vision.draw import draw_detections

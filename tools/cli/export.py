@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from tools.export import DEFAULT_JPEG_QUALITY  # a constant: the package imports nothing heavy
+from tools.export.schemas import DEFAULT_JPEG_QUALITY  # a constant: imports nothing heavy
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -12,9 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-#: JPEG quality of the images in an MCAP file (OpenCV's scale, 1-100): about 40 kB a
-#: 512x512 twin frame, within 3 grey levels of the PNG on average (tests/test_export.py).
-DEFAULT_JPEG_QUALITY = 90
+from .schemas import DEFAULT_JPEG_QUALITY
 
 __all__ = ["DEFAULT_JPEG_QUALITY", "export"]
 

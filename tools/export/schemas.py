@@ -10,6 +10,9 @@ installation to be read: each dependency follows a separator line and ``MSG: pkg
 from __future__ import annotations
 
 SEPARATOR = "=" * 80
+#: JPEG quality of the images in an MCAP file (OpenCV's scale, 1-100): about 40 kB a
+#: 512x512 twin frame, within 3 grey levels of the PNG on average (tests/test_export.py).
+DEFAULT_JPEG_QUALITY = 90
 
 _TIME = "int32 sec\nuint32 nanosec\n"
 _HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"

@@ -17,7 +17,7 @@ from typing import Any
 from movemaster.sessionlog import LOG_FORMAT, read_log
 from tools.rundir import RunDir
 
-from . import DEFAULT_JPEG_QUALITY
+from .schemas import DEFAULT_JPEG_QUALITY
 from .messages import (Message, grasp_messages, memory_events_from_record, memory_messages, serial_messages,
                        sorted_messages, topic, trial_messages)
 
