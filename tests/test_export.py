@@ -303,3 +303,50 @@ def test_record_format_mcap_writes_each_grasp_directly(tmp_path, campaign) -> No
               for m in read_mcap(grasp, decode=False)}
     for t, msgs in direct.items():
         assert merged[t] == [m.raw for m in msgs], t
+
+
+def test_without_the_extra_the_error_names_it(tmp_path, monkeypatch, capsys) -> None:
+    from tools.campaign.run import CampaignConfig
+    from tools.cli import main
+    from tools.export.mcapfile import ExportDependencyError
+
+    log = tmp_path / "lines.jsonl"
+    with SessionLog(log) as sl:
+        sl.line("tx", b"NT\r")
+    monkeypatch.setitem(sys.modules, "mcap", None)
+    monkeypatch.setitem(sys.modules, "mcap.writer", None)
+    with pytest.raises(ExportDependencyError, match=r"pip install -e '\.\[export\]'"):
+        export(str(log), str(tmp_path / "x.mcap"))
+    assert main(["export", str(log), "--mcap", str(tmp_path / "x.mcap")]) == 1
+    assert "export extra" in capsys.readouterr().err and not (tmp_path / "x.mcap").exists()
+    with pytest.raises(ExportDependencyError):  # refused before the first grasp
+        CampaignConfig(trials=1, cameras="rendered", record=str(tmp_path / "r"), record_format="mcap").validate()
+
+
+def test_a_geometric_campaign_of_two_strategies_goes_under_their_names(tmp_path) -> None:
+    from tools.campaign.run import CampaignConfig, run_campaign
+    from tools.cli import main
+
+    strategies = ("paper", "trial-and-error")
+    cfg = CampaignConfig(trials=3, strategies=strategies, seed=2, workers=1, log=str(tmp_path / "lines.jsonl"))
+    run_campaign(cfg, out=tmp_path / "run", show_progress=False)
+    _, stats = export(str(tmp_path / "run"), str(tmp_path / "c.mcap"), logs=[str(tmp_path / "lines.jsonl")])
+    topics = _by_topic(tmp_path / "c.mcap")
+    _, entries = read_journal(tmp_path / "run" / "campaign.jsonl")
+    for s in strategies:
+        records = [e["record"] for e in entries if e.get("kind") == "trial" and e["record"]["strategy"] == s]
+        trials = topics[f"/{s}/trials"]
+        assert [m.value["record"] for m in trials] == records
+        # No recording: each trial is stamped at its grasps' durations laid end to end.
+        assert [m.t for m in trials] == pytest.approx(np.cumsum([r["sim_seconds"] for r in records]))
+        assert len(topics[f"/{s}/memory/events"]) == 2 * len(records)
+        lines = [r for r in read_log(tmp_path / f"lines-{s}.jsonl") if r.get("dir") == "tx"]
+        assert [m.value.data for m in topics[f"/{s}/serial/tx"]] == [r["line"] for r in lines]
+    assert not any(t.startswith("/camera") for t in topics)  # geometric cameras: no images
+    assert main(["export", str(tmp_path / "run"), "--mcap", str(tmp_path / "p.mcap"), "--strategy", "paper",
+                 "--log", str(tmp_path / "lines.jsonl")]) == 0
+    one = _by_topic(tmp_path / "p.mcap")
+    assert "/trials" in one and "/serial/tx" in one and not any("trial-and-error" in t for t in one)
+    assert main(["export", str(tmp_path / "run"), "--mcap", str(tmp_path / "q.mcap"), "--strategy", "kalman"]) == 1
+    with pytest.raises(SystemExit):
+        main(["campaign", "--record-format", "png"])

@@ -28,8 +28,9 @@ EXTRA_HINT = "pip install -e '.[export]'"
 CHUNK_BYTES = 1024 * 1024
 
 
-class ExportDependencyError(ImportError):
-    """The ``export`` extra is not installed."""
+class ExportDependencyError(ImportError, RuntimeError):
+    """The ``export`` extra is not installed (a ``RuntimeError`` too: the command line
+    shows it as one line)."""
 
 
 def require_mcap() -> Any:
