@@ -347,6 +347,9 @@ def test_a_geometric_campaign_of_two_strategies_goes_under_their_names(tmp_path)
                  "--log", str(tmp_path / "lines.jsonl")]) == 0
     one = _by_topic(tmp_path / "p.mcap")
     assert "/trials" in one and "/serial/tx" in one and not any("trial-and-error" in t for t in one)
+    files = [str(tmp_path / f"lines-{s}.jsonl") for s in strategies]  # each strategy's own file, named
+    _, again = export(str(tmp_path / "run"), str(tmp_path / "f.mcap"), logs=files)
+    assert again.topics == stats.topics
     assert main(["export", str(tmp_path / "run"), "--mcap", str(tmp_path / "q.mcap"), "--strategy", "kalman"]) == 1
     with pytest.raises(SystemExit):
         main(["campaign", "--record-format", "png"])

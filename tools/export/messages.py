@@ -164,7 +164,8 @@ def grasp_messages(grasp: Mapping[str, Any], shots: Sequence[Mapping[str, Any]],
             yield Message(topic(prefix, "/truth/image_points"), tt, "rvm2/TruthImagePoints",
                           {k: truth.get(k) for k in ("gripper_uv", "gripper_blob_uv", "object_uv", "held")})
     if shots:
-        t_end = float(grasp.get("end_t", max(max(s["t"]) for s in shots)))
+        end = grasp.get("end_t")
+        t_end = float(end) if end is not None else max(max(s["t"]) for s in shots)
         yield Message(topic(prefix, "/grasp"), t_end, "rvm2/Grasp",
                       {k: v for k, v in grasp.items() if k != "memory"})
 

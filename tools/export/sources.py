@@ -255,10 +255,11 @@ def _log_paths(run: Path, logs: Sequence[str | Path], strategies: Sequence[str])
     out: dict[str, Path] = {}
     for g in given:
         for s in strategies:
-            named = g.with_name(f"{g.stem}-{s}{g.suffix}")
-            for candidate in (named, g):
+            named = g.with_name(f"{g.stem}-{s}{g.suffix}")  # the campaign's --log: one file per strategy
+            own = g.stem.endswith(f"-{s}") or len(strategies) == 1  # or that strategy's file itself
+            for candidate in (named, g) if own else (named,):
                 found = _existing(candidate, run)
-                if found is not None and found.is_file() and s not in out and (candidate == named or len(strategies) == 1):
+                if found is not None and found.is_file() and s not in out:
                     out[s] = found
     return out
 
