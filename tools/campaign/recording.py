@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -150,8 +150,6 @@ class GraspRecorder:
         self.directory.mkdir(parents=True, exist_ok=True)
         self._grasp: _Grasp | None = None
         self.kept: list[Path] = []
-        #: The codec of the last video written (``h264``, ``av1``, ``mp4v``).
-        self.codec: str | None = None
 
     def _now(self) -> float | None:
         return None if self.clock is None else float(self.clock.now())
@@ -235,7 +233,7 @@ class GraspRecorder:
                     rec.add(shot.pair)
             (kept / SHOTS_FILE).write_text("".join(json.dumps(s) + "\n" for s in shots), encoding="utf-8")
             (kept / GRASP_FILE).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
-        self.codec = self._video(self.directory / f"{stem}.mp4", g, summary["success"], summary["reason"], summary["goal_px"])
+        self._video(self.directory / f"{stem}.mp4", g, summary["success"], summary["reason"], summary["goal_px"])
         self.kept.append(kept)
         log.info("kept grasp %s %d (%s) in %s", g.strategy, g.trial, "success" if summary["success"] else "failure", kept)
         return kept
