@@ -141,6 +141,23 @@ def test_twin_urdf_loads_with_the_joints_an_export_names(tmp_path) -> None:
     finally:
         client.disconnect()
     assert [n for n in names if n != "tool"] == [*JOINT_NAMES, *FINGER_JOINTS]
+    # A JointState drawn on this URDF puts the tool point where the model's forward kinematics
+    # (what WH reports) has it: the positions are the URDF's joint values, as they are.
+    from movemaster.model import get_model
+
+    model = get_model(None)
+    client = bullet_client.BulletClient(connection_mode=pb.DIRECT)
+    try:
+        body = client.loadURDF(str(out), useFixedBase=True)
+        index = {client.getJointInfo(body, j)[1].decode(): j for j in range(client.getNumJoints(body))}
+        for joints in ([0.0, 0.0, 0.0, 0.0, 0.0], [30.0, 20.0, -60.0, -40.0, 45.0], [-100.0, 60.0, -100.0, -50.0, 0.0]):
+            js = joint_state(0.0, joints, [10.0, 10.0])
+            for name, q in zip(js["name"], js["position"]):
+                client.resetJointState(body, index[name], q)
+            tool = client.getLinkState(body, index["tool"], computeForwardKinematics=True)[4]
+            assert [v * 1e3 for v in tool] == pytest.approx(list(model.forward(joints)[:3]), abs=0.01)
+    finally:
+        client.disconnect()
     with pytest.raises(SystemExit):
         main(["twin", "urdf"])  # --out is required
 
