@@ -116,6 +116,19 @@ def test_videos_are_h264_through_pyav_and_decode(tmp_path, caplog) -> None:
     assert float(np.abs(decoded[3][:101, :203].astype(int) - frames[3]).mean()) < JPEG_MEAN_ERROR
 
 
+def test_without_x264_the_video_is_av1(tmp_path, monkeypatch) -> None:
+    import importlib
+
+    av = pytest.importorskip("av")
+    if "libsvtav1" not in av.codecs_available:
+        pytest.skip("this PyAV has no SVT-AV1 encoder")
+    record = importlib.import_module("vision.record")  # the package's name `record` is the function
+    monkeypatch.setattr(record, "VIDEO_ENCODERS", (("libx264-missing", "h264"), ("libsvtav1", "av1")))
+    assert write_video(tmp_path / "v.mp4", _frames(), 6.0) == "av1"
+    with av.open(str(tmp_path / "v.mp4")) as c:
+        assert sum(1 for _ in c.decode(c.streams.video[0])) == 8
+
+
 def test_without_pyav_the_video_falls_back_to_mp4v_with_a_warning(tmp_path, monkeypatch, caplog) -> None:
     monkeypatch.setitem(sys.modules, "av", None)  # import av raises ImportError
     caplog.set_level(logging.INFO, logger="vision.record")
