@@ -29,12 +29,14 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("replay", "tools.cli.replay", "send a recorded session's host side to a port and diff the replies and timing"),
     ("fit-timing", "tools.cli.fit_timing", "fit the model's speeds, accelerations and gripper time to a recorded session"),
     ("snapshot", "tools.cli.twin", "render both twin cameras and save the images with markers drawn"),
+    ("twin", "tools.cli.twin", "the twin's robot description for viewers (twin urdf)"),
     ("cameras", "tools.cli.vision", "list the cameras OpenCV can open"),
     ("vision", "tools.cli.vision", "view detections, record sessions, learn or tune the targets' colours"),
     ("campaign", "tools.cli.campaign", "run N grasps on the twin with one or more strategies side by side"),
     ("grasp", "tools.cli.campaign", "grasp with a real arm and two cameras, learning into a knowledge base"),
     ("sweep", "tools.cli.sweep", "run a sweep file's matrix of campaigns (resumable) and summarise it"),
     ("kb", "tools.cli.kb", "check a knowledge-base file and print its statistics"),
+    ("export", "tools.cli.export", "write a campaign, recorded grasps or a session log as an MCAP file (Foxglove, Rerun)"),
 )
 
 DESCRIPTION = ("rvm2: the Movemaster RV-M2 stack's one command. It drives a real arm over RS-232 or the "
