@@ -267,6 +267,7 @@ def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: Vis
         use_object(twin, object_for_trial(objects, first))
     session.to_ready()
     twin.place_object(*learning_spot(twin, [cfg.seed, LEARNING_PLACEMENT]))
+    twin.settle_object()
     hint = cfg.hints() or None
     learned, cost = learn_with(session.arm, observer, clock=session.clock, hint=hint, ready=session.ready)
     return {"before_trial": first, **cost.to_dict(), "confidence": learned.report.confidence,
@@ -363,6 +364,7 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 session.to_ready()
                 x, y = random_object_position(twin, np.random.default_rng([cfg.seed, i]))
                 twin.place_object(x, y)
+                twin.settle_object()  # at rest before the grasp's first look (no gripper action may come first)
                 out = ctl.grasp(check=twin.object_held)
             except TRANSIENT as exc:  # the line failed between grasps: this trial is lost, not the campaign
                 log.warning("%s trial %d: %s: %s; resynchronising", strategy, i, type(exc).__name__, str(exc).splitlines()[0])
@@ -422,7 +424,8 @@ def _record(strategy: str, i: int, out: GraspOutcome, ev: Evaluator, filled: int
         kb_filled=filled, approach_error_mm=ev.approach_error_mm,
         hover_lateral_mm=ev.hover_lateral_mm, grasp_error_mm=ev.grasp_error_mm,
         grasp_error_px=getattr(out, "grasp_error_px", None), approach_unreachable_px=out.unreachable_px,
-        looks=out.looks, straight_descent=out.straight_descent, recall_undone=out.recall_undone, reason=out.reason, events=[str(e) for e in due],
+        looks=out.looks, straight_descent=out.straight_descent, recall_undone=out.recall_undone,
+        last_step_down=out.last_step_down, reason=out.reason, events=[str(e) for e in due],
         seed=seed, wall_seconds=wall,
     )
 
