@@ -35,12 +35,14 @@ def test_a_63_mib_base_of_empty_objects_is_refused_cheaply_naming_the_file(tmp_p
     n = (EMPTY_OBJECTS_BYTES - 16) // 3
     path.write_bytes(b'{"a": [' + b"{}," * n + b"{}]}")
     assert path.stat().st_size < 64 * 1024 * 1024
-    probe = ("import resource, sys, time\n"
+    probe = ("import sys, time\n"
              "from kb.knowledge_base import KnowledgeBase, KnowledgeBaseFileError\n"
              "t0 = time.perf_counter()\n"
              "try:\n    KnowledgeBase.load(sys.argv[1])\nexcept KnowledgeBaseFileError as exc:\n    print(exc)\n"
              "print(time.perf_counter() - t0)\n"
-             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+             # The peak of this process's own memory since exec (VmHWM): ru_maxrss carries
+             # the forking parent's size over exec on Linux, and pytest's grows with the suite.
+             "print(next(int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')) // 1024)\n")
     done = subprocess.run([sys.executable, "-c", probe, str(path)], cwd=ROOT, capture_output=True, text=True, timeout=120,
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     message, seconds, rss_mb = done.stdout.strip().splitlines()[-3:]
