@@ -271,7 +271,14 @@ class Descent:
                 g0 = (g0 + g_back) / 2.0
             break
         drop = cfg.first_descent_mm
-        self.arm.move_straight(0.0, 0.0, -drop)
+        try:
+            self.arm.move_straight(0.0, 0.0, -drop)
+        except LimitError as exc:
+            # A hover this low is above no object (an approach that converged on an
+            # object point carried over a long gap): approached again from here, afresh.
+            result.misaligned = True
+            result.reason = f"the first step down is refused ({exc}): the hover is not above the object"
+            return None
         result.motions += 1
         if pre:  # the lift measured the line's image direction: where the marker is now
             up, g_up, _ = pre[0]

@@ -206,7 +206,8 @@ class _Progress:
     trust_looks: int = 0  # looks again at a point close enough but not trusted
     resights: int = 0  # looks from above at an object hidden in a camera
     shorter: float = 1.0  # the next step's length, halved after each that lost sight
-    best: float = float("inf")  # the smallest error of the run so far (px)
+    best: float = float("inf")  # the smallest error toward the goal's present value (px)
+    best_for: np.ndarray | None = None  # that value: a goal evaluated anew starts the count again
 
 
 class _Run:
@@ -464,6 +465,8 @@ class _Run:
                 result.error_px, result.observation, result.jacobian, result.goal = err, p.obs, p.jac, p.target
                 result.unreachable_px, result.remaining_px = off, e
                 result.errors.append(err)
+                if p.best_for is not p.target:  # the goal moved (a probe, a fresh Jacobian): errors start anew
+                    p.best, p.best_for = float("inf"), p.target
                 if err > cfg.diverge_ratio * p.best and err - p.best > cfg.diverge_px:
                     # The steps lead away (a Jacobian measured on a hidden target, or
                     # recalled from elsewhere): stop before the gripper wanders into the
