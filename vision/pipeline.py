@@ -13,8 +13,16 @@ reason there is none::
         if o.gripper.valid:
             u1, v1, u2, v2 = o.gripper.point("gripper")
 
+Before each observation it tells each camera's source which region its trackers will
+search (:meth:`~vision.frame.FrameSource.request_window`: the union of the gripper's and
+the object's windows and :data:`WINDOW_MARGIN_PX`; the whole image while either has no
+window: the first look, a lost target). A source may send just that region; the
+detectors then see it in full-image coordinates (:class:`~vision.view.WindowedView`),
+and a search beyond it completes the frame, so the observation is the one full frames
+give.
+
 Imports ``appearance_model``, ``config``, ``detect``, ``following``, ``frame``, ``lookalike``,
-``observation``, ``stereo`` and ``track``:
+``observation``, ``stereo``, ``track`` and ``view``:
 the top of the package's import arrows, with ``record`` and ``opening``.
 """
 
@@ -39,19 +47,27 @@ from .lookalike import ReadyView
 from .observation import N_CAMERAS, TARGETS, Observation, Observer, TargetPoint
 from .stereo import StereoGrabber, StereoPair
 from .track import Tracker
+from .view import Rect, clip_rect, frame_view
 
 log = logging.getLogger(__name__)
+
+#: Pixels beyond the trackers' windows a window search may read: a sphere's outline rays
+#: reach 2.5 px (``ray_span``) past its edge and its look-alikes are greyed 3 px further,
+#: the edge-width profile a few pixels across the blob's edge; 16 px holds them all (a
+#: read beyond it would see black, which the side-by-side campaign would show).
+WINDOW_MARGIN_PX = 16
 
 
 class VisionObserver(Observer):
     """Gripper and object positions in both cameras from a stereo grabber."""
 
     def __init__(self, grabber: StereoGrabber | tuple[FrameSource, FrameSource], config: VisionConfig | None = None, *,
-                 timeout: float | None = None, fresh: bool = True) -> None:
+                 timeout: float | None = None, fresh: bool = True, windows: bool = True) -> None:
         """``grabber``: a :class:`StereoGrabber` or two sources (a grabber is built for
         them, threaded only for live cameras). ``fresh``: each observation uses only
         frames that reached the grabber after ``observe()`` was called (threaded mode),
-        so no frame taken during the previous arm motion is used."""
+        so no frame taken during the previous arm motion is used. ``windows``: ask the
+        sources for the trackers' windows only (False: always the whole image)."""
         self.config = config or VisionConfig()
         if not isinstance(grabber, StereoGrabber):
             first, second = grabber
@@ -59,9 +75,13 @@ class VisionObserver(Observer):
         self.grabber = grabber
         self.timeout = self.config.stereo.timeout if timeout is None else timeout
         self.fresh = fresh
+        self.windows = windows
         self.trackers: tuple[dict[str, Tracker], ...] = self._trackers()
         self._size = tuple(self.config.image_size)
         self.last_pair: StereoPair | None = None
+        #: The images the last observation was detected in, full size (a windowed
+        #: frame's window in place, the rest black unless a search completed it).
+        self.last_images: tuple[np.ndarray, ...] = ()
         self.last: Observation | None = None
         #: Follows a learned appearance through changes of the light (None: fixed colours).
         self.follower: AppearanceFollower | None = None
@@ -103,6 +123,7 @@ class VisionObserver(Observer):
     def look(self) -> tuple[np.ndarray, np.ndarray]:
         """Both images of a fresh stereo pair, not detected (for learning what the targets
         look like: :mod:`vision.appearance`)."""
+        self._request_windows(None)
         since = time.monotonic() if (self.fresh and self.grabber.threaded) else None
         pair = self.grabber.grab(self.timeout, since=since)
         return pair.frames[0].image, pair.frames[1].image
@@ -115,21 +136,48 @@ class VisionObserver(Observer):
 
     def observe(self) -> Observation:
         """A fresh stereo pair turned into an observation (waits up to ``timeout``)."""
+        self._request_windows(self.regions() if self.windows else None)
         since = time.monotonic() if (self.fresh and self.grabber.threaded) else None
         pair = self.grabber.grab(self.timeout, since=since)
         return self.observe_pair(pair)
 
     # --------------------------------------------------------------- the work
+    def regions(self) -> tuple[Rect | None, ...]:
+        """Per camera, the region its trackers will search next (their windows' bounding
+        box and :data:`WINDOW_MARGIN_PX`), or None when one of them searches the whole
+        image."""
+        w, h = self.image_size
+        out: list[Rect | None] = []
+        for trackers in self.trackers:
+            rects = [tr.window((w, h)) for tr in trackers.values()]
+            if any(r is None for r in rects):
+                out.append(None)
+                continue
+            m = WINDOW_MARGIN_PX
+            x0 = min(r[0] for r in rects) - m  # type: ignore[index]
+            y0 = min(r[1] for r in rects) - m  # type: ignore[index]
+            x1 = max(r[0] + r[2] for r in rects) + m  # type: ignore[index]
+            y1 = max(r[1] + r[3] for r in rects) + m  # type: ignore[index]
+            out.append(clip_rect((x0, y0, x1 - x0, y1 - y0), w, h))
+        return tuple(out)
+
+    def _request_windows(self, regions: Sequence[Rect | None] | None) -> None:
+        for cam, source in enumerate(self.grabber.sources):
+            source.request_window(regions[cam] if regions is not None else None)
+
     def observe_pair(self, pair: StereoPair | tuple[Frame, Frame]) -> Observation:
         """The observation of one given pair of frames (updates the trackers)."""
         if not isinstance(pair, StereoPair):
             pair = StereoPair(tuple(pair))  # type: ignore[arg-type]
         self.last_pair = pair
         per_cam: list[dict[str, Detection]] = []
+        views: list[ImageView] = []
         for cam, frame in enumerate(pair.frames):
-            view = ImageView(frame.image)
+            view = frame_view(frame)
+            views.append(view)
             per_cam.append({name: self.trackers[cam][name].update(view) for name in TARGETS})
-        h, w = pair.frames[0].image.shape[:2]
+        self.last_images = tuple(v.bgr for v in views)
+        w, h = pair.frames[0].size
         self._size = (w, h)
         points = {name: _target_point([per_cam[c][name] for c in range(N_CAMERAS)]) for name in TARGETS}
         info = {
@@ -146,7 +194,7 @@ class VisionObserver(Observer):
                     log.debug("%s in %s: %s", name, self.grabber.names[c], d.reason)
         self.last = obs
         if self.follower is not None:
-            images = [f.image for f in pair.frames]
+            images = [v.bgr for v in views]
             for name, target in self.follower.observed(images, info["detections"]).items():
                 self.config = dataclasses.replace(self.config, **{name: target})
                 for cam in self.trackers:
@@ -168,7 +216,8 @@ class VisionObserver(Observer):
         out = []
         for c, frame in enumerate(self.last_pair.frames):
             label = f"{self.grabber.names[c]} #{frame.index} t={frame.timestamp:.3f}"
-            out.append(draw_detections(frame.image, [dets[name][c] for name in TARGETS], label=label))
+            image = self.last_images[c] if len(self.last_images) > c else frame.image
+            out.append(draw_detections(image, [dets[name][c] for name in TARGETS], label=label))
         return out[0], out[1]
 
     def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:

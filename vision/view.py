@@ -1,7 +1,8 @@
 """A camera image as the detectors see it: :class:`ImageView` (the image with its colour
-masks and HSV conversion computed at most once, or per region) and rectangles.
+masks and HSV conversion computed at most once, or per region) and rectangles;
+:func:`frame_view` for a frame that may be a window of its image.
 
-Imports ``config`` of this package only.
+Imports ``config`` and ``frame`` of this package only.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import cv2
 import numpy as np
 
 from .config import ChromaRange, HSVRange, TargetConfig
+from .frame import Frame
 
 Rect = tuple[int, int, int, int]  # x, y, width, height
 
@@ -83,6 +85,56 @@ class ImageView:
         if full is not None:
             return full[y : y + h, x : x + w]
         return test.mask(self.bgr[y : y + h, x : x + w])
+
+
+class WindowedView(ImageView):
+    """The view of a windowed frame (:class:`~vision.frame.Frame`): the full image's
+    size and coordinates, its window's pixels in place (the rest black). A search of a
+    region the window does not hold, or of the whole image, first completes the image
+    (``Frame.full_image``), so detections are the full frame's whatever the source sent."""
+
+    __slots__ = ("_frame", "_box")
+
+    def __init__(self, frame: Frame) -> None:
+        w, h = frame.size
+        x, y = frame.origin
+        canvas = np.zeros((h, w, 3), np.uint8)
+        canvas[y : y + frame.image.shape[0], x : x + frame.image.shape[1]] = frame.image
+        super().__init__(canvas)
+        self._frame: Frame | None = frame
+        self._box = (x, y, x + frame.image.shape[1], y + frame.image.shape[0])
+
+    @property
+    def whole(self) -> bool:
+        """Whether the full image is here (completed, or never windowed)."""
+        return self._frame is None
+
+    def _cover(self, roi: Rect | None) -> None:
+        """Complete the image unless ``roi`` lies inside the window."""
+        if self._frame is None:
+            return
+        if roi is not None:
+            x, y, w, h = roi
+            x0, y0, x1, y1 = self._box
+            if x >= x0 and y >= y0 and x + w <= x1 and y + h <= y1:
+                return
+        self.bgr = self._frame.full_image()
+        self._frame = None
+        self._hsv, self._coarse = None, None
+        self._masks.clear()
+
+    def hsv(self, roi: Rect | None = None) -> np.ndarray:
+        self._cover(roi)
+        return super().hsv(roi)
+
+    def mask(self, target: TargetConfig, roi: Rect | None = None) -> np.ndarray:
+        self._cover(roi)
+        return super().mask(target, roi)
+
+
+def frame_view(frame: Frame) -> ImageView:
+    """The view of ``frame``: a :class:`WindowedView` if it is a window of its image."""
+    return WindowedView(frame) if frame.windowed else ImageView(frame.image)
 
 
 def as_view(image: np.ndarray | ImageView) -> ImageView:

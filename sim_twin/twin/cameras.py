@@ -9,7 +9,9 @@ One :class:`TwinCamera` serves both modes:
   with the same intrinsics (pixel convention corrected), paints the table into the
   background, applies the lens distortion by remapping, the camera's white balance
   (``white_balance`` gains) and pixel noise (with a :class:`~.sensor.CameraSensor`,
-  exposure and defocus before the noise, JPEG after).
+  exposure and defocus before the noise, JPEG after). With a ``window`` it renders only
+  that part of the image (an off-centre projection of the pinhole region the window
+  needs), and every effect gives the window of what the whole image would have been.
 
 Conventions (``measured-pitfalls.md``): u to the right, v down, pixel centres at integer
 coordinates; OpenCV camera frame x right, y down, z along the optical axis; PyBullet view
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -48,6 +51,60 @@ FIELD_LIMIT_FACTOR = 1.2
 #: Extra margin of the pinhole render around the distorted image (1 %).
 RENDER_COVER_MARGIN = 1.01
 _FLIP = np.diag([1.0, -1.0, -1.0])
+#: JPEG's coding unit with 4:2:0 chroma (px): a window's JPEG is coded on units aligned
+#: to the whole frame's grid.
+JPEG_BLOCK_PX = 16
+#: How far beyond a window JPEG decoding reads (px): the chroma's upsampling smooths
+#: across a unit's edge, so one whole unit more all round.
+JPEG_MARGIN_PX = 16
+#: OpenCV's Gaussian kernel for 8-bit images reaches 3 sigma each side
+#: (``getGaussianKernel``'s size ``round(6 sigma + 1) | 1``); one pixel more for rounding.
+BLUR_REACH_SIGMAS = 3.0
+#: Margin (px) of the shadow pass's region (its viewport rounding and the half-pixel shift).
+LIGHT_MARGIN_PX = 3
+
+Rect = tuple[int, int, int, int]  # x, y, width, height (vision.view.Rect)
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (end exclusive)
+Paint = Callable[["TwinCamera", np.ndarray, np.ndarray, tuple[int, int]], None]
+
+
+@dataclass(frozen=True)
+class FrameDraws:
+    """The random parts of one frame: the noise bank's first row (None: no pixel noise)
+    and the exposure gain (None: no drift). Drawn once per frame
+    (:meth:`TwinCamera.draws`), so a window of a frame and its whole image agree."""
+
+    noise_row: int | None = None
+    gain: float | None = None
+
+
+@dataclass(frozen=True)
+class WindowBoxes:
+    """What a windowed render computes, each a box (x0, y0, x1, y1) of the full image:
+    ``out`` the window returned; ``coded`` what is noised and JPEG-coded (whole units and
+    the decoder's margin); ``distorted`` what is remapped and blurred (``coded`` and the
+    blur's reach); ``pinhole`` the pinhole render's region that the distortion maps
+    ``distorted`` from (with the bilinear taps)."""
+
+    out: Box
+    coded: Box
+    distorted: Box
+    pinhole: Box
+
+
+def blur_margin_px(sigma_px: float) -> int:
+    """Pixels a Gaussian blur of ``sigma_px`` reads beyond a region (see BLUR_REACH_SIGMAS)."""
+    return int(math.ceil(BLUR_REACH_SIGMAS * sigma_px)) + 1
+
+
+def _box(rect: Rect) -> Box:
+    x, y, w, h = (int(v) for v in rect)
+    return (x, y, x + w, y + h)
+
+
+def _clip_box(box: Box, width: int, height: int) -> Box:
+    x0, y0, x1, y1 = box
+    return (max(x0, 0), max(y0, 0), min(x1, width), min(y1, height))
 
 
 def renderer_args(r: RenderSpec) -> dict[str, Any]:
@@ -64,6 +121,18 @@ def renderer_args(r: RenderSpec) -> dict[str, Any]:
         "lightDiffuseCoeff": r.diffuse * level,
         "lightSpecularCoeff": r.specular * level,
     }
+
+
+def unit_light(r: RenderSpec) -> np.ndarray:
+    """The unit vector toward the light."""
+    d = np.asarray(r.light_direction, dtype=float)
+    return d / np.linalg.norm(d)
+
+
+def light_view_matrix(r: RenderSpec) -> list[float]:
+    """The renderer's shadow view: from ``light_distance * l`` toward the origin, up +Z."""
+    eye = unit_light(r) * r.light_distance_m
+    return list(pb.computeViewMatrix(eye.tolist(), [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
 
 
 def intrinsics_matrix(spec: CameraSpec) -> np.ndarray:
@@ -165,12 +234,15 @@ class TwinCamera:
         self._rng = rng if rng is not None else np.random.default_rng()
         self._setup_field_limits()
         self._render_ready = False  # remap and noise bank are built on the first render
+        #: Pixels the renderer drew for the last image (its pinhole region).
+        self.last_render_px = 0
         self.set_turret_pose(np.zeros(3), np.eye(3))
 
     def set_render(self, render: RenderSpec) -> None:
         """New lighting (a light event); clipping planes stay."""
         self.render_spec = render
         self._light = renderer_args(render)
+        self._light_rt: np.ndarray | None = None  # the shadow pass's extrinsics, on first need
 
     # -- pose -----------------------------------------------------------------------
     def set_turret_pose(self, position_m: np.ndarray, r_wt: np.ndarray) -> None:
@@ -197,12 +269,17 @@ class TwinCamera:
             self._setup_render()
         return self._render_proj
 
-    def table_homography(self) -> np.ndarray:
+    def table_homography(self, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
         """3x3: table point (x, y, 1) in metres on z = 0 -> pixel of the pinhole render
-        (before distortion)."""
+        (before distortion), or of its region from ``origin`` (x, y)."""
         if not self._render_ready:
             self._setup_render()
-        return plane_homography(self.k_render, np.column_stack([self.r_cw, self.t]))
+        k = self.k_render
+        if origin != (0, 0):
+            k = k.copy()
+            k[0, 2] -= origin[0]
+            k[1, 2] -= origin[1]
+        return plane_homography(k, np.column_stack([self.r_cw, self.t]))
 
     @property
     def optical_axis(self) -> np.ndarray:
@@ -265,48 +342,179 @@ class TwinCamera:
         return uv.reshape(-1, 2)
 
     # -- rendered mode ----------------------------------------------------------------
-    def render(self, client: object, *, paint: Callable[[TwinCamera, np.ndarray, np.ndarray], None] | None = None,
+    def draws(self, sensor: CameraSensor | None, *, noise: bool = True, rng: np.random.Generator | None = None) -> FrameDraws:
+        """The random parts of the next frame (the exposure walk's step, the noise bank's
+        row), drawn once per frame whatever part of it is rendered, so a window and the
+        whole image of one frame agree and the generators advance as with full frames."""
+        gain = sensor.next_gain() if (noise and sensor is not None and sensor.drift > 0.0) else None
+        row = None
+        if noise and self.spec.pixel_noise > 0.0:
+            if not self._render_ready:
+                self._setup_render()
+            g = rng if rng is not None else self._rng
+            row = int(g.integers(0, self._noise_up.shape[0] - self.height + 1))
+        return FrameDraws(noise_row=row, gain=gain)
+
+    def render(self, client: object, *, paint: Paint | None = None,
                noise: bool = True, rng: np.random.Generator | None = None,
-               segmentation: bool = True, sensor: CameraSensor | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+               segmentation: bool = True, sensor: CameraSensor | None = None,
+               window: Rect | None = None, draws: FrameDraws | None = None,
+               reach: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """(BGR uint8 image, segmentation or None) of the current scene from this camera.
 
-        ``client`` is a BulletClient. ``paint(camera, bgr, seg)`` may paint the
-        background pixels (segmentation -1) before the distortion; the segmentation
-        holds ``body + ((link + 1) << 24)`` per pixel. ``noise=False`` leaves out the
-        random parts (pixel noise, the sensor's exposure drift)."""
+        ``client`` is a BulletClient. ``paint(camera, bgr, seg, origin)`` may paint the
+        background pixels (segmentation -1) before the distortion (``origin``: where
+        ``bgr``'s first pixel sits in the pinhole image); the segmentation holds ``body +
+        ((link + 1) << 24)`` per pixel. ``noise=False`` leaves out the random parts (pixel
+        noise, the sensor's exposure drift); ``draws`` gives them (:meth:`draws`; default:
+        drawn now).
+
+        ``window`` (x, y, width, height, clipped to the image) renders only that part: an
+        off-centre projection of the pinhole region the distortion maps it from, with the
+        margins the defocus and JPEG's 16x16 coding units need, so the result equals the
+        whole image's crop (tests/test_twin_windows.py) at a fraction of the cost. With
+        the renderer's shadows on, ``reach`` (lowest and highest z of the bodies, m) bounds
+        what the shadow pass must see (:meth:`_light_box`; None: whole images)."""
         if not self._render_ready:
             self._setup_render()
+        if draws is None:
+            draws = self.draws(sensor, noise=noise, rng=rng)
+        boxes = self.window_boxes(window, sensor, reach)
+        (px0, py0, px1, py1) = boxes.pinhole
+        pw, ph = px1 - px0, py1 - py0
+        proj = self._render_proj if (pw, ph) == (self.width, self.height) else self._window_projection(px0, py0, pw, ph)
         _, _, rgba, _, seg = client.getCameraImage(  # type: ignore[attr-defined]
-            self.width,
-            self.height,
+            pw,
+            ph,
             viewMatrix=self.view_matrix,
-            projectionMatrix=self._render_proj,
+            projectionMatrix=proj,
             renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
             **self._light,
         )
-        rgba = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
-        seg = np.asarray(seg, dtype=np.int32).reshape(self.height, self.width)
-        bgr = np.ascontiguousarray(rgba[:, :, 2::-1])
+        self.last_render_px = pw * ph
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(ph, pw, 4)
+        seg = np.asarray(seg, dtype=np.int32).reshape(ph, pw)
+        bgr = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)  # one pass (a reversed-stride copy took 8x longer)
         if paint is not None:
-            paint(self, bgr, seg)
+            paint(self, bgr, seg, (px0, py0))
+        x0, y0, x1, y1 = boxes.distorted
         if self.distorted:
-            bgr = cv2.remap(bgr, self._map_x, self._map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            m1 = self._map_fixed[y0:y1, x0:x1]
+            if (px0, py0) != (0, 0):
+                m1 = m1 - np.array([px0, py0], dtype=np.int16)
+            bgr = cv2.remap(bgr, m1, self._map_frac[y0:y1, x0:x1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             if segmentation:
-                seg = cv2.remap(seg.astype(np.float32), self._map_x, self._map_y, cv2.INTER_NEAREST,
+                mx = self._map_x[y0:y1, x0:x1] - np.float32(px0)
+                my = self._map_y[y0:y1, x0:x1] - np.float32(py0)
+                seg = cv2.remap(seg.astype(np.float32), mx, my, cv2.INTER_NEAREST,
                                 borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
         if self.white_balanced:
             bgr = effects.white_balance(bgr, self.spec.white_balance)
         if sensor is not None:
-            bgr = sensor.before_noise(bgr, random=noise)
-        if noise and self.spec.pixel_noise > 0.0:
-            g = rng if rng is not None else self._rng
-            row = int(g.integers(0, self._noise_up.shape[0] - self.height + 1))
-            rows = slice(row, row + self.height)
-            bgr = cv2.subtract(cv2.add(bgr, self._noise_up[rows]), self._noise_down[rows])  # saturating
+            bgr = sensor.before_noise(bgr, gain=draws.gain)
+        jx0, jy0, jx1, jy1 = boxes.coded
+        if (jx0, jy0, jx1, jy1) != (x0, y0, x1, y1):
+            bgr = bgr[jy0 - y0 : jy1 - y0, jx0 - x0 : jx1 - x0]
+        if draws.noise_row is not None:
+            rows = slice(draws.noise_row + jy0, draws.noise_row + jy1)
+            cols = slice(jx0, jx1)
+            bgr = cv2.subtract(cv2.add(bgr, self._noise_up[rows, cols]), self._noise_down[rows, cols])  # saturating
         if sensor is not None:
             bgr = sensor.after_noise(bgr)
+        ox0, oy0, ox1, oy1 = boxes.out
+        if (ox0, oy0, ox1, oy1) != (jx0, jy0, jx1, jy1):
+            bgr = bgr[oy0 - jy0 : oy1 - jy0, ox0 - jx0 : ox1 - jx0]
+        if segmentation and (ox0, oy0, ox1, oy1) != (x0, y0, x1, y1):
+            seg = seg[oy0 - y0 : oy1 - y0, ox0 - x0 : ox1 - x0]
         return bgr, (seg if segmentation else None)
+
+    def window_boxes(self, window: Rect | None, sensor: CameraSensor | None = None,
+                     reach: tuple[float, float] | None = None) -> WindowBoxes:
+        """The regions (x0, y0, x1, y1) a render of ``window`` computes (see
+        :class:`WindowBoxes`); all of them the whole image for ``window=None``. With the
+        renderer's shadows on, ``reach`` (the bodies' lowest and highest z, m) extends
+        the pinhole region by :meth:`_light_box`."""
+        w, h = self.width, self.height
+        full = (0, 0, w, h)
+        if window is None:
+            return WindowBoxes(full, full, full, full)
+        out = _clip_box(_box(window), w, h)
+        if out[2] <= out[0] or out[3] <= out[1]:
+            raise ValueError(f"window {tuple(window)} lies outside the {w}x{h} image")
+        coded = out
+        if sensor is not None and sensor.jpeg_quality > 0:
+            # JPEG codes 16x16 units on the whole frame's grid; decoding smooths the
+            # chroma across one unit's edge: whole units, one more all round.
+            b = JPEG_BLOCK_PX
+            x0, y0, x1, y1 = (v for v in out)
+            coded = _clip_box((((x0 - JPEG_MARGIN_PX) // b) * b, ((y0 - JPEG_MARGIN_PX) // b) * b,
+                               -((-(x1 + JPEG_MARGIN_PX)) // b) * b, -((-(y1 + JPEG_MARGIN_PX)) // b) * b), w, h)
+        dist = coded
+        if sensor is not None and sensor.defocus_px > 0.0:
+            m = blur_margin_px(sensor.defocus_px)
+            dist = _clip_box((coded[0] - m, coded[1] - m, coded[2] + m, coded[3] + m), w, h)
+        pin = dist
+        if self.distorted:
+            x0, y0, x1, y1 = dist
+            mx, my = self._map_x[y0:y1, x0:x1], self._map_y[y0:y1, x0:x1]
+            # Bilinear taps at floor(x) and floor(x) + 1, one pixel more for rounding.
+            pin = _clip_box((int(math.floor(float(mx.min()))) - 1, int(math.floor(float(my.min()))) - 1,
+                             int(math.floor(float(mx.max()))) + 3, int(math.floor(float(my.max()))) + 3), w, h)
+        if self.render_spec.shadows:
+            light = self._light_box(pin, reach)
+            pin = (0, 0, w, h) if light is None else _clip_box(
+                (min(pin[0], light[0]), min(pin[1], light[1]), max(pin[2], light[2]), max(pin[3], light[3])), w, h)
+        return WindowBoxes(out=out, coded=coded, distorted=dist, pinhole=pin)
+
+    def _light_box(self, pin: Box, reach: tuple[float, float] | None) -> Box | None:
+        """Where the bodies seen in the pinhole region ``pin`` lie in the renderer's
+        shadow pass (None: unbounded). That pass looks from the light through the
+        camera's own projection at the image's size, and a pixel's shadow test reads the
+        pass's buffer where its point falls; a window's pass covers only the window's
+        part of the light's view, the same part in the same pixels, so the window must
+        also cover where its points fall there: the light's view of the rays through its
+        corners between the bodies' lowest and highest z (a convex slab, so its corners
+        bound it), with a margin for the pass's rounding."""
+        if reach is None:
+            return None
+        if not self._render_ready:
+            self._setup_render()
+        if self._light_rt is None:
+            self._light_rt = opencv_from_pybullet(light_view_matrix(self.render_spec), self._render_proj,
+                                                  self.width, self.height)[1]
+        x0, y0, x1, y1 = pin
+        corners = np.array([[x0 - 0.5, y0 - 0.5, 1.0], [x1 - 0.5, y0 - 0.5, 1.0], [x0 - 0.5, y1 - 0.5, 1.0], [x1 - 0.5, y1 - 0.5, 1.0]])
+        dirs = (np.linalg.solve(self.k_render, corners.T).T) @ self.r_cw  # world directions, camera depth 1
+        z_lo, z_hi = reach
+        cz = float(self.centre[2])
+        pts = []
+        for d in dirs:
+            dz = float(d[2])
+            if dz >= -1e-9:
+                return None  # a ray that does not come down to the bodies' floor
+            s_near = max(self.near, (z_hi - cz) / dz)
+            s_far = (z_lo - cz) / dz
+            if s_far < s_near:
+                continue  # this corner's ray passes no body's height range in front of the camera
+            pts.extend([self.centre + s_near * d, self.centre + s_far * d])
+        if not pts:
+            return pin
+        cam_pts = np.asarray(pts) @ self._light_rt[:, :3].T + self._light_rt[:, 3]
+        if np.any(cam_pts[:, 2] <= 0.0):
+            return None
+        uv = cam_pts[:, :2] / cam_pts[:, 2:3] * [self.k_render[0, 0], self.k_render[1, 1]] + self.k_render[:2, 2]
+        m = LIGHT_MARGIN_PX
+        return (int(math.floor(uv[:, 0].min())) - m, int(math.floor(uv[:, 1].min())) - m,
+                int(math.ceil(uv[:, 0].max())) + 1 + m, int(math.ceil(uv[:, 1].max())) + 1 + m)
+
+    def _window_projection(self, x0: int, y0: int, width: int, height: int) -> list[float]:
+        """The render projection of the pinhole image's region from (x0, y0), ``width`` x
+        ``height`` px: the same rays per pixel, the principal point moved by the offset."""
+        shifted = self.k_render.copy()
+        shifted[0, 2] -= TINY_RENDERER_SHIFT_PX[0] + x0
+        shifted[1, 2] -= TINY_RENDERER_SHIFT_PX[1] + y0
+        return flat(projection_matrix_from_k(shifted, width, height, self.near, self.far))
 
     # -- set-up ---------------------------------------------------------------------
     def _setup_field_limits(self) -> None:
@@ -345,6 +553,8 @@ class TwinCamera:
             pin = und @ k_render[:2, :2].T + k_render[:2, 2]
             self._map_x = pin[:, 0].reshape(h, w).astype(np.float32)
             self._map_y = pin[:, 1].reshape(h, w).astype(np.float32)
+            # Fixed-point maps, converted once: remap skips the conversion on every frame.
+            self._map_fixed, self._map_frac = cv2.convertMaps(self._map_x, self._map_y, cv2.CV_16SC2)
         self.k_render = k_render
         shifted = k_render.copy()
         shifted[0, 2] -= TINY_RENDERER_SHIFT_PX[0]

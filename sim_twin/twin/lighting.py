@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 import pybullet as pb
 
-from .cameras import opencv_from_pybullet, plane_homography, renderer_args
+from .cameras import light_view_matrix, opencv_from_pybullet, plane_homography, renderer_args, unit_light
 
 if TYPE_CHECKING:
     from .cameras import TwinCamera
@@ -38,12 +38,6 @@ if TYPE_CHECKING:
 
 #: The TinyRenderer keeps this fraction of the direct (diffuse + specular) light in shadow.
 SHADOW_DIRECT_FACTOR = 0.8
-
-
-def unit_light(r: RenderSpec) -> np.ndarray:
-    """The unit vector toward the light."""
-    d = np.asarray(r.light_direction, dtype=float)
-    return d / np.linalg.norm(d)
 
 
 def table_gain(r: RenderSpec, *, shadowed: bool = False) -> np.ndarray:
@@ -60,12 +54,6 @@ def lit_table_bgr(scene: Scene, *, shadowed: bool = False) -> tuple[int, int, in
     gain = table_gain(scene.render, shadowed=shadowed)
     tc = scene.table.colour
     return tuple(int(min(255.0, 255 * tc[i] * gain[i])) for i in (2, 1, 0))  # type: ignore[return-value]
-
-
-def light_view_matrix(r: RenderSpec) -> list[float]:
-    """The renderer's shadow view: from ``light_distance * l`` toward the origin, up +Z."""
-    eye = unit_light(r) * r.light_distance_m
-    return list(pb.computeViewMatrix(eye.tolist(), [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]))
 
 
 class TableShadow:
@@ -103,13 +91,14 @@ class TableShadow:
             self._key = key
         return self._mask
 
-    def mask(self, cam: TwinCamera) -> np.ndarray:
-        """uint8 (H, W) over the camera's pinhole render: 1 where the table point seen
-        lies in a body's shadow (meaningful on background pixels only)."""
+    def mask(self, cam: TwinCamera, origin: tuple[int, int] = (0, 0), size: tuple[int, int] | None = None) -> np.ndarray:
+        """uint8 (H, W) over the camera's pinhole render (or its region of ``size`` (w, h)
+        from ``origin`` (x, y)): 1 where the table point seen lies in a body's shadow
+        (meaningful on background pixels only)."""
         light = self.light_view_mask(cam)
         rt_light = opencv_from_pybullet(self._view, cam.render_projection, cam.width, cam.height)[1]
         # The render projection carries the TinyRenderer's pixel shift: its images follow k_render.
         h_light = plane_homography(cam.k_render, rt_light)
-        camera_to_light = h_light @ np.linalg.inv(cam.table_homography())
-        return cv2.warpPerspective(light, camera_to_light, (cam.width, cam.height),
+        camera_to_light = h_light @ np.linalg.inv(cam.table_homography(origin))
+        return cv2.warpPerspective(light, camera_to_light, size or (cam.width, cam.height),
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)

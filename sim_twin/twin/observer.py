@@ -18,20 +18,33 @@ API (its clock, :meth:`~.world.World.targets` and :meth:`~.world.World.render`).
   ``camera2_delay_s`` camera 2's ticks come that much later, and either camera may hand
   on a frame that much older than now (the other camera's frame of the same tick was
   still in its buffer).
+  It honours :meth:`~vision.frame.FrameSource.request_window`: with a window asked for,
+  each read renders only that region (:meth:`~.cameras.TwinCamera.render`) and returns a
+  windowed frame that :meth:`~vision.frame.Frame.complete` renders whole with the same
+  random parts (noise, exposure step). A completion after the scene moved (camera 2's
+  delayed tick stepped the physics, a real-clock twin's arm moved on) shows the scene
+  as it is then, and is counted (``inexact_completions``).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 
 from vision.errors import CameraTimeout
-from vision.frame import Frame, FrameSource
+from vision.frame import Frame, FrameSource, Rect
 from vision.observation import Observation, Observer
 
 from .views import DROP_KEY, seeded
 from .world import World
+
+log = logging.getLogger(__name__)
+
+#: A window covering at least this fraction of the image is rendered whole: the
+#: renderer's cost per call and the margins leave too little to save.
+WHOLE_FRACTION = 0.6
 
 
 def geometric_observation(world: World, rng: np.random.Generator | None = None, *,
@@ -92,6 +105,22 @@ class TwinCameraSource(FrameSource):
         self._index = 0
         self._last_t = -math.inf
         self._open = False
+        self._window: Rect | None = None
+        #: Frames read, completions of windowed frames, and completions after the
+        #: scene had moved (the renderer's own counts are the world's rig's).
+        self.frames = 0
+        self.completions = 0
+        self.inexact_completions = 0
+
+    def request_window(self, window: Rect | None) -> None:
+        """Render only ``window`` (x, y, w, h of the full image) from the next read on
+        (None: whole images)."""
+        if window is not None:
+            x, y, w, h = (int(v) for v in window)
+            if w <= 0 or h <= 0:
+                raise ValueError(f"{self.name}: an empty window {tuple(window)}")
+            window = (x, y, w, h)
+        self._window = window
 
     def open(self) -> None:
         self._open = True
@@ -130,7 +159,37 @@ class TwinCameraSource(FrameSource):
             if wait > timeout:
                 raise CameraTimeout(f"{self.name}: no frame within {timeout:g} s (next in {wait:.3f} s)", source=self.name)
             clock.sleep(max(0.0, tick - clock.now()))
-        image = self.twin.render(self.camera, noise=self.noise)
         self._last_t = tick
         self._index += 1
-        return Frame(image=image, timestamp=tick, index=self._index, source=self.name)
+        self.frames += 1
+        window = self._clipped_window()
+        if window is None:
+            image = self.twin.render(self.camera, noise=self.noise)
+            return Frame(image=image, timestamp=tick, index=self._index, source=self.name)
+        draws = self.twin.frame_draws(self.camera, noise=self.noise)
+        image = self.twin.render(self.camera, noise=self.noise, window=window, draws=draws)
+        key = self.twin.pose_key()
+        index = self._index
+
+        def complete() -> np.ndarray:
+            self.completions += 1
+            if self.twin.pose_key() != key:
+                self.inexact_completions += 1
+                log.debug("%s: frame #%d completed after the scene moved", self.name, index)
+            return self.twin.render(self.camera, noise=self.noise, draws=draws)
+
+        cam = self.twin.cameras[self.camera]
+        return Frame(image=image, timestamp=tick, index=index, source=self.name, origin=(window[0], window[1]),
+                     full_size=(cam.width, cam.height), complete=complete)
+
+    def _clipped_window(self) -> Rect | None:
+        """The window asked for, clipped to the image; None for whole images (none asked,
+        nothing left after clipping, or most of the image)."""
+        if self._window is None:
+            return None
+        cam = self.twin.cameras[self.camera]
+        x, y, w, h = self._window
+        x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, cam.width), min(y + h, cam.height)
+        if x1 <= x0 or y1 <= y0 or (x1 - x0) * (y1 - y0) >= WHOLE_FRACTION * cam.width * cam.height:
+            return None
+        return (x0, y0, x1 - x0, y1 - y0)

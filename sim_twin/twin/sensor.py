@@ -55,10 +55,11 @@ class CameraSensor:
             self._log_gain = self.rho * self._log_gain + sigma * math.sqrt(1.0 - self.rho**2) * float(self.rng.standard_normal())
         return self.gain
 
-    def before_noise(self, bgr: np.ndarray, *, random: bool = True) -> np.ndarray:
-        """Exposure (with ``random``: the drift is a random effect) and defocus."""
-        if random and self.drift > 0.0:
-            bgr = effects.exposure(bgr, self.next_gain())
+    def before_noise(self, bgr: np.ndarray, *, gain: float | None = None) -> np.ndarray:
+        """Exposure by ``gain`` (the frame's step of the walk, :meth:`next_gain`; None:
+        none, as without drift or noise) and defocus."""
+        if gain is not None:
+            bgr = effects.exposure(bgr, gain)
         if self.defocus_px > 0.0:
             bgr = effects.defocus(bgr, self.defocus_px)
         return bgr

@@ -123,12 +123,13 @@ class TableLook:
             self._planes[(h, w)] = planes
         return planes
 
-    def paint(self, cam: TwinCamera, bgr: np.ndarray, seg: np.ndarray) -> None:
-        """Paint the table into ``bgr``'s background pixels (``seg == -1``), in place."""
+    def paint(self, cam: TwinCamera, bgr: np.ndarray, seg: np.ndarray, origin: tuple[int, int] = (0, 0)) -> None:
+        """Paint the table into ``bgr``'s background pixels (``seg == -1``), in place;
+        ``bgr`` is the region of the camera's pinhole render from ``origin`` (x, y)."""
         h, w = seg.shape
         background = (seg == -1).view(np.uint8)
         if self._texture:
-            table_to_pixel = cam.table_homography() @ self._texel_to_table
+            table_to_pixel = cam.table_homography(origin) @ self._texel_to_table
             lit = cv2.warpPerspective(self._lit, np.linalg.inv(table_to_pixel), (w, h),
                                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
         else:
@@ -136,7 +137,7 @@ class TableLook:
         cv2.copyTo(lit, background, bgr)
         if self.shadow is None:
             return
-        shaded = cv2.bitwise_and(background, self.shadow.mask(cam))
+        shaded = cv2.bitwise_and(background, self.shadow.mask(cam, origin, (w, h)))
         if self._texture:
             dark = cv2.multiply(lit, self._shadow_ratio + (0.0,), dtype=cv2.CV_8U)
         cv2.copyTo(dark, shaded, bgr)

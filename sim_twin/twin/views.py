@@ -18,7 +18,7 @@ import numpy as np
 
 from vision.observation import TargetPoint
 
-from .cameras import TwinCamera
+from .cameras import FrameDraws, Rect, TwinCamera
 from .lighting import TableShadow
 from .scene import CameraSpec, Scene
 from .sensor import CameraSensor
@@ -61,12 +61,17 @@ class CameraRig:
         self.sensors = [CameraSensor(scene.render, seeded(effects_seed, SENSOR_KEY + i)) for i in range(len(scene.cameras))]
         self.cameras = [TwinCamera(spec, scene.render, noise_rng) for spec in scene.cameras]
         self._turret_key: tuple | None = None
+        #: Images the renderer drew and their pixels (a window's pinhole region), all cameras.
+        self.images_rendered = 0
+        self.pixels_rendered = 0
         # Hot PyBullet calls, bound once (BulletClient builds a partial on every lookup).
         self._get_link_state = client.getLinkState
         self._get_link_states = client.getLinkStates
         self._get_base_pose = client.getBasePositionAndOrientation
         self._ray_test_batch = client.rayTestBatch
         self._camera_links = [turret_link, tool_link]
+        self._get_aabb = client.getAABB
+        self._arm_links = list(range(-1, client.getNumJoints(arm_id)))
 
     def set_scene(self, scene: Scene) -> None:
         """New lighting or image effects (a light or render event)."""
@@ -135,13 +140,36 @@ class CameraRig:
             return "distractor"
         return f"body {body}"
 
-    def render(self, camera: int, noise: bool, segmentation: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        """(BGR image, segmentation or None) from camera 0 or 1."""
+    def reach(self) -> tuple[float, float]:
+        """The lowest and highest z (m) of the bodies the cameras render (the table,
+        painted or not, aside): what a window's shadow pass must cover
+        (:meth:`TwinCamera._light_box`)."""
+        boxes = [self._get_aabb(self.arm_id, link) for link in self._arm_links]
+        boxes += [self._get_aabb(body) for body in (self.object_id(), *self.distractor_ids)]
+        return min(b[0][2] for b in boxes), max(b[1][2] for b in boxes)
+
+    def _sensor(self, camera: int) -> CameraSensor | None:
+        return self.sensors[camera] if self.sensors[camera].active else None
+
+    def draws(self, camera: int, noise: bool) -> FrameDraws:
+        """The random parts of camera ``camera``'s next frame (:meth:`TwinCamera.draws`)."""
+        return self.cameras[camera].draws(self._sensor(camera), noise=noise, rng=self.noise_rng)
+
+    def render(self, camera: int, noise: bool, segmentation: bool, *, window: Rect | None = None,
+               draws: FrameDraws | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(BGR image, segmentation or None) from camera 0 or 1: the whole image, or its
+        ``window`` (x, y, w, h); ``draws``: the frame's random parts (default: drawn now)."""
         self.update()
         cam = self.cameras[camera]
-        sensor = self.sensors[camera] if self.sensors[camera].active else None
+        sensor = self._sensor(camera)
+        reach = self.reach() if (window is not None and self.render_spec.shadows) else None
+        kw: dict[str, Any] = dict(noise=noise, rng=self.noise_rng, segmentation=segmentation, sensor=sensor, window=window,
+                                  draws=draws, reach=reach)
+        self.images_rendered += 1
         if not self.paint_table:
-            return cam.render(self.client, noise=noise, rng=self.noise_rng, segmentation=segmentation, sensor=sensor)
+            out = cam.render(self.client, **kw)
+            self.pixels_rendered += cam.last_render_px
+            return out
         # Speed trick (measured-pitfalls.md): the table covers most pixels and the
         # renderer's cost is per pixel; take it out of view, paint it into the background
         # instead (its flat colour, or its texture and shadow). No physics step happens
@@ -149,7 +177,8 @@ class CameraRig:
         pos, orn = self._get_base_pose(self.table_id)
         self.client.resetBasePositionAndOrientation(self.table_id, [pos[0], pos[1], TABLE_AWAY_M], orn)
         try:
-            return cam.render(self.client, paint=self.table.paint, noise=noise, rng=self.noise_rng,
-                              segmentation=segmentation, sensor=sensor)
+            out = cam.render(self.client, paint=self.table.paint, **kw)
+            self.pixels_rendered += cam.last_render_px
+            return out
         finally:
             self.client.resetBasePositionAndOrientation(self.table_id, pos, orn)

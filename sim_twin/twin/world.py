@@ -66,7 +66,7 @@ from movemaster.model import JOINT_NAMES, RobotModel, get_model
 from vision.observation import TargetPoint
 
 from . import distractors, urdf
-from .cameras import TwinCamera
+from .cameras import FrameDraws, Rect, TwinCamera
 from .freespace import MARGIN_MM, FreeSpace
 from .scene import ObjectSpec, Scene, get_scene
 from .views import DISTRACTOR_KEY, CameraRig, seeded
@@ -436,9 +436,26 @@ class World:
         return self.rig.cameras
 
     @locked
-    def render(self, camera: int, *, noise: bool = True) -> np.ndarray:
-        """A BGR uint8 image from camera 0 or 1."""
-        return self.rig.render(camera, noise, False)[0]
+    def render(self, camera: int, *, noise: bool = True, window: Rect | None = None,
+               draws: FrameDraws | None = None) -> np.ndarray:
+        """A BGR uint8 image from camera 0 or 1: the whole image, or only its ``window``
+        (x, y, w, h; see :meth:`TwinCamera.render`). ``draws``: the frame's random parts
+        (:meth:`frame_draws`; default: drawn now)."""
+        return self.rig.render(camera, noise, False, window=window, draws=draws)[0]
+
+    @locked
+    def frame_draws(self, camera: int, *, noise: bool = True) -> FrameDraws:
+        """The random parts of camera ``camera``'s next frame, drawn now: a window and
+        the whole image rendered with them are one frame."""
+        return self.rig.draws(camera, noise)
+
+    @locked
+    def pose_key(self) -> tuple[float, ...]:
+        """The arm's joint positions and the object's pose: while it is unchanged, a
+        render shows the same scene."""
+        joints = tuple(s[0] for s in self.client.getJointStates(self.arm_id, range(self.client.getNumJoints(self.arm_id))))
+        pos, orn = self.client.getBasePositionAndOrientation(self.object_id)
+        return joints + tuple(pos) + tuple(orn)
 
     @locked
     def render_with_segmentation(self, camera: int, *, noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
