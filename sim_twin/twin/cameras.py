@@ -400,13 +400,13 @@ class TwinCamera:
             paint(self, bgr, seg, (px0, py0))
         x0, y0, x1, y1 = boxes.distorted
         if self.distorted:
-            m1 = self._map_fixed[y0:y1, x0:x1]
+            # The maps' window, moved to the pinhole region's origin (exact in float32:
+            # the same sub-pixel weights as the whole image's remap).
+            mx, my = self._map_x[y0:y1, x0:x1], self._map_y[y0:y1, x0:x1]
             if (px0, py0) != (0, 0):
-                m1 = m1 - np.array([px0, py0], dtype=np.int16)
-            bgr = cv2.remap(bgr, m1, self._map_frac[y0:y1, x0:x1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                mx, my = mx - np.float32(px0), my - np.float32(py0)
+            bgr = cv2.remap(bgr, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             if segmentation:
-                mx = self._map_x[y0:y1, x0:x1] - np.float32(px0)
-                my = self._map_y[y0:y1, x0:x1] - np.float32(py0)
                 seg = cv2.remap(seg.astype(np.float32), mx, my, cv2.INTER_NEAREST,
                                 borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
         if self.white_balanced:
@@ -553,8 +553,6 @@ class TwinCamera:
             pin = und @ k_render[:2, :2].T + k_render[:2, 2]
             self._map_x = pin[:, 0].reshape(h, w).astype(np.float32)
             self._map_y = pin[:, 1].reshape(h, w).astype(np.float32)
-            # Fixed-point maps, converted once: remap skips the conversion on every frame.
-            self._map_fixed, self._map_frac = cv2.convertMaps(self._map_x, self._map_y, cv2.CV_16SC2)
         self.k_render = k_render
         shifted = k_render.copy()
         shifted[0, 2] -= TINY_RENDERER_SHIFT_PX[0]

@@ -34,9 +34,10 @@ log = logging.getLogger(__name__)
 
 JOURNAL_SCHEMA = 1
 #: Configuration keys that may change between a run and its resumption: how the
-#: trials are run (workers), what is recorded of them, and how many (a longer campaign
+#: trials are run (workers; windows: whole rendered images or the vision's windows, which
+#: observe the same), what is recorded of them, and how many (a longer campaign
 #: continues a shorter one: each trial's placement depends on the seed and its number only).
-RESUMABLE_KEYS = frozenset({"workers", "trials", "record", "keep"})
+RESUMABLE_KEYS = frozenset({"workers", "trials", "record", "keep", "windows"})
 #: Configuration keys added since schema 1, with the value a header without them meant
 #: (so that an older journal still resumes).
 ADDED_KEYS: dict[str, Any] = {"vision": "builtin", "object_hint": None}

@@ -92,6 +92,9 @@ class CampaignConfig:
     model: str | None = None
     backend: str = "serial"  # "serial" (rvm2sim:// through MovemasterArm) or "inprocess" (TwinArm)
     cameras: str = "geometric"  # or "rendered" (TinyRenderer frames through the vision pipeline)
+    #: Rendered mode: render only the windows the vision tracks in (issue 22; False: whole
+    #: images always; recording keeps whole images).
+    windows: bool = True
     events: tuple[str, ...] = ()
     speed: int = DEFAULT_SPEED
     wire: bool = True
@@ -246,7 +249,8 @@ def _make_observer(cfg: CampaignConfig, twin: Twin, seed: int) -> Observer:
         return GeometricObserver(twin, seed=seed)
     from sim_twin.twin.observer import TwinCameraSource
 
-    return VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), cfg.vision_config()).start()
+    return VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), cfg.vision_config(),
+                                       windows=cfg.windows and cfg.record is None).start()
 
 
 def _learn(cfg: CampaignConfig, twin: Twin, session: GraspSession, observer: VisionObserver, first: int) -> dict:

@@ -60,6 +60,8 @@ def _register_campaign(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=("serial", "inprocess"), default="serial", help="drive the twin through rvm2sim:// (default) or in-process")
     p.add_argument("--cameras", choices=("geometric", "rendered"), default="geometric", help="camera mode (rendered: TinyRenderer frames through the vision pipeline)")
     add_vision_options(p, "rendered mode: ")
+    p.add_argument("--full-frames", action="store_true",
+                   help="rendered mode: render whole images always (default: only the windows the vision tracks in)")
     p.add_argument("--event", action="append", default=[], metavar="EVENT", help='scene event, e.g. "camera1.yaw+5@100" (repeatable)')
     p.add_argument("--speed", type=options.speed_level, default=None, help="SP level of the motions (default 5)")
     p.add_argument("--no-wire", action="store_true", help="do not count 9600-baud wire time")
@@ -96,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         model=args.model,
         backend=args.backend,
         cameras=args.cameras,
+        windows=not args.full_frames,
         events=tuple(args.event),
         speed=DEFAULT_SPEED if args.speed is None else args.speed,
         wire=not args.no_wire,
