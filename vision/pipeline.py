@@ -51,11 +51,14 @@ from .view import Rect, clip_rect, frame_view
 
 log = logging.getLogger(__name__)
 
-#: Pixels beyond the trackers' windows a window search may read: a sphere's outline rays
-#: reach 2.5 px (``ray_span``) past its edge and its look-alikes are greyed 3 px further,
-#: the edge-width profile a few pixels across the blob's edge; 16 px holds them all (a
-#: read beyond it would see black, which the side-by-side campaign would show).
-WINDOW_MARGIN_PX = 16
+#: Pixels beyond the trackers' windows the region asked for adds. The windows already
+#: hold their blobs with the tracker's margin (24 px), wider than what a window search
+#: reads past a blob (a sphere's outline rays: radius + ray_span + 2 px from its centre;
+#: edge widths and chroma centroids: 1-2 px); over 167 windowed observations of 8
+#: rendered grasps the detections agreed with whole frames' to 0.01 px at margins 0, 4
+#: and 8 (the rest: the renderer's +-1 grey level on a shaded edge now and then). 4 px
+#: for rounding.
+WINDOW_MARGIN_PX = 4
 
 
 class VisionObserver(Observer):

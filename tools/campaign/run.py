@@ -280,6 +280,9 @@ class StrategyRun:
     fill: list[dict]
     image_size: tuple[int, int]
     learning: dict | None = None
+    #: Rendered mode: what the renderer drew (images, pixels) and how many windowed
+    #: frames the vision had completed (:func:`_rendering`).
+    rendering: dict | None = None
 
 
 #: Where each finished trial goes: its record, its memory's statistics and, with a learned
@@ -391,13 +394,29 @@ def run_strategy(cfg: CampaignConfig, strategy: str, progress: Callable[[str, in
                 log.info("%s trial %d failed: %s", strategy, i, out.reason)
             if progress:
                 progress(strategy, i)
+        rendering = _rendering(twin, cameras, len(records))
     finally:
         arm.close()
         observer.close()
         twin.close()
         if line_log is not None:
             line_log.close()
-    return StrategyRun(records, fill, tuple(observer.image_size), learning)  # type: ignore[arg-type]
+    return StrategyRun(records, fill, tuple(observer.image_size), learning, rendering)  # type: ignore[arg-type]
+
+
+def _rendering(twin: Twin, cameras: Observer, grasps: int) -> dict | None:
+    """Rendered mode: images and pixels the renderer drew (learning included), per grasp
+    too, and the windowed frames completed (a target lost in its window)."""
+    if not isinstance(cameras, VisionObserver):
+        return None
+    rig = twin.rig
+    sources = cameras.grabber.sources
+    n = max(grasps, 1)
+    return {"images": rig.images_rendered, "pixels": rig.pixels_rendered, "grasps": grasps,
+            "images_per_grasp": rig.images_rendered / n, "pixels_per_grasp": rig.pixels_rendered / n,
+            "windows": cameras.windows,
+            "completions": sum(getattr(src, "completions", 0) for src in sources),
+            "inexact_completions": sum(getattr(src, "inexact_completions", 0) for src in sources)}
 
 
 def _both(first: Callable[[str, Any], None], second: Callable[[str], None]) -> Callable[[str, Any], None]:
@@ -557,6 +576,7 @@ def _result(cfg: CampaignConfig, journal: CampaignJournal | None, runs: dict[str
         "objects": by_object(records),
         "recovery": recoveries,
         "kb_fill": fills,
+        "rendering": {s: run.rendering for s, run in runs.items() if run.rendering is not None},
         "image_size": list(image_size),
         "errors": errors,
         "wall_seconds": wall,
