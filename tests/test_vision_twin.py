@@ -63,7 +63,8 @@ def records() -> list[dict]:
             return image
 
         twin.render = render  # type: ignore[method-assign]
-        obs = VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), threaded=False)
+        # Whole images (windows=False): the segmentation kept is of the whole image.
+        obs = VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), threaded=False, windows=False)
         assert not obs.grabber.threaded
         rng = np.random.default_rng(2024)
         marker_id = twin.arm_id + ((twin.tool_link + 1) << 24)
@@ -162,7 +163,8 @@ def test_no_false_detection_on_twin_frames_without_markers() -> None:
     with Twin(seed=5) as twin:
         twin.place_object(0.0, -2000.0)  # far behind the turret: out of view
         twin.set_joints(_away(twin, 0.0))
-        obs = VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), threaded=False)
+        # Whole images (windows=False): the segmentation kept is of the whole image.
+        obs = VisionObserver.from_sources(TwinCameraSource(twin, 0), TwinCameraSource(twin, 1), threaded=False, windows=False)
         with obs:
             for _ in range(3):
                 o = obs.observe()

@@ -56,7 +56,7 @@ _FLIP = np.diag([1.0, -1.0, -1.0])
 JPEG_BLOCK_PX = 16
 #: How far beyond a window JPEG decoding reads (px): the chroma's upsampling smooths
 #: across a unit's edge, so one whole unit more all round.
-JPEG_MARGIN_PX = 16
+JPEG_MARGIN_PX = 2
 #: OpenCV's Gaussian kernel for 8-bit images reaches 3 sigma each side
 #: (``getGaussianKernel``'s size ``round(6 sigma + 1) | 1``); one pixel more for rounding.
 BLUR_REACH_SIGMAS = 3.0
@@ -382,14 +382,17 @@ class TwinCamera:
         boxes = self.window_boxes(window, sensor, reach)
         (px0, py0, px1, py1) = boxes.pinhole
         pw, ph = px1 - px0, py1 - py0
-        proj = self._render_proj if (pw, ph) == (self.width, self.height) else self._window_projection(px0, py0, pw, ph)
+        proj = self._render_proj if (pw, ph) == (self.width, self.height) else self.window_projection(px0, py0, pw, ph)
         _, _, rgba, _, seg = client.getCameraImage(  # type: ignore[attr-defined]
             pw,
             ph,
             viewMatrix=self.view_matrix,
             projectionMatrix=proj,
             renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+            # The link index costs two thirds of a render (22 against 8 ms at 512x512):
+            # asked for only when the caller wants the segmentation; the body ids
+            # without it still mark the background the table is painted into.
+            flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else 0,
             **self._light,
         )
         self.last_render_px = pw * ph
@@ -508,9 +511,11 @@ class TwinCamera:
         return (int(math.floor(uv[:, 0].min())) - m, int(math.floor(uv[:, 1].min())) - m,
                 int(math.ceil(uv[:, 0].max())) + 1 + m, int(math.ceil(uv[:, 1].max())) + 1 + m)
 
-    def _window_projection(self, x0: int, y0: int, width: int, height: int) -> list[float]:
+    def window_projection(self, x0: int, y0: int, width: int, height: int) -> list[float]:
         """The render projection of the pinhole image's region from (x0, y0), ``width`` x
-        ``height`` px: the same rays per pixel, the principal point moved by the offset."""
+        ``height`` px: the same rays per pixel, the principal point moved by the offset
+        (the table shadow's light view uses it too: the renderer's shadow pass looks
+        through the camera's projection)."""
         shifted = self.k_render.copy()
         shifted[0, 2] -= TINY_RENDERER_SHIFT_PX[0] + x0
         shifted[1, 2] -= TINY_RENDERER_SHIFT_PX[1] + y0

@@ -38,6 +38,9 @@ if TYPE_CHECKING:
 
 #: The TinyRenderer keeps this fraction of the direct (diffuse + specular) light in shadow.
 SHADOW_DIRECT_FACTOR = 0.8
+#: Margin (px) of the part of the light's view a window's table shadow is read from
+#: (nearest-pixel rounding of the warp).
+LIGHT_REGION_MARGIN_PX = 2
 
 
 def table_gain(r: RenderSpec, *, shadowed: bool = False) -> np.ndarray:
@@ -71,34 +74,63 @@ class TableShadow:
         self._light = renderer_args(render)
         self._light["shadow"] = 0
         self._view = light_view_matrix(render)
-        self._key: tuple | None = None  # the scene state (and camera size, projection) of _mask
-        self._mask = np.zeros((0, 0), np.uint8)
+        self._state: tuple | None = None  # the scene state (and camera size, projection) of _masks
+        self._masks: dict[tuple[int, int, int, int], np.ndarray] = {}
 
     def _state_key(self) -> tuple:
         joints = tuple(s[0] for s in self.client.getJointStates(self.arm_id, self._joints))
         pos, orn = self.client.getBasePositionAndOrientation(self.object_id())
         return joints + tuple(pos) + tuple(orn)
 
-    def light_view_mask(self, cam: TwinCamera) -> np.ndarray:
-        """uint8 (H, W): 1 where the light's view (through the camera's render projection,
-        as the renderer's shadow pass) sees a body; cached per scene state."""
-        proj = cam.render_projection
-        key = self._state_key() + (cam.width, cam.height) + tuple(proj)
-        if key != self._key:  # both cameras of a pair share one light view
-            _, _, _, _, seg = self.client.getCameraImage(cam.width, cam.height, viewMatrix=self._view, projectionMatrix=proj,
+    def light_view_mask(self, cam: TwinCamera, region: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """uint8 (H, W), or of ``region`` (x0, y0, x1, y1) only: 1 where the light's view
+        (through the camera's render projection, as the renderer's shadow pass) sees a
+        body; cached per scene state (both cameras of a pair share the whole view)."""
+        w, h = cam.width, cam.height
+        box = region if region is not None else (0, 0, w, h)
+        state = self._state_key() + (w, h) + tuple(cam.render_projection)
+        if state != self._state:
+            self._state, self._masks = state, {}
+        got = self._masks.get(box)
+        if got is None:
+            x0, y0, x1, y1 = box
+            bw, bh = x1 - x0, y1 - y0
+            proj = cam.render_projection if (bw, bh) == (w, h) else cam.window_projection(x0, y0, bw, bh)
+            _, _, _, _, seg = self.client.getCameraImage(bw, bh, viewMatrix=self._view, projectionMatrix=proj,
                                                          renderer=pb.ER_TINY_RENDERER, **self._light)
-            self._mask = (np.asarray(seg, dtype=np.int32).reshape(cam.height, cam.width) >= 0).view(np.uint8)
-            self._key = key
-        return self._mask
+            got = self._masks[box] = (np.asarray(seg, dtype=np.int32).reshape(bh, bw) >= 0).view(np.uint8)
+        return got
 
     def mask(self, cam: TwinCamera, origin: tuple[int, int] = (0, 0), size: tuple[int, int] | None = None) -> np.ndarray:
         """uint8 (H, W) over the camera's pinhole render (or its region of ``size`` (w, h)
         from ``origin`` (x, y)): 1 where the table point seen lies in a body's shadow
-        (meaningful on background pixels only)."""
-        light = self.light_view_mask(cam)
+        (meaningful on background pixels only). A region needs only the part of the
+        light's view its table points fall in, and renders only that."""
         rt_light = opencv_from_pybullet(self._view, cam.render_projection, cam.width, cam.height)[1]
         # The render projection carries the TinyRenderer's pixel shift: its images follow k_render.
         h_light = plane_homography(cam.k_render, rt_light)
         camera_to_light = h_light @ np.linalg.inv(cam.table_homography(origin))
+        box = self._light_region(camera_to_light, size, cam.width, cam.height) if size is not None else None
+        light = self.light_view_mask(cam, box)
+        if box is not None:
+            camera_to_light = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]]) @ camera_to_light
         return cv2.warpPerspective(light, camera_to_light, size or (cam.width, cam.height),
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+
+    @staticmethod
+    def _light_region(camera_to_light: np.ndarray, size: tuple[int, int], width: int, height: int
+                      ) -> tuple[int, int, int, int] | None:
+        """The part (x0, y0, x1, y1) of the light's view a region of ``size`` px maps into
+        (its corners through the table-plane homography: the image of a rectangle of the
+        plane is a convex quadrilateral), with LIGHT_REGION_MARGIN_PX; None (the whole
+        view) if a corner's table point lies behind the light or nothing is left."""
+        w, h = size
+        corners = np.array([[-0.5, -0.5, 1.0], [w - 0.5, -0.5, 1.0], [-0.5, h - 0.5, 1.0], [w - 0.5, h - 0.5, 1.0]])
+        p = corners @ camera_to_light.T
+        if np.any(p[:, 2] <= 0.0):
+            return None
+        uv = p[:, :2] / p[:, 2:3]
+        m = LIGHT_REGION_MARGIN_PX
+        x0, y0 = max(int(np.floor(uv[:, 0].min())) - m, 0), max(int(np.floor(uv[:, 1].min())) - m, 0)
+        x1, y1 = min(int(np.ceil(uv[:, 0].max())) + 1 + m, width), min(int(np.ceil(uv[:, 1].max())) + 1 + m, height)
+        return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
