@@ -14,6 +14,8 @@ frame, and the vision observes the same through windows as through whole frames.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -52,13 +54,13 @@ def _crop(full: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:
     return full[y0 : min(y + h, full.shape[0]), x0 : min(x + w, full.shape[1])]
 
 
-@pytest.mark.parametrize("scene", [None, REALISTIC], ids=["default", "realistic"])
-def test_windows_equal_the_whole_frames_crop(scene: str | None) -> None:
+def _equal_fraction(scene: str | None, poses: int) -> float:
+    """The fraction of window pixels within 1 grey level of the whole frame's crop."""
     rng = np.random.default_rng(22)
     equal = total = 0
     with World(scene=scene, seed=5) as world:
         w, h = world.cameras[0].width, world.cameras[0].height
-        for _ in range(POSES):
+        for _ in range(poses):
             _random_pose(world, rng)
             for cam in (0, 1):
                 full = world.render(cam, noise=False)
@@ -71,7 +73,22 @@ def test_windows_equal_the_whole_frames_crop(scene: str | None) -> None:
                     equal += int((diff <= 1).sum())
                     total += diff.size
     assert total > 0
-    assert equal / total >= MIN_EQUAL_FRACTION, f"{total - equal} of {total} pixels differ by more than 1 grey level"
+    return equal / total
+
+
+@pytest.mark.parametrize("scene", [None, REALISTIC], ids=["default", "realistic"])
+def test_windows_equal_the_whole_frames_crop(scene: str | None) -> None:
+    assert _equal_fraction(scene, POSES) >= MIN_EQUAL_FRACTION
+
+
+def test_windows_of_a_pinhole_camera_with_shadows_equal_the_crop(tmp_path: Path) -> None:
+    """Without distortion the shadow pass's extra region is cut off directly."""
+    text = Path(REALISTIC).read_text(encoding="utf-8")
+    lens = "distortion = [-0.06, 0.02, 0.0, 0.0, 0.0]"
+    assert lens in text
+    scene = tmp_path / "pinhole.toml"
+    scene.write_text(text.replace(lens, "distortion = [0.0, 0.0, 0.0, 0.0, 0.0]"), encoding="utf-8")
+    assert _equal_fraction(str(scene), 3) >= MIN_EQUAL_FRACTION
 
 
 def test_a_windows_random_effects_are_its_frames() -> None:

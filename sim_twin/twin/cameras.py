@@ -412,6 +412,9 @@ class TwinCamera:
             if segmentation:
                 seg = cv2.remap(seg.astype(np.float32), mx, my, cv2.INTER_NEAREST,
                                 borderMode=cv2.BORDER_REPLICATE).astype(np.int32)
+        elif (px0, py0, px1, py1) != (x0, y0, x1, y1):  # a shadow pass's extra region
+            bgr = bgr[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
+            seg = seg[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
         if self.white_balanced:
             bgr = effects.white_balance(bgr, self.spec.white_balance)
         if sensor is not None:
