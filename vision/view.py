@@ -11,9 +11,7 @@ import cv2
 import numpy as np
 
 from .config import ChromaRange, HSVRange, TargetConfig
-from .frame import Frame
-
-Rect = tuple[int, int, int, int]  # x, y, width, height
+from .frame import Frame, Rect
 
 #: The full-frame colour search looks at every COARSE_STEP-th pixel first, then tests
 #: every pixel around what it found. 2: a blob of min_area (12 px, ~4 px across) always

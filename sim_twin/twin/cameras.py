@@ -31,6 +31,8 @@ import cv2
 import numpy as np
 import pybullet as pb
 
+from vision.frame import Rect
+
 from . import effects
 from .scene import CameraSpec, RenderSpec
 
@@ -63,7 +65,6 @@ BLUR_REACH_SIGMAS = 3.0
 #: Margin (px) of the shadow pass's region (its viewport rounding and the half-pixel shift).
 LIGHT_MARGIN_PX = 3
 
-Rect = tuple[int, int, int, int]  # x, y, width, height (vision.view.Rect)
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (end exclusive)
 Paint = Callable[["TwinCamera", np.ndarray, np.ndarray, tuple[int, int]], None]
 
