@@ -390,10 +390,7 @@ class TwinCamera:
             viewMatrix=self.view_matrix,
             projectionMatrix=proj,
             renderer=pb.ER_TINY_RENDERER,
-            # The link index costs two thirds of a render (22 against 8 ms at 512x512):
-            # asked for only when the caller wants the segmentation; the body ids
-            # without it still mark the background the table is painted into.
-            flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else 0,
+            flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
             **self._light,
         )
         self.last_render_px = pw * ph
