@@ -42,8 +42,10 @@ from .world import World
 
 log = logging.getLogger(__name__)
 
-#: A window covering at least this fraction of the image is rendered whole: the
-#: renderer's cost per call and the margins leave too little to save.
+#: A window covering at least this fraction of the image is rendered whole. A render
+#: costs about its pixels plus ~0.3 ms a call (default scene, 512x512 in 8-13 ms, a
+#: 200x200 window in 2.4 ms, measured on the shared machine), and the effects' margins
+#: grow a window: past this much of the image little is left to save (chosen, not tuned).
 WHOLE_FRACTION = 0.6
 
 
