@@ -130,7 +130,9 @@ def campaign(trials: int, cameras: str, *, fast: bool, seed: int = 3, windows: b
     drawn = res.get("rendering", {}).get("paper") or {}
     return {"wall_s": wall, "cpu_s": cpu, "per_wall_s": trials / wall, "per_cpu_s": trials / cpu,
             "success": s["success_rate"], "errors": res["errors"],
-            "images_per_grasp": drawn.get("images_per_grasp", 0.0), "pixels_per_grasp": drawn.get("pixels_per_grasp", 0.0)}
+            "approach_error_mm": s.get("approach_error_mm_median"), "grasp_error_mm": s.get("grasp_error_mm_median"),
+            "images_per_grasp": drawn.get("images_per_grasp", 0.0), "pixels_per_grasp": drawn.get("pixels_per_grasp", 0.0),
+            "completions": drawn.get("completions", 0)}
 
 
 FIGURES = ("wall_s", "cpu_s", "per_wall_s", "per_cpu_s", "success", "images_per_grasp", "pixels_per_grasp")
