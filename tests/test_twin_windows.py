@@ -2,7 +2,7 @@
 frame, and the vision observes the same through windows as through whole frames.
 
 * hundreds of random windows over random arm poses near the object, in the default and
-  the realistic scene (distortion, white balance, defocus, JPEG, textured table, the
+  the realistic scene (distortion, exposure, defocus, JPEG, textured table, the
   renderer's shadows, the painted table's shadow), without the random effects: within 1
   grey level on at least 99.9 % of the pixels (the issue's bar; measured: every pixel
   equal);
@@ -76,6 +76,7 @@ def _equal_fraction(scene: str | None, poses: int) -> float:
     return equal / total
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", [None, REALISTIC], ids=["default", "realistic"])
 def test_windows_equal_the_whole_frames_crop(scene: str | None) -> None:
     assert _equal_fraction(scene, POSES) >= MIN_EQUAL_FRACTION
@@ -146,6 +147,7 @@ def test_windowed_view_completes_its_frame_for_a_search_beyond_the_window() -> N
     assert not whole.windowed and whole.full_image() is full and not isinstance(frame_view(whole), WindowedView)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", [None, REALISTIC], ids=["default", "realistic"])
 def test_the_vision_observes_the_same_through_windows(scene: str | None) -> None:
     """Two twins alike, one observer asking for windows, one not: every observation along
