@@ -110,7 +110,10 @@ class TableShadow:
         # The render projection carries the TinyRenderer's pixel shift: its images follow k_render.
         h_light = plane_homography(cam.k_render, rt_light)
         camera_to_light = h_light @ np.linalg.inv(cam.table_homography(origin))
-        box = self._light_region(camera_to_light, size, cam.width, cam.height) if size is not None else None
+        whole = size is None or (origin == (0, 0) and tuple(size) == (cam.width, cam.height))
+        # A whole image reads the whole light view, as it always did (a part of it, rendered
+        # alone, may differ from the whole view's crop on a pixel of the shadow's edge).
+        box = None if whole else self._light_region(camera_to_light, size, cam.width, cam.height)
         light = self.light_view_mask(cam, box)
         if box is not None:
             camera_to_light = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]]) @ camera_to_light
