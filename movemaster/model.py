@@ -200,10 +200,7 @@ class RobotModel:
         (:attr:`finger_reach_mm` beyond the tool point) less the open fingers' half gap
         wherever the roll turns it (a tilted gripper's fingers reach lower on one side)."""
         _, s, e, p = (math.radians(j) for j in joints[:4])
-        a1, a2, a3 = s, s + e, s + e + p
-        wrist_z = self.base_to_shoulder_mm + self.upper_arm_mm * math.sin(a1) + self.forearm_mm * math.sin(a2)
-        tips_z = wrist_z + (self.hand_mm + self.finger_reach_mm) * math.sin(a3)
-        return min(wrist_z, tips_z - self.gripper_open_mm / 2.0 * abs(math.cos(a3)))
+        return float(self._hand_low_z(np.array(s), np.array(e), np.array(p)))
 
     def check_hand_clear(self, joints: Sequence[float], what: str = "the target") -> None:
         """Raise :class:`LimitError` if the hand at ``joints`` reaches below
@@ -229,8 +226,18 @@ class RobotModel:
         """The lowest z of the hand (mm, :meth:`hand_low_z`) on the joint-interpolated path
         from ``start`` to ``target``, end poses included, and how far along it is (0..1)."""
         n = self.joint_path_samples(start, target)
-        delta = [b - a for a, b in zip(start, target)]
-        return min((self.hand_low_z([a + d * i / n for a, d in zip(start, delta)]), i / n) for i in range(n + 1))
+        f = np.arange(n + 1) / n
+        q = np.radians(np.asarray(start[:4], dtype=float) + f[:, None] * np.subtract(target[:4], start[:4]))
+        lows = self._hand_low_z(q[:, 1], q[:, 2], q[:, 3])  # all samples at once: a grasp checks ~1,000 of them
+        i = int(np.argmin(lows))
+        return float(lows[i]), float(f[i])
+
+    def _hand_low_z(self, s: np.ndarray, e: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """:meth:`hand_low_z` of shoulder, elbow and pitch angles (radians, arrays)."""
+        a1, a2, a3 = s, s + e, s + e + p
+        wrist_z = self.base_to_shoulder_mm + self.upper_arm_mm * np.sin(a1) + self.forearm_mm * np.sin(a2)
+        tips_z = wrist_z + (self.hand_mm + self.finger_reach_mm) * np.sin(a3)
+        return np.minimum(wrist_z, tips_z - self.gripper_open_mm / 2.0 * np.abs(np.cos(a3)))
 
     def check_joint_path(self, start: Sequence[float], target: Sequence[float], what: str = "the move") -> None:
         """Raise :class:`LimitError` if the hand dips below :attr:`workspace_floor_mm`
