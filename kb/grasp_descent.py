@@ -162,7 +162,7 @@ class Descent:
         moved_px = np.zeros(N_IMAGE)  # what the step made on the way changes in d, by the Jacobian
         if hover is not None:
             moved_px = jac @ np.subtract(hover[:3], self.arm.joints[:3])
-        elif recalled.drop_px is not None:
+        elif cfg.straight_aim_by_drops and recalled.drop_px is not None:
             # Where this drop should land (the hover's d plus what drops near here did):
             # a step on the way makes up the difference from the recalled offset.
             aim = d0 + recalled.drop_px - recalled.offset_px

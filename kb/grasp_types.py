@@ -97,6 +97,14 @@ class GraspConfig:
     #: landings outside ``straight_tolerance_px``), but adaptive's recall alone fell from
     #: 94 % to 82 % at 12 px for the same 4.78 s.
     straight_handoff_px: float = 0.0
+    #: The straight drop aims by what drops near here did in the images (``kb.grasp_descent``,
+    #: ``Memory.learn_drop``): a sideways part of the same motion makes up where the drop
+    #: would land against the recalled offset. Off by default: on the geometric cameras it
+    #: cut the landing error from 1.6 to 0.8 px median and paper's grasp from 5.27 to
+    #: 5.16 s (seeds 1-3, late), but through rendered frames it closed paper's grasps
+    #: further from the grasp point (seed 1, 60 trials: 1.70 against 1.45 mm median; the
+    #: fingers round the object bias the bottom look the drop is learned from).
+    straight_aim_by_drops: bool = False
     #: The most the straight descent moves sideways on its way (mm, from the arm's own
     #: kinematics): past it the approach's error is not what a last step corrects.
     straight_handoff_max_mm: float = 12.0

@@ -643,3 +643,30 @@ def test_with_a_handoff_the_straight_descent_makes_the_approachs_last_step_on_it
     pairs = [(o.looks, off[i][0].looks) for i, (o, _) in enumerate(on) if o.last_step_down and off[i][0].straight_descent]
     assert len(pairs) >= 5 and np.mean([a for a, _ in pairs]) < np.mean([b for _, b in pairs]), pairs
     assert max(e for _, e in handed) < 5.0, [round(e, 2) for _, e in handed]
+
+
+def test_aimed_by_the_drops_seen_the_straight_descent_needs_fewer_corrections():
+    """``straight_aim_by_drops``: the memory learns what each straight drop did in the
+    images and the next drop near there aims by it; on these cameras the landings need the
+    grasp servo less often, every grasp succeeds, and they close as near the grasp point."""
+    runs = {}
+    for aim in (False, True):
+        arm, cams, ctl = rig(kb=KnowledgeBase(), straight_aim_by_drops=aim)
+        closed: list[float] = []
+        real_close = arm.close_gripper
+
+        def close(real_close=real_close, cams=cams, closed=closed):
+            closed.append(_grasp_height_error(cams))
+            real_close()
+
+        arm.close_gripper = close
+        outs = []
+        for obj in placements(60, seed=8):
+            cams.object_xyz = obj
+            outs.append((ctl.grasp(check=over_object(cams)), None))
+            outs[-1] = (outs[-1][0], closed[-1])
+        runs[aim] = [(o, e) for o, e in outs[20:] if o.straight_descent]
+    off, on = runs[False], runs[True]
+    assert len(on) >= 20 and all(o.success for o, _ in on + off)
+    assert np.mean([o.grasp_motions for o, _ in on]) < np.mean([o.grasp_motions for o, _ in off])
+    assert np.median([e for _, e in on]) <= np.median([e for _, e in off]) + 0.3
