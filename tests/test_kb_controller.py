@@ -492,13 +492,9 @@ def _grasp_height_error(cams, cfg=GraspConfig()):
     return float(np.linalg.norm(cams.gripper_world() - (cams.object_xyz + np.array([0.0, 0.0, cfg.grasp_mm]))))
 
 
-def test_once_learned_the_descent_goes_straight_down_and_closes_where_the_measured_one_did():
-    """The memory recalls how deep grasps near this one closed and at what image offset:
-    after a few grasps the descent is one motion down, a look and at most a small
-    correction (fewer motions and looks than measuring the line), and it closes about as
-    near the grasp point as the measured descent does; one that missed is measured."""
-    closed = []
-    arm, cams, ctl = rig(kb=KnowledgeBase())
+def _closings(arm, cams) -> list[float]:
+    """Where each closing of ``arm``'s gripper happened (:func:`_grasp_height_error`), from now on."""
+    closed: list[float] = []
     real_close = arm.close_gripper
 
     def close():
@@ -506,6 +502,28 @@ def test_once_learned_the_descent_goes_straight_down_and_closes_where_the_measur
         real_close()
 
     arm.close_gripper = close
+    return closed
+
+
+def _grasps_closing(n: int, seed: int, **cfg):
+    """``n`` grasps of a fresh rig (settings ``cfg``) on placements of ``seed``: each
+    outcome with where its gripper last closed."""
+    arm, cams, ctl = rig(kb=KnowledgeBase(), **cfg)
+    closed = _closings(arm, cams)
+    outs = []
+    for obj in placements(n, seed=seed):
+        cams.object_xyz = obj
+        outs.append((ctl.grasp(check=over_object(cams)), closed[-1]))
+    return outs
+
+
+def test_once_learned_the_descent_goes_straight_down_and_closes_where_the_measured_one_did():
+    """The memory recalls how deep grasps near this one closed and at what image offset:
+    after a few grasps the descent is one motion down, a look and at most a small
+    correction (fewer motions and looks than measuring the line), and it closes about as
+    near the grasp point as the measured descent does; one that missed is measured."""
+    arm, cams, ctl = rig(kb=KnowledgeBase())
+    closed = _closings(arm, cams)
     outs, last = [], []
     for obj in placements(80, seed=8):
         cams.object_xyz = obj
@@ -531,14 +549,7 @@ def test_a_recalled_depth_the_look_disagrees_with_is_measured_instead(caplog):
     arm, cams, ctl = rig(kb=KnowledgeBase())
     real = ctl.memory.learn_descent
     ctl.memory.learn_descent = lambda target, depth, offset, vertical=None: real(target, depth - 25.0, offset, vertical)
-    closed = []
-    real_close = arm.close_gripper
-
-    def close():
-        closed.append(_grasp_height_error(cams))
-        real_close()
-
-    arm.close_gripper = close
+    closed = _closings(arm, cams)
     outs = []
     with caplog.at_level("INFO", logger="kb.grasp_descent"):
         for obj in placements(30, seed=9):
@@ -614,24 +625,7 @@ def test_with_a_handoff_the_straight_descent_makes_the_approachs_last_step_on_it
     """``straight_handoff_px``: with a learned descent to follow, the approach stops that
     close to its goal and the straight descent corrects the rest in the same tool motion
     down; every grasp still succeeds and closes as near the grasp point, in fewer looks."""
-    runs = {}
-    for handoff in (0.0, 12.0):
-        arm, cams, ctl = rig(kb=KnowledgeBase(), straight_handoff_px=handoff)
-        closed: list[float] = []
-        real_close = arm.close_gripper
-
-        def close(real_close=real_close, cams=cams, closed=closed):
-            closed.append(_grasp_height_error(cams))
-            real_close()
-
-        arm.close_gripper = close
-        outs = []
-        for obj in placements(60, seed=8):
-            cams.object_xyz = obj
-            out = ctl.grasp(check=over_object(cams))
-            outs.append((out, closed[-1]))
-        runs[handoff] = outs
-    off, on = runs[0.0], runs[12.0]
+    off, on = (_grasps_closing(60, 8, straight_handoff_px=handoff) for handoff in (0.0, 12.0))
     assert all(o.success for o, _ in off + on), [o.reason for o, _ in on if not o.success]
     assert not any(o.last_step_down for o, _ in off)
     handed = [(o, e) for o, e in on if o.last_step_down]
@@ -649,24 +643,8 @@ def test_aimed_by_the_drops_seen_the_straight_descent_needs_fewer_corrections():
     """``straight_aim_by_drops``: the memory learns what each straight drop did in the
     images and the next drop near there aims by it; on these cameras the landings need the
     grasp servo less often, every grasp succeeds, and they close as near the grasp point."""
-    runs = {}
-    for aim in (False, True):
-        arm, cams, ctl = rig(kb=KnowledgeBase(), straight_aim_by_drops=aim)
-        closed: list[float] = []
-        real_close = arm.close_gripper
-
-        def close(real_close=real_close, cams=cams, closed=closed):
-            closed.append(_grasp_height_error(cams))
-            real_close()
-
-        arm.close_gripper = close
-        outs = []
-        for obj in placements(60, seed=8):
-            cams.object_xyz = obj
-            outs.append((ctl.grasp(check=over_object(cams)), None))
-            outs[-1] = (outs[-1][0], closed[-1])
-        runs[aim] = [(o, e) for o, e in outs[20:] if o.straight_descent]
-    off, on = runs[False], runs[True]
+    off, on = ([(o, e) for o, e in _grasps_closing(60, 8, straight_aim_by_drops=aim)[20:] if o.straight_descent]
+               for aim in (False, True))
     assert len(on) >= 20 and all(o.success for o, _ in on + off)
     assert np.mean([o.grasp_motions for o, _ in on]) < np.mean([o.grasp_motions for o, _ in off])
     assert np.median([e for _, e in on]) <= np.median([e for _, e in off]) + 0.3
