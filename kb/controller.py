@@ -218,8 +218,9 @@ class GraspController:
             low = self.arm.model.hand_low_z(self.arm.model.vertical_joints(ctx.start_waist + control[0], control[1], control[2], q[4]))
             self._hover_hand_z = low if self._hover_hand_z is None else min(self._hover_hand_z, low)
         # What a straight drop did in the images is a measurement of its own: learned
-        # whenever its bottom look agreed with the recall, the grasp's end aside.
-        if self.memory is not None and descent.drop_px is not None:
+        # whenever its bottom look agreed with the recall, the grasp's end aside (and
+        # only when drops aim the descent: otherwise nothing reads them).
+        if self.memory is not None and cfg.straight_aim_by_drops and descent.drop_px is not None:
             self.memory.learn_drop(ctx.key_px, descent.drop_px, goal_vertical)
         # Learned from measured descents only: a straight one closes on the recall's own
         # aim, and learning it would spread that aim over the neighbourhood.
