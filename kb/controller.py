@@ -432,7 +432,7 @@ class GraspController:
         told it moved unseen (after an arm motion) or left as they are."""
         seen = self._start_seen.get(pose)
         if seen is not None:
-            self.observer.predict("gripper", seen)
+            self.observer.back_at("gripper", seen)
         elif pose != READY:
             self.observer.moved_unseen("gripper")  # nobody knows where the marker went in the images
 

@@ -75,6 +75,7 @@ class ServoResult:
     resights: int = 0  # looks from above at an object a finger hid
     returns: int = 0  # motions back to the last pose where both targets were seen
     roll_turns: int = 0  # wrist-roll turns to look past a finger
+    bridged_looks: int = 0  # looks whose gripper was taken where the step should have put it in a camera
     locked_steps: int = 0  # steps made with a joint held, the full step leaving the limits
     #: The part of the last error no motion could change (px, :func:`reachable_part`):
     #: ``error_px`` is the rest.
@@ -148,6 +149,8 @@ class TrialAndError:
         #: given to the observer again before each look until both are seen, in this run
         #: or, if it ended first, the next.
         self.hint: list[list[tuple[float, float] | None] | None] | None = None
+        #: The hint is where both were seen at the pose the arm is back at (Observer.back_at).
+        self.hint_exact = False
 
     def run(
         self,
@@ -223,6 +226,7 @@ class _Run:
         self.config = config or servo.config
         self.track, self.result, self.base = track, result, base
         self.last_seen: tuple[float, ...] | None = None  # joints of the last view of both targets
+        self.bridged = 0  # looks in a row whose gripper was bridged in a camera (see :meth:`_bridged`)
         self.seen_at: list[list[tuple[float, float] | None] | None] | None = None  # both targets there
 
     # -- where the arm is ---------------------------------------------------------------
@@ -286,7 +290,7 @@ class _Run:
         j, dq = np.asarray(jacobian, dtype=float), np.asarray(dq, dtype=float)
         g = obs.gripper.point("gripper") + j[:, 1:] @ dq[1:]
         o = None if self.track.point is None else self.track.point - j[:, 0] * dq[0]
-        self.servo.hint = [split_uv(g), split_uv(o)]
+        self.servo.hint, self.servo.hint_exact = [split_uv(g), split_uv(o)], False
         self.hint_again()
 
     def hint_again(self) -> None:
@@ -294,17 +298,20 @@ class _Run:
         before each look there: a tracker drops its window on an ambiguous view."""
         if self.servo.hint is None:
             return
+        tell = self.observer.back_at if self.servo.hint_exact else self.observer.predict
         for name, uv in zip(("gripper", "object"), self.servo.hint):
             if uv is not None:
-                self.observer.predict(name, uv)
+                tell(name, uv)
 
-    def see(self, obs: Observation | None = None) -> tuple[Observation, np.ndarray]:
+    def see(self, obs: Observation | None = None, *, bridge: bool = False) -> tuple[Observation, np.ndarray]:
         """An observation in which both targets are seen, and its d = G - O.
 
         ``obs`` (if given) is tried first. A target out of sight is looked for again
-        without moving (a dropped frame, a passing glitch), then from the last pose at
-        which both were seen, and last (a gripper hidden, not ambiguous) with the wrist
-        roll turned (``roll_turns_deg``); only then is sight lost (:class:`NotVisibleError`)."""
+        without moving (a dropped frame, a passing glitch); with ``bridge`` (after an
+        approach step) a gripper seen in one camera is then bridged in the other
+        (:meth:`_bridged`); else it is looked for from the last pose at which both were
+        seen, and last (a gripper hidden, not ambiguous) with the wrist roll turned
+        (``roll_turns_deg``); only then is sight lost (:class:`NotVisibleError`)."""
         cfg, result = self.config, self.result
         looks = 0
         turns = 0
@@ -319,16 +326,20 @@ class _Run:
                 self.last_seen = self.pose
                 self.seen_at = [split_uv(obs.gripper.as_list()), split_uv(self.track.point)]
                 self.servo.hint = None
+                self.bridged = 0
                 return obs, d
             except NotVisibleError as exc:
                 hidden_gripper = hidden_not_ambiguous(obs)
-                obs = None
+                seen, obs = obs, None
                 self.settle()
                 if looks < cfg.relooks:
                     looks += 1
                     result.relooks += 1
                     log.debug("not seen (%s): looking again", exc)
                     continue
+                across = self._bridged(seen) if bridge else None
+                if across is not None:
+                    return across
                 if self.last_seen is None or result.returns >= cfg.max_returns or tuple(self.arm.joints) == self.last_seen:
                     # The last resort before sight is lost: a hidden marker with the wrist
                     # roll turned (a finger, not a look-alike, in front of it).
@@ -342,10 +353,43 @@ class _Run:
                     continue
                 log.info("not seen after a motion (%s): back to the last pose where both were seen", exc)
                 self.arm.move_to_joints(self.last_seen)
-                self.servo.hint = self.seen_at
+                self.servo.hint, self.servo.hint_exact = self.seen_at, True
                 result.motions += 1
                 result.returns += 1
                 looks = 0
+
+    def _bridged(self, obs: Observation) -> tuple[Observation, np.ndarray] | None:
+        """``obs`` with its gripper, seen in one camera only, taken in the other where the
+        last step's hint put it (``ServoConfig.bridge_gripper_looks``), and its d; None
+        when that does not apply: seen in neither camera, at the image border (leaving the
+        view), no hint for that camera, the looks in a row spent, or the object not seen."""
+        cfg = self.config
+        g, hint = obs.gripper, self.servo.hint
+        if self.bridged >= cfg.bridge_gripper_looks or hint is None or hint[0] is None or self.servo.hint_exact:
+            return None
+        missing = [c for c in (0, 1) if not g.valid_in(c)]
+        if len(missing) != 1 or g.refused_as(missing[0], "border"):
+            return None
+        c = missing[0]
+        uv = hint[0][c]
+        if uv is None:
+            return None
+        pts = list(g.uv)
+        pts[c] = (float(uv[0]), float(uv[1]))
+        sig = list(g.sigma)
+        sig[c] = cfg.bridge_sigma_px
+        reasons = list(g.reasons)
+        reasons[c] = f"bridged where the step should have put it ({reasons[c]})"
+        bridged = replace(obs, gripper=replace(g, uv=tuple(pts), sigma=tuple(sig), reasons=tuple(reasons), kinds=("", "")))
+        try:
+            d = self.track.difference(bridged, self.arm.joints[0], self.servo.jacobian)
+        except NotVisibleError:
+            return None
+        self.bridged += 1
+        self.result.bridged_looks += 1
+        log.info("gripper not seen in camera %d (%s): taken where the step should have put it, (%.1f, %.1f)", c + 1,
+                 g.reasons[c], *pts[c])
+        return bridged, d
 
     def measure_jacobian(self, obs: Observation, scale: float = 1.0) -> tuple[np.ndarray, Observation]:
         """One test motion per control word; the Jacobian of d and the last observation."""
@@ -433,7 +477,7 @@ class _Run:
         """A look back where the arm looked from above from, the marker expected where it
         was seen there (``back_at``, per camera)."""
         if back_at is not None:
-            self.observer.predict("gripper", back_at)
+            self.observer.back_at("gripper", back_at)
         return self.observer.observe()
 
     def _look_up_there(self) -> Observation:
@@ -542,7 +586,7 @@ class _Run:
         result.motions += 1
         result.test_motions += 1
         if v is not None:
-            self.servo.hint = [split_uv(g0 + v * dz), split_uv(self.track.point)]
+            self.servo.hint, self.servo.hint_exact = [split_uv(g0 + v * dz), split_uv(self.track.point)], False
             self.hint_again()
         returns = result.returns
         p.obs, d_new = self.see()
@@ -612,7 +656,7 @@ class _Run:
         returns = result.returns
         self.move(dq)
         result.motions += 1
-        p.obs, d_new = self.see()
+        p.obs, d_new = self.see(bridge=True)
         moved = np.array(self.arm.joints[:3]) - q0  # the step, or less after a return
         if result.returns > returns:
             # Where the step went, a target was out of sight (behind a finger, merged

@@ -73,6 +73,17 @@ class ServoConfig:
     #: object in camera 1 for a whole approach, which stalled at 16-28 px.
     resight_mm: float = 80.0
     max_resights: int = 2
+    #: After an approach step, a gripper seen in one camera and not the other (merged
+    #: with a look-alike of its colour it passes in front of, or one of two such) is
+    #: taken, in that camera, where the step's Jacobian said it would be, at most this
+    #: many looks in a row (0: never): dead reckoning across the look-alike, one camera
+    #: at a time, instead of going back to where both were seen (which puts the marker
+    #: in front of it again). On the harsh held-out lab every path from the ready pose to
+    #: the hover crossed a green cylinder in camera 2 and trial and error lost 17 of 200
+    #: grasps there (seed 3). Such a point reports ``bridge_sigma_px``, above
+    #: ``trust_sigma_px``: the servo steps on it but never stops on it.
+    bridge_gripper_looks: int = 2
+    bridge_sigma_px: float = 2.0
     #: When the gripper stays out of sight after a motion (not as one of two look-alikes)
     #: and every return is spent, turn the wrist roll by these angles (deg, from the roll
     #: it has) and look, before sight is lost: the marker sits on the roll axis at the

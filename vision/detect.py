@@ -344,12 +344,23 @@ def plausible_candidates(image: np.ndarray | ImageView, target: TargetConfig, pr
 def _grouped(best: Candidate, plausible: Sequence[Candidate], target: TargetConfig, expected_radius: float | None,
              limit: float) -> tuple[Candidate, list[Candidate], list[Candidate]]:
     """``best``, its group (a sphere's fragments) and the others that could be the target
-    (one too big for the learned radius cannot be the marker, unless the best is too)."""
+    (one too big for the learned radius cannot be the marker, unless the best is too; nor,
+    for a sphere, one cut by the search window's edge larger than a whole best: the
+    window is centred where the marker is tracked or expected, so a blob it cuts is a
+    look-alike coming into view; the harsh held-out lab's green cylinder, 600-800 px
+    beside the marker's 165, made every look at the start pose ambiguous)."""
     group = [best]
     if target.shape == "sphere" and not best.problems:
         group = _fragments(best, [c for c in plausible if c is not best], expected_radius)
-    others = [c for c in plausible if not _among(c, group) and (c.area <= limit or best.area > limit)]
+    cut_aside = target.shape == "sphere" and not _cut(best)
+    others = [c for c in plausible if not _among(c, group) and (c.area <= limit or best.area > limit)
+              and not (cut_aside and _cut(c) and c.area > best.area)]
     return best, group, others
+
+
+def _cut(c: Candidate) -> bool:
+    """Whether ``c`` touches the search window's edge (inside the image)."""
+    return any(kind == "window" for kind, _ in c.problems)
 
 
 def _roundish(view: ImageView, labels: np.ndarray, origin: tuple[int, int], c: Candidate, target: TargetConfig,

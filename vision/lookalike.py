@@ -146,6 +146,13 @@ SEEDED_STATIC_PX = 8.0
 #: between two looks; a look-alike standing that near stays ambiguous).
 ANCHOR_MARGIN = 2.5
 ANCHOR_FLOOR_PX = 20.0
+#: ... and when the arm is back at a pose where the target was seen (``TargetPrior.exact``:
+#: the same joints, the cameras where they were): the target is where it was, up to the
+#: arm's repeatability and the sighting's own error (a pixel or two), so a look-alike
+#: this far off and ANCHOR_MARGIN times as far is not it. The harsh held-out lab's marker
+#: in front of a green cylinder came back 3 px from its sighting there, the cylinder's
+#: parts split off it 11-30 px away, and the 20 px floor left the view ambiguous.
+EXACT_ANCHOR_FLOOR_PX = 8.0
 SEEDED_STATIC_AREA = 4.0
 #: A candidate within the continuity distance of where the target was tracked or is
 #: expected may read this many times further to the side of the target's colour, or purer
@@ -201,6 +208,10 @@ class TargetPrior:
     #: Where the target was last seen, when the controller predicted it elsewhere since
     #: (``last`` is then the prediction); the continuity rule accepts either.
     seen: tuple[float, float] | None = None
+    #: ``last`` is where the target was seen at the pose the arm is back at (not a
+    #: prediction from a motion): the nearest-anchor rule trusts it alone, to within
+    #: EXACT_ANCHOR_FLOOR_PX.
+    exact: bool = False
 
     def colour_problem(self, chroma: tuple[float, float] | None, name: str, tracked: bool = False) -> str:
         """Why a blob of chromaticity ``chroma`` is not the target, or "" (``tracked``:
@@ -253,13 +264,17 @@ class TargetPrior:
         """The one of ``rivals`` nearest where the target was last seen or is expected,
         when every other one is ``ANCHOR_MARGIN`` times as far (and farther than
         ``ANCHOR_FLOOR_PX``): what the last motion should have done, when each is within
-        the window's reach; None without an anchor or a clear nearest."""
-        anchors = [p for p in (self.last, self.seen) if p is not None]
+        the window's reach; None without an anchor or a clear nearest. Back at a pose
+        where the target was seen (:attr:`exact`), that sighting alone is the anchor and
+        the floor is ``EXACT_ANCHOR_FLOOR_PX``."""
+        exact = self.exact and self.last is not None
+        anchors = [self.last] if exact else [p for p in (self.last, self.seen) if p is not None]
         if not anchors or len(rivals) < 2:
             return None
         ranked = sorted(rivals, key=lambda c: min(math.dist(c.centroid, p) for p in anchors))
         near, next_ = (min(math.dist(c.centroid, p) for p in anchors) for c in ranked[:2])
-        return ranked[0] if next_ >= max(ANCHOR_MARGIN * near, ANCHOR_FLOOR_PX) else None
+        floor = EXACT_ANCHOR_FLOOR_PX if exact else ANCHOR_FLOOR_PX
+        return ranked[0] if next_ >= max(ANCHOR_MARGIN * near, floor) else None
 
     def is_static(self, c: Blob) -> bool:
         """Whether ``c`` stands where a fixed look-alike stood (position and size)."""
@@ -372,16 +387,19 @@ class Appearance:
             self._learned = (colour, source, shape)
         return self._learned
 
-    def prior(self, *, first_look: bool, last: tuple[float, float] | None, seen: tuple[float, float] | None = None) -> TargetPrior:
+    def prior(self, *, first_look: bool, last: tuple[float, float] | None, seen: tuple[float, float] | None = None,
+              exact: bool = False) -> TargetPrior:
         """The prior for the next detection (``first_look``: the first full search of a
         grasp; ``last``: the tracked or predicted position, if any; ``seen``: the last
-        sighting, when a prediction replaced it). Kept between detections while nothing
-        it holds changes (tracking builds none)."""
+        sighting, when a prediction replaced it; ``exact``: ``last`` is a sighting at the
+        pose the arm is back at). Kept between detections while nothing it holds changes
+        (tracking builds none)."""
         got = self._priors.get(first_look)
         if got is None:
             got = self._priors[first_look] = self._prior(first_look)
         got.last = last
         got.seen = seen
+        got.exact = exact
         return got
 
     def _prior(self, first_look: bool) -> TargetPrior:

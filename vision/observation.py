@@ -161,6 +161,14 @@ class Observer(ABC):
         and prefers, among look-alikes, the candidate nearest it. Only a hint: what is
         observed is still what is seen. Does nothing unless overridden."""
 
+    def back_at(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        """A hint before the next :meth:`observe`: the arm is back at a pose where
+        ``target`` was seen at ``uv`` (per camera; None: not seen there), with the cameras
+        where they were, so it is there again within a pixel or two: a look-alike a few
+        pixels off is not it, and where it was seen since (at the pose just left) says
+        nothing. Stronger than :meth:`predict`, which it defaults to."""
+        self.predict(target, uv)
+
     def depth_changed(self, target: str) -> None:
         """A hint before the next :meth:`observe`: ``target``'s distance from the cameras
         may have changed since it was last seen (the cameras ride on the waist, which
@@ -206,6 +214,9 @@ class ObserverWrapper(Observer):
 
     def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
         self.inner.predict(target, uv)
+
+    def back_at(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        self.inner.back_at(target, uv)
 
     def depth_changed(self, target: str) -> None:
         self.inner.depth_changed(target)

@@ -223,13 +223,18 @@ class VisionObserver(Observer):
             out.append(draw_detections(image, [dets[name][c] for name in TARGETS], label=label))
         return out[0], out[1]
 
-    def predict(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None], *, exact: bool = False) -> None:
         """Hand each camera's tracker of ``target`` the position it is expected at (one
         inside the image; see :meth:`Observer.predict`)."""
         w, h = self.image_size
         for cam, p in enumerate(uv[:N_CAMERAS]):
             if p is not None and 0.0 <= p[0] < w and 0.0 <= p[1] < h:
-                self.trackers[cam][target].predict(p)
+                self.trackers[cam][target].predict(p, exact=exact)
+
+    def back_at(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        """Each camera's tracker of ``target`` told it is where it was seen at this pose
+        (see :meth:`Observer.back_at`)."""
+        self.predict(target, uv, exact=True)
 
     def depth_changed(self, target: str) -> None:
         """Tell each camera's tracker of ``target`` that its size may have changed (see

@@ -66,6 +66,8 @@ class Tracker:
         # ``_last`` away from it; see :meth:`predict`).
         self._seen: tuple[float, float] | None = None
         self._seen_age = 0
+        # ``_last`` is a sighting at the pose the arm is back at (see :meth:`predict`).
+        self._exact = False
         # Size samples of recent valid (whole) detections.
         self._history: deque[_Sample] = deque(maxlen=max(self.config.area_history, 1))
         self._pending: list[_Sample] = []
@@ -96,6 +98,7 @@ class Tracker:
         self._last = None
         self._last_side = 0
         self._seen = None
+        self._exact = False
         self._history.clear()
         self._pending.clear()
         self._first_look = True
@@ -109,6 +112,7 @@ class Tracker:
         self._last = None
         self._last_side = 0
         self._seen = None
+        self._exact = False
         self._pending.clear()
 
     def expect_rescale(self) -> None:
@@ -120,14 +124,20 @@ class Tracker:
         partly hidden. Holds until the next valid view."""
         self._rescale_pending = True
 
-    def predict(self, uv: tuple[float, float]) -> None:
+    def predict(self, uv: tuple[float, float], *, exact: bool = False) -> None:
         """Expect the target near ``uv`` at the next update (its controller knows how it
         is about to move): the window is centred there, and among look-alikes of similar
         size a candidate within the continuity distance of it, or of the last sighting,
         is the target (a prediction can be wrong: a step the arm did not make in full).
         After an ambiguous view, where the window was dropped, this is what finds it
-        again."""
+        again. ``exact``: ``uv`` is where the target was seen at the pose the arm is back
+        at, so the last sighting elsewhere says nothing and a look-alike a few pixels
+        off is not it (:data:`vision.lookalike.EXACT_ANCHOR_FLOOR_PX`); until the next
+        update."""
         self._last = (float(uv[0]), float(uv[1]))
+        self._exact = exact
+        if exact:
+            self._seen = None
 
     @property
     def position(self) -> tuple[float, float] | None:
@@ -164,7 +174,8 @@ class Tracker:
         return min(max(float(statistics.median(fills)), lo), hi) if fills else 1.0
 
     def _detect(self, view: ImageView, roi: Rect | None, expected: float | None, shape: tuple[float, float] | None) -> Detection:
-        prior = self.appearance.prior(first_look=self._first_look and roi is None, last=self._last, seen=self._recent_sighting())
+        prior = self.appearance.prior(first_look=self._first_look and roi is None, last=self._last, seen=self._recent_sighting(),
+                                      exact=self._exact)
         fresh = self._edge_width is None or self._edge_age >= self.config.edge_every
         target = self.target
         if self._turned():
@@ -216,6 +227,13 @@ class Tracker:
         view = as_view(image)
         self.updates += 1
         self._edge_age += 1
+        try:
+            return self._update(view)
+        finally:
+            self._exact = False
+
+    def _update(self, view: ImageView) -> Detection:
+        """The body of :meth:`update`."""
         self._seen_age += 1
         expected, shape = self.expected_area, self.expected_shape
         roi = self.window(view.size)
