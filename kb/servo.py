@@ -402,6 +402,13 @@ class _Run:
             step[i] = self.config.test_step_deg[i] * scale
             ways = [s for s in (step, -step) if self.feasible(s)]
             if not ways:
+                # The pose itself may lie within the servo's margin of a limit (that of a
+                # joint the test motion does not move, or of the hand's height): a test
+                # motion that stays within the arm's own margin, at full or half length,
+                # still measures the column.
+                ways = [s for s in (step, -step, step / 2, -step / 2)
+                        if step_within_limits(self.arm, self.pose, s, 0.0)][:2]
+            if not ways:
                 raise LimitError(f"no room for a test motion of joint {i} within the joint limits")
             for way in ways:  # one way first; if its end is not seen (a look-alike behind the marker), the other
                 q0 = np.array(self.arm.joints[:3])

@@ -25,13 +25,17 @@ import numpy as np
 
 from .appearance_model import LossWatch, TargetModel, detection_pixels, follow
 from .config import TargetConfig
-from .detect import Detection
+from .detect import SPLIT_NOTE, Detection
 from .saturated import colour_distance
 
 log = logging.getLogger(__name__)
 
 #: A detection lends its pixels only when the marker's outline says at most this much of
-#: it is hidden (a finger or the object in front mixes other pixels in).
+#: it is hidden (a finger or the object in front mixes other pixels in), and not when it
+#: was split from a look-alike of its colour: the split keeps the pixels nearest the
+#: colour in use, which read purer than the whole marker, and following them makes the
+#: next split cut deeper (on the harsh held-out lab the marker's colour ran from (0.23,
+#: 0.65) to (0.19, 0.75) in twelve grasps, after which the marker itself no longer fit).
 CONFIDENT_HIDDEN = 0.1
 #: The detector gets the followed colour once it lies this far (colour_distance) from the
 #: one in use, or its brightness floor this many grey levels: rebuilding the detector's
@@ -70,7 +74,7 @@ class AppearanceFollower:
         for name, model in self.models.items():
             target = self.target(name)
             pixels = [detection_pixels(img, d, target) for img, d in zip(images, detections.get(name, ()))
-                      if d.valid and d.bbox is not None and d.hidden <= CONFIDENT_HIDDEN]
+                      if d.valid and d.bbox is not None and d.hidden <= CONFIDENT_HIDDEN and SPLIT_NOTE not in d.note]
             if not pixels:
                 continue
             step = follow(model, np.concatenate(pixels))
