@@ -158,10 +158,11 @@ class GraspConfig:
     #: (about 1 mm on the twin) and accepts 2 px when its motions run out (the two
     #: cameras' views of the grasp point can disagree by a pixel). No wrist-roll turns:
     #: the fingers straddle the object there, and a turn would push it (three motions of
-    #: its 14 besides).
+    #: its 14 besides). No bridging of the gripper across a look-alike either: a step on a
+    #: point not seen is a step the fingers may take into the object.
     grasp_servo: ServoConfig = field(default_factory=lambda: ServoConfig(
         tolerance_px=1.0, accept_px=2.0, test_step_deg=(1.0, 1.0, 1.0), max_step_deg=(4.0, 4.0, 4.0), max_motions=14,
-        roll_turns_deg=(), set_aside_unreachable=False))
+        roll_turns_deg=(), set_aside_unreachable=False, bridge_gripper_looks=0))
 
 
 @dataclass(frozen=True)

@@ -663,7 +663,7 @@ class _Run:
         returns = result.returns
         self.move(dq)
         result.motions += 1
-        p.obs, d_new = self.see(bridge=True)
+        p.obs, d_new = self.see(bridge=err > cfg.bridge_above_px)
         moved = np.array(self.arm.joints[:3]) - q0  # the step, or less after a return
         if result.returns > returns:
             # Where the step went, a target was out of sight (behind a finger, merged

@@ -81,9 +81,13 @@ class ServoConfig:
     #: in front of it again). On the harsh held-out lab every path from the ready pose to
     #: the hover crossed a green cylinder in camera 2 and trial and error lost 17 of 200
     #: grasps there (seed 3). Such a point reports ``bridge_sigma_px``, above
-    #: ``trust_sigma_px``: the servo steps on it but never stops on it.
+    #: ``trust_sigma_px``: the servo steps on it but never stops on it. Only on the way,
+    #: while the error before the step was above ``bridge_above_px``: near the goal the
+    #: gripper is near the object, and steps taken on a bridged point there pushed the
+    #: object over (the harsh lab, paper seed 1: four bridged looks in a row at 2-12 px).
     bridge_gripper_looks: int = 2
     bridge_sigma_px: float = 2.0
+    bridge_above_px: float = 20.0
     #: When the gripper stays out of sight after a motion (not as one of two look-alikes)
     #: and every return is spent, turn the wrist roll by these angles (deg, from the roll
     #: it has) and look, before sight is lost: the marker sits on the roll axis at the

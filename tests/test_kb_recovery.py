@@ -534,3 +534,96 @@ def test_a_descent_stopped_by_a_lost_gripper_still_reports_its_motions() -> None
     out = ctl.grasp(check=over)
     assert not out.success and out.reason.startswith("not visible: gripper not seen 20 mm below the hover")
     assert out.grasp_motions == 3 + len(ctl.config.servo.roll_turns_deg)  # up, back, down; the roll turns
+
+
+def hide_in_camera2(obs: Observation, kind: str = "ambiguous") -> Observation:
+    """The gripper seen in camera 1 only: in camera 2 one of two look-alikes (``kind``)."""
+    g = obs.gripper
+    return dataclasses.replace(obs, gripper=TargetPoint((g.uv[0], None), ("", f"{kind}: a look-alike"), kinds=("", kind)))
+
+
+def _stepping(servo: TrialAndError) -> bool:
+    """Whether the servo has measured its Jacobian (its steps have begun)."""
+    return servo.jacobian is not None
+
+
+def test_a_gripper_lost_in_one_camera_after_a_step_is_bridged_there_not_returned_for() -> None:
+    """After an approach step the marker merges with a look-alike in camera 2 for three
+    looks (the look after the step and both looks again): it is taken there where the
+    step's Jacobian said it would be, and the servo steps on without going back; it
+    ends on a point seen in both cameras. With bridging off it goes back instead."""
+    for looks in (2, 0):
+        holder: dict = {}
+
+        def plan(n, o):
+            s = holder["servo"]
+            if _stepping(s) and "from" not in holder and s.hint is not None:
+                holder["from"] = n  # the first look after the first step
+            return hide_in_camera2(o) if "from" in holder and n < holder["from"] + 3 else o
+
+        arm, obs, servo, goal = rig(plan, ServoConfig(bridge_gripper_looks=looks))
+        holder["servo"] = servo
+        res = servo.run(goal)
+        assert res.success, res.reason
+        if looks:
+            assert res.bridged_looks == 1 and res.returns == 0
+        else:
+            assert res.bridged_looks == 0 and res.returns >= 1
+        assert res.observation is not None and res.observation.gripper.valid
+        assert not untrusted(res.observation, ServoConfig().trust_sigma_px)
+
+
+def test_a_bridged_point_is_never_stopped_on() -> None:
+    """Camera 2 never sees the marker again once the steps begin: at most
+    ``bridge_gripper_looks`` bridged looks in a row, then the returns, then sight is
+    lost; the servo never reports success on a bridged point."""
+    holder: dict = {}
+
+    def plan(n, o):
+        s = holder["servo"]
+        if _stepping(s) and s.hint is not None:
+            holder["from"] = n
+        return hide_in_camera2(o, "occluded") if "from" in holder else o
+
+    arm, obs, servo, goal = rig(plan)
+    holder["servo"] = servo
+    res = servo.run(goal)
+    assert not res.success
+    assert 1 <= res.bridged_looks
+    assert "lost sight" in res.reason
+
+
+def test_a_gripper_at_the_image_border_is_not_bridged() -> None:
+    """Leaving the view is not a look-alike: no bridging there."""
+    holder: dict = {}
+
+    def plan(n, o):
+        s = holder["servo"]
+        if _stepping(s) and "from" not in holder and s.hint is not None:
+            holder["from"] = n
+        return hide_in_camera2(o, "border") if "from" in holder and n < holder["from"] + 3 else o
+
+    arm, obs, servo, goal = rig(plan)
+    holder["servo"] = servo
+    res = servo.run(goal)
+    assert res.bridged_looks == 0 and res.returns >= 1
+
+
+def test_a_test_motion_from_a_pose_inside_the_servos_margin_keeps_to_the_arms_own() -> None:
+    """The arm stands 2 deg from its wrist-roll limit, inside the servo's extra margin
+    (which no waist, shoulder or elbow test motion changes): the test motions are made
+    within the arm's own margin instead of ending the grasp "no room for a test motion"."""
+    arm, obs, servo, goal = rig(lambda n, o: o)
+    roll_hi = RV_M2.joint_limits_deg[4][1]
+    q = list(arm.joints)
+    for roll in (90.0, roll_hi - RV_M2.limit_margin_deg - 1.0):  # within one move's cap each
+        q[4] = roll
+        arm.move_to_joints(q)
+    step = np.array([ServoConfig().test_step_deg[0], 0.0, 0.0])
+    assert not step_within_limits(arm, tuple(arm.joints), step, ServoConfig().limit_margin_deg)
+    res = ServoResult(success=False)
+    jac, _ = servo.measure_jacobian(res, obs.observe())
+    assert res.test_motions == 3
+    clear = rig(lambda n, o: o)
+    truth, _ = clear[2].measure_jacobian(ServoResult(success=False), clear[1].observe())
+    assert np.allclose(jac, truth, rtol=0.15, atol=0.5)

@@ -597,3 +597,25 @@ def test_the_nearest_rule_measures_in_the_one_image_that_has_a_reference() -> No
     assert _nearest([far, near], ref) == [near]
     close = pair((230.0 + 40.0 * NEAREST_MARGIN / 2, 300.0), (0.0, 0.0))
     assert _nearest([near, close], ((225.0, 300.0), None)) is None
+
+
+def test_a_marker_split_off_a_look_alike_is_not_followed(sweep) -> None:
+    """vision.following: the same whole detections under a red cast, each marked as
+    split from a look-alike (the split keeps the pixels nearest the colour in use, which
+    read purer), lend nothing to the gripper's model; the object, whole, is followed."""
+    from vision.detect import SPLIT_NOTE
+    from vision.following import AppearanceFollower
+
+    things, learned = sweep[YELLOW]
+    cast = LIGHTS["red cast"]
+    follower = AppearanceFollower({"gripper": learned.gripper, "object": learned.object}, {
+        "gripper": learned.base.gripper, "object": learned.base.object})
+    for k in range(FOLLOWED):
+        images = [image(fresh(things), c, light=cast, seed=60 + 2 * k + c)[0] for c in (0, 1)]
+        dets = {name: [detect(img, follower.target(name), sphere=learned.config.sphere) for img in images]
+                for name in ("gripper", "object")}
+        assert all(d.valid for ds in dets.values() for d in ds)
+        dets["gripper"] = [replace(d, note=SPLIT_NOTE) for d in dets["gripper"]]
+        follower.observed(images, dets)
+    assert follower.state()["gripper"]["moved"] == 0
+    assert follower.state()["object"]["moved"] > 0

@@ -335,3 +335,56 @@ def test_a_marker_with_a_look_alike_close_beside_it_is_crowded_and_one_far_off_i
         assert det.crowded == (det.clearance < CROWDED_SPAN)
     assert clearances["near"] < CROWDED_SPAN and clearances["touching"] < CROWDED_SPAN, clearances
     assert CROWDED_SPAN < clearances["far"] < math.inf and clearances["none"] == math.inf, clearances
+
+
+def test_back_at_a_seen_pose_a_look_alike_a_few_pixels_off_is_not_the_marker() -> None:
+    """The arm back at a pose where the marker was seen (``exact``): the candidate at
+    that sighting is the marker even with a look-alike of its colour and size 18 px
+    away, and where it was seen since (at the pose left, between the two) says nothing;
+    a prediction from a motion keeps the 20 px floor and stays ambiguous."""
+    decoy = ("sphere", (215.0, 271.0, 8.0), GRIPPER_RGB)
+    img, truth = _scene(obj=None, gripper=(200.3, 260.7, 8.0), extras=[decoy], seed=5)
+    assert 17.0 < math.dist((200.3, 260.7), decoy[1][:2]) < 19.0
+    for exact in (False, True):
+        tracker = Tracker(CFG.gripper, CFG.tracker)
+        tracker.predict((205.0, 264.0))
+        tracker.update(np.full_like(img, 128))  # nothing seen there
+        tracker.predict((201.0, 261.5), exact=exact)
+        d = tracker.update(img)
+        if exact:
+            assert d.valid, d.reason
+            assert math.dist(d.uv, truth["gripper"].centroid) < 0.6
+            assert "clearly nearest" in d.note
+        else:
+            assert d.kind == "ambiguous", d.reason
+
+
+def test_the_exact_anchor_ignores_a_stale_sighting_and_keeps_its_margin() -> None:
+    """TargetPrior.nearest_anchor: exact trusts ``last`` alone, with the 8 px floor
+    and the 2.5 margin; without exact, a sighting between the two candidates leaves
+    them undecided."""
+
+    class B:
+        def __init__(self, u: float, v: float) -> None:
+            self.area, self.centroid, self.per_length, self.per_width = 160, (u, v), 0.7, 0.7
+
+    marker, cylinder = B(296.0, 143.0), B(297.0, 172.0)
+    prior = TargetPrior(last=(298.5, 144.0), seen=(293.0, 159.4))
+    assert prior.nearest_anchor([marker, cylinder]) is None  # 17 px from the sighting: under the 20 px floor
+    prior.exact = True
+    assert prior.nearest_anchor([marker, cylinder]) is marker
+    near = B(301.0, 150.0)  # 6.5 px from the anchor, not 2.5 times as far as the marker
+    assert prior.nearest_anchor([marker, near]) is None
+
+
+def test_a_blob_cut_by_the_window_does_not_make_a_whole_marker_ambiguous() -> None:
+    """In a window search, a look-alike of the marker's colour larger than the marker
+    and cut by the window's edge (coming into view) is no rival of the whole marker
+    inside it; the whole image, where it is whole, still leaves the two ambiguous."""
+    decoy = ("sphere", (200.0, 292.0, 14.0), GRIPPER_RGB)
+    img, truth = _scene(obj=None, gripper=(200.3, 260.7, 8.0), extras=[decoy], seed=11)
+    window = (170, 230, 60, 60)  # cuts the look-alike at its top
+    d = detect(img, CFG.gripper, roi=window)
+    assert d.valid, d.reason
+    assert math.dist(d.uv, truth["gripper"].centroid) < 0.6
+    assert detect(img, CFG.gripper, expected_radius=None).kind in ("ambiguous", "ok")
