@@ -282,7 +282,7 @@ class Descent:
         result.motions += 1
         if pre:  # the lift measured the line's image direction: where the marker is now
             up, g_up, _ = pre[0]
-            self._expect(g0 - (g_up - g0) / up * drop)
+            self._expect(g0 - (g_up - g0) / up * drop, along_line=True)
         obs1 = self.observer.observe()
         g1 = self._seen_gripper(obs1, f"{drop:g} mm below the hover", result)
         secant = result.secant = (g0 - g1) / drop  # measured px per mm up, both cameras
@@ -319,7 +319,7 @@ class Descent:
                 self.arm.move_straight(0.0, 0.0, step)
                 result.motions += 1
                 (t0, t1), (g0, g1) = line.heights_mm[-2:], line.gripper[-2:]
-                self._expect(g1 + (g1 - g0) / (t1 - t0) * (line.t + step - t1))  # on down the line's last secant
+                self._expect(g1 + (g1 - g0) / (t1 - t0) * (line.t + step - t1), along_line=True)  # on down the line's last secant
                 line.t += step
                 line.obs_last = self.observer.observe()
                 g = self._mean_gripper(line.obs_last)
@@ -413,12 +413,14 @@ class Descent:
         hs = (t1 - above[0][0], t1 - above[1][0])
         return GraspPoint(hs, float(np.mean(hs)), (above[0][1], above[1][1]), grasp_mm * secant, 0.0)
 
-    def _expect(self, g: np.ndarray) -> None:
+    def _expect(self, g: np.ndarray, *, along_line: bool = False) -> None:
         """Tell the observer where the marker should be after the motion just made (a
-        hint for its trackers, among look-alikes the marker may pass in front of)."""
+        hint for its trackers, among look-alikes the marker may pass in front of);
+        ``along_line``: a straight motion down the vertical's measured image line, made in
+        full, so where the marker was before it says nothing (:meth:`Observer.moved_to`)."""
         uv = split_uv(g)
         if uv is not None:
-            self.observer.predict("gripper", uv)
+            (self.observer.moved_to if along_line else self.observer.predict)("gripper", uv)
 
     def _floor_z(self) -> float:
         """The lowest tool-point z a descent goes to (mm): the fingertips that far above the table."""

@@ -169,6 +169,14 @@ class Observer(ABC):
         nothing. Stronger than :meth:`predict`, which it defaults to."""
         self.predict(target, uv)
 
+    def moved_to(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        """A hint before the next :meth:`observe`: ``target`` was carried to about ``uv``
+        by a motion the arm made in full (a straight motion along a line the controller
+        measured in the images), so where it was seen before the motion says nothing of
+        where it is: among look-alikes, only nearness to ``uv`` counts. Between
+        :meth:`predict` (which it defaults to) and :meth:`back_at`."""
+        self.predict(target, uv)
+
     def depth_changed(self, target: str) -> None:
         """A hint before the next :meth:`observe`: ``target``'s distance from the cameras
         may have changed since it was last seen (the cameras ride on the waist, which
@@ -217,6 +225,9 @@ class ObserverWrapper(Observer):
 
     def back_at(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
         self.inner.back_at(target, uv)
+
+    def moved_to(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        self.inner.moved_to(target, uv)
 
     def depth_changed(self, target: str) -> None:
         self.inner.depth_changed(target)

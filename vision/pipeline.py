@@ -223,18 +223,25 @@ class VisionObserver(Observer):
             out.append(draw_detections(image, [dets[name][c] for name in TARGETS], label=label))
         return out[0], out[1]
 
-    def predict(self, target: str, uv: Sequence[tuple[float, float] | None], *, exact: bool = False) -> None:
+    def predict(self, target: str, uv: Sequence[tuple[float, float] | None], *, exact: bool = False,
+                sure: bool = False) -> None:
         """Hand each camera's tracker of ``target`` the position it is expected at (one
-        inside the image; see :meth:`Observer.predict`)."""
+        inside the image; see :meth:`Observer.predict`; ``exact``, ``sure``: see
+        :meth:`vision.track.Tracker.predict`)."""
         w, h = self.image_size
         for cam, p in enumerate(uv[:N_CAMERAS]):
             if p is not None and 0.0 <= p[0] < w and 0.0 <= p[1] < h:
-                self.trackers[cam][target].predict(p, exact=exact)
+                self.trackers[cam][target].predict(p, exact=exact, sure=sure)
 
     def back_at(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
         """Each camera's tracker of ``target`` told it is where it was seen at this pose
         (see :meth:`Observer.back_at`)."""
         self.predict(target, uv, exact=True)
+
+    def moved_to(self, target: str, uv: Sequence[tuple[float, float] | None]) -> None:
+        """Each camera's tracker of ``target`` told where a motion made in full carried
+        it (see :meth:`Observer.moved_to`)."""
+        self.predict(target, uv, sure=True)
 
     def depth_changed(self, target: str) -> None:
         """Tell each camera's tracker of ``target`` that its size may have changed (see

@@ -124,7 +124,7 @@ class Tracker:
         partly hidden. Holds until the next valid view."""
         self._rescale_pending = True
 
-    def predict(self, uv: tuple[float, float], *, exact: bool = False) -> None:
+    def predict(self, uv: tuple[float, float], *, exact: bool = False, sure: bool = False) -> None:
         """Expect the target near ``uv`` at the next update (its controller knows how it
         is about to move): the window is centred there, and among look-alikes of similar
         size a candidate within the continuity distance of it, or of the last sighting,
@@ -133,10 +133,11 @@ class Tracker:
         again. ``exact``: ``uv`` is where the target was seen at the pose the arm is back
         at, so the last sighting elsewhere says nothing and a look-alike a few pixels
         off is not it (:data:`vision.lookalike.EXACT_ANCHOR_FLOOR_PX`); until the next
-        update."""
+        update. ``sure``: the arm made the motion in full (a straight motion along a
+        line it measured), so where the target was seen before it says nothing either."""
         self._last = (float(uv[0]), float(uv[1]))
         self._exact = exact
-        if exact:
+        if exact or sure:
             self._seen = None
 
     @property
