@@ -113,28 +113,36 @@ class Approach:
         if start is not None:
             self.arm.move_to_joints(start)
             result.motions += 1
-        obs = self._look_afresh(ctx)
+        seen = ctx.start_gripper_uv if ctx.start_joints is not None else None
+        obs = self._look_afresh(ctx, gripper_at=list(seen) if seen is not None else None)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
         result.success, result.reason = False, ""
         result = self.servo.run(goal, obs, None, result, track=ctx.track)
         return self._result(ctx, result, goal, first)
 
-    def again_from_above(self, ctx: GraspContext, vertical: np.ndarray | None, previous: ServoResult) -> ApproachResult:
+    def again_from_above(self, ctx: GraspContext, vertical: np.ndarray | None, previous: ServoResult, *,
+                         hover_uv: list[tuple[float, float] | None] | None = None) -> ApproachResult:
         """After the descent found the gripper beside the object, the arm back up at the
         hover height: look afresh (the object may have been misjudged) and servo to the
         hover goal of the ``vertical`` the descent measured, from the previous approach's
-        Jacobian, its motions counted on from the previous approach's."""
+        Jacobian, its motions counted on from the previous approach's. ``hover_uv``: where
+        the descent saw the marker up there (per camera), so among look-alikes the fresh
+        look finds it where it was (:meth:`~vision.observation.Observer.back_at`)."""
         cfg = self.config
-        obs = self._look_afresh(ctx)
+        obs = self._look_afresh(ctx, gripper_at=hover_uv)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, vertical)
         again = self.servo.run(goal, obs, previous.jacobian, ServoResult(success=False, motions=previous.motions),
                                track=ctx.track)
         return self._result(ctx, again, goal, None)
 
-    def _look_afresh(self, ctx: GraspContext) -> Observation:
-        """Forget what was tracked (the observer's trackers and the grasp's object track) and look."""
+    def _look_afresh(self, ctx: GraspContext, gripper_at: list[tuple[float, float] | None] | None = None) -> Observation:
+        """Forget what was tracked (the observer's trackers and the grasp's object track) and
+        look; ``gripper_at``: where the marker was seen at this pose (per camera), told to the
+        observer after the reset."""
         self.observer.reset()
         ctx.track.forget()
+        if gripper_at is not None:
+            self.observer.back_at("gripper", gripper_at)
         return self.observer.observe()
 
     def _result(self, ctx: GraspContext, result: ServoResult, goal: HoverGoal, first: FirstView | None) -> ApproachResult:

@@ -353,7 +353,8 @@ class GraspController:
         obs.gripper.point("gripper")
         track = ObjectMemory()
         track.object_point(obs, self.arm.joints[0], None)  # the first sighting
-        return GraspContext(track, o, self.key_point(obs), self.arm.joints[0], tuple(self.arm.joints)), obs, motions
+        return (GraspContext(track, o, self.key_point(obs), self.arm.joints[0], tuple(self.arm.joints), tuple(obs.gripper.uv)),
+                obs, motions)
 
     def _look(self, pose: int | None = None) -> Observation:
         """An observation, looked at again (``relooks``) until both targets are seen: a
@@ -481,7 +482,7 @@ class GraspController:
         (its motions counted on from the ``previous`` approach's)."""
         self.arm.move_straight(0.0, 0.0, off.depth_mm)
         out.grasp_motions += 1
-        again = self.approach.again_from_above(ctx, off.secant, previous)
+        again = self.approach.again_from_above(ctx, off.secant, previous, hover_uv=off.hover_uv)
         out.approach_motions = again.servo.motions + int(out.last_step_down)
         out.test_motions += again.servo.test_motions
         out.final_error_px = again.servo.error_px if again.servo.errors else out.final_error_px

@@ -61,6 +61,9 @@ class DescentResult:
     #: it is ``depth_mm`` below the hover now, where an approach again would start.
     misaligned: bool = False
     depth_mm: float = 0.0
+    #: Where the marker was seen at the hover the descent began from (per camera): where
+    #: it is again when the arm goes back up there (an approach again looks for it there).
+    hover_uv: list[tuple[float, float] | None] | None = None
     #: The descent went straight down to the recalled grasp height (``Descent.run``'s
     #: ``recalled``), measuring nothing on the way.
     straight: bool = False
@@ -270,6 +273,7 @@ class Descent:
             if g_back is not None:
                 g0 = (g0 + g_back) / 2.0
             break
+        result.hover_uv = split_uv(g0)
         drop = cfg.first_descent_mm
         try:
             self.arm.move_straight(0.0, 0.0, -drop)

@@ -186,3 +186,6 @@ class GraspContext:
     #: The joints of the first sighting (the ready pose, or the start pose that saw both
     #: targets: ``GraspConfig.start_looks_mm``): where an approach starts again from.
     start_joints: tuple[float, ...] | None = None
+    #: Where the marker was seen there (per camera): where an approach that starts again
+    #: from there looks for it first, among look-alikes.
+    start_gripper_uv: tuple[tuple[float, float] | None, tuple[float, float] | None] | None = None

@@ -208,7 +208,7 @@ def misjudged(cams: PinholeTurretCameras, obs: Observation, offset_mm) -> Observ
     return dataclasses.replace(obs, object=TargetPoint((uv[0], uv[1])))
 
 
-def grasp_rig(plan, **cfg):
+def grasp_rig(plan, observer=None, **cfg):
     from kb.controller import GraspController
 
     arm = FakeArm()
@@ -216,21 +216,22 @@ def grasp_rig(plan, **cfg):
     arm.home()
     cams = PinholeTurretCameras(arm)
     cams.object_xyz = np.array([30.0, 390.0, 20.0])
-    obs = Tampering(cams, plan)
+    obs = (observer or Tampering)(cams, plan)
     ctl = GraspController(arm, obs, None, GraspConfig(ready_joints=READY, **cfg), clock=arm.clock)
     over = lambda: bool(np.linalg.norm(cams.gripper_world()[:2] - cams.object_xyz[:2]) < 5.0)  # noqa: E731
     return arm, obs, ctl, over
 
 
-def _misjudging_rig(**cfg):
+def _misjudging_rig(observer=None, **cfg):
     phase = {"descending": False}
     holder: dict = {}
 
     def plan(n, o):  # the object is misjudged by 20 mm until the descent starts
         return o if phase["descending"] else misjudged(holder["cams"], o, (20.0, 0.0, 0.0))
 
-    arm, obs, ctl, over = grasp_rig(plan, **cfg)
+    arm, obs, ctl, over = grasp_rig(plan, observer, **cfg)
     holder["cams"] = obs.cams
+    holder["observer"] = obs
     ctl.on_phase = lambda name, out: phase.update(descending=True) if name == "approached" else None
     return ctl, over
 
@@ -627,3 +628,64 @@ def test_a_test_motion_from_a_pose_inside_the_servos_margin_keeps_to_the_arms_ow
     clear = rig(lambda n, o: o)
     truth, _ = clear[2].measure_jacobian(ServoResult(success=False), clear[1].observe())
     assert np.allclose(jac, truth, rtol=0.15, atol=0.5)
+
+
+class _BackAt(Tampering):
+    """Records what the controller tells the observer with ``back_at`` (after a reset)."""
+
+    def __init__(self, cams, plan) -> None:
+        super().__init__(cams, plan)
+        self.back: list[tuple[int, list]] = []
+        self.resets = 0
+        self.looks: list[Observation] = []
+
+    def observe(self) -> Observation:
+        out = super().observe()
+        self.looks.append(out)
+        return out
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def back_at(self, target, uv) -> None:
+        self.back.append((self.resets, list(uv)))
+
+
+def test_an_approach_made_again_from_the_start_is_told_where_the_marker_stood_there(monkeypatch) -> None:
+    """After an approach lost sight, the fresh look from the start pose (trackers reset)
+    is told where the marker was seen there at the first sighting: among look-alikes it
+    is found where it stood, not guessed between."""
+    arm, obs, ctl, over = grasp_rig(lambda n, o: o, _BackAt)
+    real = ctl.approach.servo.run
+    calls = []
+
+    def first_fails(goal, obs_, jac, result=None, **kw):
+        calls.append(jac)
+        if len(calls) == 1:
+            r = result or ServoResult(success=False)
+            r.reason = "lost sight: gripper is not visible in both images (camera 2: ambiguous)"
+            return r
+        return real(goal, obs_, jac, result, **kw)
+
+    monkeypatch.setattr(ctl.approach.servo, "run", first_fails)
+    out = ctl.grasp(check=over)
+    assert out.success, out.reason
+    first = obs.looks[0]  # the first sighting, at the ready pose
+    after_restart = [uv for resets, uv in obs.back if resets >= 2]  # the grasp's reset, then the restart's
+    assert after_restart, obs.back
+    assert np.allclose(np.ravel(after_restart[0]), first.gripper.as_list(), atol=1e-6)
+
+
+def test_an_approach_again_from_above_is_told_where_the_marker_was_at_the_hover() -> None:
+    seen: list = []
+
+    class Recorded(_BackAt):
+        def __init__(self, cams, plan) -> None:
+            super().__init__(cams, plan)
+            seen.append(self)
+
+    ctl, over = _misjudging_rig(Recorded)
+    out = ctl.grasp(check=over)
+    assert out.success, out.reason
+    obs = seen[0]
+    assert any(resets >= 2 for resets, _ in obs.back), obs.back  # after the reset of the approach again
