@@ -25,7 +25,7 @@ from vision.observation import Observation, Observer
 from .goals import HoverGoal
 from .grasp_types import GraspConfig, GraspContext
 from .servo import ServoResult, TrialAndError
-from .servo_maths import max_camera_error
+from .servo_maths import max_camera_error, split_uv
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,10 @@ class Approach:
             self.arm.move_to_joints(start)
             result.motions += 1
         seen = ctx.start_gripper_uv if ctx.start_joints is not None else None
-        obs = self._look_afresh(ctx, gripper_at=list(seen) if seen is not None else None)
+        # The object at rest, the waist where it first saw it: the object is where the
+        # first sighting saw it (a look-alike of its colour elsewhere is not it).
+        obj = split_uv(ctx.object_px) if ctx.start_joints is not None else None
+        obs = self._look_afresh(ctx, gripper_at=list(seen) if seen is not None else None, object_at=obj)
         goal = HoverGoal(cfg.hover_mm, cfg.probe_mm, cfg.probe_below_px, None)
         result.success, result.reason = False, ""
         result = self.servo.run(goal, obs, None, result, track=ctx.track)
@@ -135,14 +138,16 @@ class Approach:
                                track=ctx.track)
         return self._result(ctx, again, goal, None)
 
-    def _look_afresh(self, ctx: GraspContext, gripper_at: list[tuple[float, float] | None] | None = None) -> Observation:
+    def _look_afresh(self, ctx: GraspContext, gripper_at: list[tuple[float, float] | None] | None = None,
+                     object_at: list[tuple[float, float] | None] | None = None) -> Observation:
         """Forget what was tracked (the observer's trackers and the grasp's object track) and
-        look; ``gripper_at``: where the marker was seen at this pose (per camera), told to the
-        observer after the reset."""
+        look; ``gripper_at``, ``object_at``: where the marker and the object were seen at this
+        pose (per camera), told to the observer after the reset."""
         self.observer.reset()
         ctx.track.forget()
-        if gripper_at is not None:
-            self.observer.back_at("gripper", gripper_at)
+        for name, uv in (("gripper", gripper_at), ("object", object_at)):
+            if uv is not None:
+                self.observer.back_at(name, uv)
         return self.observer.observe()
 
     def _result(self, ctx: GraspContext, result: ServoResult, goal: HoverGoal, first: FirstView | None) -> ApproachResult:

@@ -635,7 +635,7 @@ class _BackAt(Tampering):
 
     def __init__(self, cams, plan) -> None:
         super().__init__(cams, plan)
-        self.back: list[tuple[int, list]] = []
+        self.back: list[tuple[int, str, list]] = []
         self.resets = 0
         self.looks: list[Observation] = []
 
@@ -648,13 +648,13 @@ class _BackAt(Tampering):
         self.resets += 1
 
     def back_at(self, target, uv) -> None:
-        self.back.append((self.resets, list(uv)))
+        self.back.append((self.resets, target, list(uv)))
 
 
 def test_an_approach_made_again_from_the_start_is_told_where_the_marker_stood_there(monkeypatch) -> None:
     """After an approach lost sight, the fresh look from the start pose (trackers reset)
-    is told where the marker was seen there at the first sighting: among look-alikes it
-    is found where it stood, not guessed between."""
+    is told where the marker and the object were seen there at the first sighting: among
+    look-alikes each is found where it stood, not guessed between."""
     arm, obs, ctl, over = grasp_rig(lambda n, o: o, _BackAt)
     real = ctl.approach.servo.run
     calls = []
@@ -671,9 +671,10 @@ def test_an_approach_made_again_from_the_start_is_told_where_the_marker_stood_th
     out = ctl.grasp(check=over)
     assert out.success, out.reason
     first = obs.looks[0]  # the first sighting, at the ready pose
-    after_restart = [uv for resets, uv in obs.back if resets >= 2]  # the grasp's reset, then the restart's
-    assert after_restart, obs.back
-    assert np.allclose(np.ravel(after_restart[0]), first.gripper.as_list(), atol=1e-6)
+    for name in ("gripper", "object"):
+        after_restart = [uv for resets, target, uv in obs.back if resets >= 2 and target == name]  # after the restart's reset
+        assert after_restart, obs.back
+        assert np.allclose(np.ravel(after_restart[0]), getattr(first, name).as_list(), atol=1e-6)
 
 
 def test_an_approach_again_from_above_is_told_where_the_marker_was_at_the_hover() -> None:
@@ -688,4 +689,4 @@ def test_an_approach_again_from_above_is_told_where_the_marker_was_at_the_hover(
     out = ctl.grasp(check=over)
     assert out.success, out.reason
     obs = seen[0]
-    assert any(resets >= 2 for resets, _ in obs.back), obs.back  # after the reset of the approach again
+    assert any(resets >= 2 and target == "gripper" for resets, target, _ in obs.back), obs.back  # after the approach again's reset
