@@ -245,21 +245,28 @@ def test_right_in_the_images_wrong_in_3d_is_approached_again() -> None:
     assert not out.success and "descent not over the object" in out.reason  # what re-approaching saves
 
 
-def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(monkeypatch) -> None:
-    arm, obs, ctl, over = grasp_rig(lambda n, o: o)
+def _first_approach_fails(monkeypatch, ctl, reason: str, motions: int = 0) -> list:
+    """The controller's first approach servo run ends at once with ``reason`` (after
+    ``motions``); the later ones run. The Jacobians each run was given."""
     real = ctl.approach.servo.run
-    calls = []
+    calls: list = []
 
     def first_fails(goal, obs_, jac, result=None, **kw):
         calls.append(jac)
         if len(calls) == 1:
             r = result or ServoResult(success=False)
-            r.motions += 5
-            r.reason = "every step toward the goal would leave the joint limits"
+            r.motions += motions
+            r.reason = reason
             return r
         return real(goal, obs_, jac, result, **kw)
 
     monkeypatch.setattr(ctl.approach.servo, "run", first_fails)
+    return calls
+
+
+def test_an_approach_into_the_joint_limits_is_made_again_from_the_ready_pose(monkeypatch) -> None:
+    arm, obs, ctl, over = grasp_rig(lambda n, o: o)
+    calls = _first_approach_fails(monkeypatch, ctl, "every step toward the goal would leave the joint limits", motions=5)
     out = ctl.grasp(check=over)
     assert out.success, out.reason
     assert len(calls) == 2 and calls[1] is None  # a fresh start: the Jacobian is measured anew
@@ -656,18 +663,7 @@ def test_an_approach_made_again_from_the_start_is_told_where_the_marker_stood_th
     is told where the marker and the object were seen there at the first sighting: among
     look-alikes each is found where it stood, not guessed between."""
     arm, obs, ctl, over = grasp_rig(lambda n, o: o, _BackAt)
-    real = ctl.approach.servo.run
-    calls = []
-
-    def first_fails(goal, obs_, jac, result=None, **kw):
-        calls.append(jac)
-        if len(calls) == 1:
-            r = result or ServoResult(success=False)
-            r.reason = "lost sight: gripper is not visible in both images (camera 2: ambiguous)"
-            return r
-        return real(goal, obs_, jac, result, **kw)
-
-    monkeypatch.setattr(ctl.approach.servo, "run", first_fails)
+    _first_approach_fails(monkeypatch, ctl, "lost sight: gripper is not visible in both images (camera 2: ambiguous)")
     out = ctl.grasp(check=over)
     assert out.success, out.reason
     first = obs.looks[0]  # the first sighting, at the ready pose
