@@ -85,6 +85,20 @@ class ServoResult:
     remaining_px: np.ndarray | None = None
 
 
+UV = list[tuple[float, float] | None]  # per camera: (u, v), or None where there is no guess
+
+
+class Hint(NamedTuple):
+    """Where the gripper and the object should appear at the pose the arm is at, per
+    camera, and how sure that is: ``exact`` when it is where both were seen at the pose
+    the arm is back at (:meth:`~vision.observation.Observer.back_at`), else a
+    prediction from the motion made (:meth:`~vision.observation.Observer.predict`)."""
+
+    gripper: UV | None
+    object: UV | None
+    exact: bool = False
+
+
 class Look(NamedTuple):
     """What a look from above leaves: the observation to go on from and, if the arm
     stayed up there, the pose the servo's next step starts from (``base`` of :meth:`TrialAndError.run`)."""
@@ -145,12 +159,10 @@ class TrialAndError:
         #: The latest Jacobian estimate of d = G - O, kept from run to run: until a run has
         #: its own (given or measured) it bridges the object's gaps and places the hints.
         self.jacobian: np.ndarray | None = None
-        #: Per target, where it should appear at the pose the arm is at (None: no guess):
+        #: Where the targets should appear at the pose the arm is at (None: no guess):
         #: given to the observer again before each look until both are seen, in this run
         #: or, if it ended first, the next.
-        self.hint: list[list[tuple[float, float] | None] | None] | None = None
-        #: The hint is where both were seen at the pose the arm is back at (Observer.back_at).
-        self.hint_exact = False
+        self.hint: Hint | None = None
 
     def run(
         self,
@@ -290,16 +302,17 @@ class _Run:
         j, dq = np.asarray(jacobian, dtype=float), np.asarray(dq, dtype=float)
         g = obs.gripper.point("gripper") + j[:, 1:] @ dq[1:]
         o = None if self.track.point is None else self.track.point - j[:, 0] * dq[0]
-        self.servo.hint, self.servo.hint_exact = [split_uv(g), split_uv(o)], False
+        self.servo.hint = Hint(split_uv(g), split_uv(o))
         self.hint_again()
 
     def hint_again(self) -> None:
         """The observer's hint (:meth:`expect`) for the pose the arm is at, given again
         before each look there: a tracker drops its window on an ambiguous view."""
-        if self.servo.hint is None:
+        hint = self.servo.hint
+        if hint is None:
             return
-        tell = self.observer.back_at if self.servo.hint_exact else self.observer.predict
-        for name, uv in zip(("gripper", "object"), self.servo.hint):
+        tell = self.observer.back_at if hint.exact else self.observer.predict
+        for name, uv in (("gripper", hint.gripper), ("object", hint.object)):
             if uv is not None:
                 tell(name, uv)
 
@@ -353,7 +366,7 @@ class _Run:
                     continue
                 log.info("not seen after a motion (%s): back to the last pose where both were seen", exc)
                 self.arm.move_to_joints(self.last_seen)
-                self.servo.hint, self.servo.hint_exact = self.seen_at, True
+                self.servo.hint = Hint(*self.seen_at, exact=True)
                 result.motions += 1
                 result.returns += 1
                 looks = 0
@@ -365,13 +378,13 @@ class _Run:
         view), no hint for that camera, the looks in a row spent, or the object not seen."""
         cfg = self.config
         g, hint = obs.gripper, self.servo.hint
-        if self.bridged >= cfg.bridge_gripper_looks or hint is None or hint[0] is None or self.servo.hint_exact:
+        if self.bridged >= cfg.bridge_gripper_looks or hint is None or hint.gripper is None or hint.exact:
             return None
         missing = [c for c in (0, 1) if not g.valid_in(c)]
         if len(missing) != 1 or g.refused_as(missing[0], "border"):
             return None
         c = missing[0]
-        uv = hint[0][c]
+        uv = hint.gripper[c]
         if uv is None:
             return None
         pts = list(g.uv)
@@ -391,6 +404,11 @@ class _Run:
                  g.reasons[c], *pts[c])
         return bridged, d
 
+    def _within_own_margin(self, step: np.ndarray) -> np.ndarray | None:
+        """``step``, or half of it, whichever first stays within the arm's own joint-limit
+        margin (not the servo's extra ``limit_margin_deg``); None if neither does."""
+        return next((s for s in (step, step / 2) if step_within_limits(self.arm, self.pose, s, 0.0)), None)
+
     def measure_jacobian(self, obs: Observation, scale: float = 1.0) -> tuple[np.ndarray, Observation]:
         """One test motion per control word; the Jacobian of d and the last observation."""
         result = self.result
@@ -404,10 +422,9 @@ class _Run:
             if not ways:
                 # The pose itself may lie within the servo's margin of a limit (that of a
                 # joint the test motion does not move, or of the hand's height): a test
-                # motion that stays within the arm's own margin, at full or half length,
-                # still measures the column.
-                ways = [s for s in (step, -step, step / 2, -step / 2)
-                        if step_within_limits(self.arm, self.pose, s, 0.0)][:2]
+                # motion that stays within the arm's own margin, at full or else half
+                # length, still measures the column (each way).
+                ways = [s for s in (self._within_own_margin(step), self._within_own_margin(-step)) if s is not None]
             if not ways:
                 raise LimitError(f"no room for a test motion of joint {i} within the joint limits")
             for way in ways:  # one way first; if its end is not seen (a look-alike behind the marker), the other
@@ -593,7 +610,7 @@ class _Run:
         result.motions += 1
         result.test_motions += 1
         if v is not None:
-            self.servo.hint, self.servo.hint_exact = [split_uv(g0 + v * dz), split_uv(self.track.point)], False
+            self.servo.hint = Hint(split_uv(g0 + v * dz), split_uv(self.track.point))
             self.hint_again()
         returns = result.returns
         p.obs, d_new = self.see()
