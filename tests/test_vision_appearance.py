@@ -619,3 +619,29 @@ def test_a_marker_split_off_a_look_alike_is_not_followed(sweep) -> None:
         follower.observed(images, dets)
     assert follower.state()["gripper"]["moved"] == 0
     assert follower.state()["object"]["moved"] > 0
+
+
+def test_a_target_lost_for_long_goes_back_to_its_learned_colour(sweep) -> None:
+    """vision.following: a colour followed away under a red cast, then the marker seen in
+    neither camera UNFOLLOW_AFTER observations in a row: the detector gets the learned
+    colour back (a colour followed onto a look-alike would otherwise never let the marker
+    fit again); one observation fewer keeps the followed one."""
+    from vision.following import UNFOLLOW_AFTER, AppearanceFollower
+
+    things, learned = sweep[YELLOW]
+    cast = LIGHTS["red cast"]
+    follower = AppearanceFollower({"gripper": learned.gripper, "object": learned.object}, {
+        "gripper": learned.base.gripper, "object": learned.base.object})
+    for k in range(FOLLOWED):
+        images = [image(fresh(things), c, light=cast, seed=60 + 2 * k + c)[0] for c in (0, 1)]
+        follower.observed(images, {name: [detect(img, follower.target(name), sphere=learned.config.sphere) for img in images]
+                                   for name in ("gripper", "object")})
+    followed = follower.target("gripper")
+    assert followed != learned.config.gripper
+    objects = [detect(img, follower.target("object"), sphere=learned.config.sphere) for img in images]
+    lost = [replace(d, kind="none", uv=None) for d in objects]  # the object seen, the marker in neither camera
+    for n in range(1, UNFOLLOW_AFTER + 1):
+        changed = follower.observed(images, {"gripper": lost, "object": objects})
+        if n < UNFOLLOW_AFTER:
+            assert follower.target("gripper") == followed and "gripper" not in changed
+    assert "gripper" in changed and follower.target("gripper") == learned.gripper.target_config(learned.base.gripper)

@@ -42,6 +42,15 @@ CONFIDENT_HIDDEN = 0.1
 #: settings every frame would buy nothing.
 APPLY_STEP = 0.01
 APPLY_FLOOR = 0.5
+#: A target seen in neither camera this many observations in a row, its colour followed
+#: away from the learned one, goes back to the learned colour: following a look-alike
+#: the tracker held for a while (a whole green ball of the marker's paint) can take the
+#: colour where the target itself no longer fits, and then nothing would bring it back
+#: (the harsh lab, paper seed 43: the marker's colour moved 0.33 in one grasp and every
+#: grasp after it failed at its first look). A grasp's first look gives up after about
+#: six looks, so this comes within one grasp; a finger over the marker for a few looks
+#: only takes it back to what was learned.
+UNFOLLOW_AFTER = 6
 
 
 class AppearanceFollower:
@@ -50,7 +59,9 @@ class AppearanceFollower:
 
     def __init__(self, models: Mapping[str, TargetModel], base: Mapping[str, TargetConfig]) -> None:
         self.models = dict(models)
+        self.learned = dict(models)
         self.base = dict(base)
+        self._lost = {name: 0 for name in self.models}  # observations in a row seeing it in neither camera
         self.applied = dict(self.models)
         #: The detector's settings made from ``applied``: rebuilt only when it changes
         #: (every observation asks for them).
@@ -71,6 +82,15 @@ class AppearanceFollower:
             log.warning("both targets lost in both cameras %d observations in a row: the light changed too much to "
                         "follow; relearn the appearance", self.watch.lost)
         changed: dict[str, TargetConfig] = {}
+        for name in self.models:
+            seen = any(d.valid for d in detections.get(name, ()))
+            self._lost[name] = 0 if seen else self._lost[name] + 1
+            if self._lost[name] >= UNFOLLOW_AFTER and self.applied[name] is not self.learned[name]:
+                log.warning("%s: not seen in %d observations in a row: back to the learned colour from the followed (%.4f, %.4f)",
+                            name, self._lost[name], *self.models[name].chroma)
+                self.models[name] = self.applied[name] = self.learned[name]
+                changed[name] = self.targets[name] = self.learned[name].target_config(self.base[name])
+                self._lost[name] = 0
         for name, model in self.models.items():
             target = self.target(name)
             pixels = [detection_pixels(img, d, target) for img, d in zip(images, detections.get(name, ()))
