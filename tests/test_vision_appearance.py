@@ -621,12 +621,18 @@ def test_a_marker_split_off_a_look_alike_is_not_followed(sweep) -> None:
     assert follower.state()["object"]["moved"] > 0
 
 
-def test_a_target_lost_for_long_goes_back_to_its_learned_colour(sweep) -> None:
+@pytest.mark.parametrize("far", [True, False])
+def test_a_target_lost_for_long_goes_back_to_its_learned_colour(sweep, monkeypatch, far) -> None:
     """vision.following: a colour followed away under a red cast, then the marker seen in
     neither camera UNFOLLOW_AFTER observations in a row: the detector gets the learned
-    colour back (a colour followed onto a look-alike would otherwise never let the marker
-    fit again); one observation fewer keeps the followed one."""
+    colour back when the followed one lies UNFOLLOW_DRIFT or more from it (a colour
+    followed onto a look-alike would otherwise never let the marker fit again; here the
+    drift is set below the cast's); one observation fewer, or a drift short of it, keeps
+    the followed one."""
+    import vision.following as F
     from vision.following import UNFOLLOW_AFTER, AppearanceFollower
+
+    monkeypatch.setattr(F, "UNFOLLOW_DRIFT", 0.0 if far else 1.0)
 
     things, learned = sweep[YELLOW]
     cast = LIGHTS["red cast"]
@@ -642,6 +648,7 @@ def test_a_target_lost_for_long_goes_back_to_its_learned_colour(sweep) -> None:
     lost = [replace(d, kind="none", uv=None) for d in objects]  # the object seen, the marker in neither camera
     for n in range(1, UNFOLLOW_AFTER + 1):
         changed = follower.observed(images, {"gripper": lost, "object": objects})
-        if n < UNFOLLOW_AFTER:
+        if n < UNFOLLOW_AFTER or not far:
             assert follower.target("gripper") == followed and "gripper" not in changed
-    assert "gripper" in changed and follower.target("gripper") == learned.gripper.target_config(learned.base.gripper)
+    if far:
+        assert "gripper" in changed and follower.target("gripper") == learned.gripper.target_config(learned.base.gripper)

@@ -48,9 +48,12 @@ APPLY_FLOOR = 0.5
 #: colour where the target itself no longer fits, and then nothing would bring it back
 #: (the harsh lab, paper seed 43: the marker's colour moved 0.33 in one grasp and every
 #: grasp after it failed at its first look). A grasp's first look gives up after about
-#: six looks, so this comes within one grasp; a finger over the marker for a few looks
-#: only takes it back to what was learned.
+#: six looks, so this comes within one grasp. Only a colour followed at least
+#: UNFOLLOW_DRIFT from the learned one (colour_distance) goes back: the light's own changes
+#: took it at most 0.20 away over the acceptance's 36 campaigns (the harsh lab's), the
+#: runaway 0.33, and going back at any drift cost paper 14 grasps on the harsh lab.
 UNFOLLOW_AFTER = 6
+UNFOLLOW_DRIFT = 0.25
 
 
 class AppearanceFollower:
@@ -85,7 +88,9 @@ class AppearanceFollower:
         for name in self.models:
             seen = any(d.valid for d in detections.get(name, ()))
             self._lost[name] = 0 if seen else self._lost[name] + 1
-            if self._lost[name] >= UNFOLLOW_AFTER and self.applied[name] is not self.learned[name]:
+            applied = self.applied[name]
+            if (self._lost[name] >= UNFOLLOW_AFTER and applied is not self.learned[name]
+                    and colour_distance(applied.chroma, applied.learned_chroma) >= UNFOLLOW_DRIFT):
                 log.warning("%s: not seen in %d observations in a row: back to the learned colour from the followed (%.4f, %.4f)",
                             name, self._lost[name], *self.models[name].chroma)
                 self.models[name] = self.applied[name] = self.learned[name]
